@@ -1,0 +1,99 @@
+"""``python -m bench [--repeats N] [--out FILE]``: time the hot paths of a training run.
+
+Measured side by side in one process (shared machines are noisy: compare ratios, not
+absolute numbers across runs): synthetic window generation, the composed model's forward
+and forward+backward per batch, at the smoke and small scales' sizes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+
+def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def bench_scale(scale: str, repeats: int) -> dict[str, float]:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.utils import instantiate
+
+    from drivelab.config import compose
+    from drivelab.model import build_model
+
+    cfg = compose([f"scale={scale}", "paths.output_dir=/tmp/drivelab-bench"],
+                  return_hydra_config=True)
+    HydraConfig().set_config(cfg)
+    dm = instantiate(cfg.data)
+    dm.setup()
+    ds = dm._datasets["train"]
+    model, losses = build_model(cfg.model, dm.spec)
+    batch = next(iter(dm.train_dataloader()))
+    bs = batch["image"].shape[0]
+
+    def window():
+        return ds[0]
+
+    def forward():
+        with torch.no_grad():
+            model(batch)
+
+    def train_step():
+        model.zero_grad()
+        total, _ = losses(batch, model(batch))
+        total.backward()
+
+    out = {
+        "batch_size": bs,
+        "image_size": dm.spec.image_size[0],
+        "window_ms": median_ms(window, repeats * 5),
+        "forward_ms_per_batch": median_ms(forward, repeats),
+        "train_step_ms_per_batch": median_ms(train_step, repeats),
+    }
+    out["data_ms_per_batch"] = out["window_ms"] * bs
+    out["data_share_of_step"] = out["data_ms_per_batch"] / (
+        out["data_ms_per_batch"] + out["train_step_ms_per_batch"])
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--out", type=Path, default=Path("bench/results.json"))
+    args = parser.parse_args()
+    from rich.console import Console
+    from rich.table import Table
+
+    results = {"torch_threads": torch.get_num_threads(),
+               "scales": {s: bench_scale(s, args.repeats) for s in ("smoke", "small")}}
+    table = Table(title=f"drivelab bench (medians of {args.repeats}, "
+                        f"{results['torch_threads']} torch threads)")
+    cols = ["batch_size", "image_size", "window_ms", "data_ms_per_batch",
+            "forward_ms_per_batch", "train_step_ms_per_batch", "data_share_of_step"]
+    table.add_column("scale")
+    for c in cols:
+        table.add_column(c, justify="right")
+    for scale, r in results["scales"].items():
+        table.add_row(scale, *[f"{r[c]:.3g}" for c in cols])
+    Console(width=160).print(table)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"written {args.out}")
+
+
+if __name__ == "__main__":
+    main()

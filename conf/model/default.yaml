@@ -1,0 +1,15 @@
+# The composed model: encoder per frame -> temporal over the K1 history -> planner -> losses.
+defaults:
+  - encoder: cnn
+  - temporal: none
+  - planner: mlp
+  - _self_
+
+width: 64  # d, the token width shared by encoder, temporal and planner
+losses:
+  - name: waypoint_l1
+    weight: 1.0
+optimizer:
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+  schedule: cosine  # cosine | constant

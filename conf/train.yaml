@@ -1,0 +1,22 @@
+# drivelab's main config: `python -m drivelab.train [overrides]` (see README.md).
+# Order: experiment files change the model; scale (last) sets sizes, so `scale=` changes only sizes.
+defaults:
+  - _self_
+  - data: synthetic
+  - model: default
+  - trainer: default
+  - callbacks: default
+  - logger: default
+  - paths: default
+  - hydra: default
+  - experiment: null
+  - scale: small
+
+task_name: train
+seed: 0
+# torch intra-op threads per run (null: torch's default, all cores). Sweeps set 1 per job.
+torch_threads: null
+# pick up checkpoints/last.ckpt in the run dir, so a killed job started again resumes
+resume: true
+# Plugin config folders (entry-point group drivelab.conf) join hydra.searchpath through
+# drivelab's CLI (drivelab/config.py: with_plugin_searchpath), for editable and wheel installs.

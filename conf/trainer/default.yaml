@@ -1,0 +1,9 @@
+_target_: lightning.Trainer
+accelerator: auto
+devices: 1
+max_epochs: 10
+deterministic: warn   # repeatable CPU runs; warns (not fails) for CUDA ops without one
+gradient_clip_val: 1.0
+log_every_n_steps: 10
+num_sanity_val_steps: 0
+enable_model_summary: false

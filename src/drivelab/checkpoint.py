@@ -1,0 +1,53 @@
+"""Checkpoints: safe loading (``weights_only=True``) and rebuilding a model from one.
+
+Every checkpoint drivelab writes holds only tensors and plain containers (the model config
+and data spec are saved as plain dicts), so it loads without unpickling code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from drivelab.errors import DataError
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """``torch.load(path, weights_only=True)`` with errors that say what is wrong."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"Checkpoint {p} does not exist: pass the path of a .ckpt file.")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - truncated zip, foreign pickle, ...
+        raise DataError(
+            f"Checkpoint {p} ({p.stat().st_size} bytes) cannot be read safely "
+            f"(weights_only=True): {type(exc).__name__}: {str(exc).splitlines()[0][:300]}. "
+            f"It is truncated, corrupt or not a drivelab checkpoint: delete it and re-run "
+            f"(training resumes from the other checkpoint, or starts over)."
+        ) from exc
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise DataError(f"Checkpoint {p} has no state_dict: not a drivelab/Lightning checkpoint.")
+    return ckpt
+
+
+def verify_checkpoint(path: str | Path) -> None:
+    """Raise a DataError unless ``path`` is a readable checkpoint (before resuming from it)."""
+    load_checkpoint(path)
+
+
+def load_model(path: str | Path):
+    """Rebuild the :class:`drivelab.training.imitation.ImitationModule` saved in ``path``."""
+    from drivelab.training.imitation import ImitationModule
+
+    ckpt = load_checkpoint(path)
+    hp = ckpt.get("hyper_parameters") or {}
+    missing = [k for k in ("model", "spec", "optimizer") if k not in hp]
+    if missing:
+        raise DataError(f"Checkpoint {path} lacks hyper-parameters {missing}: not from drivelab.")
+    module = ImitationModule(model=hp["model"], spec=hp["spec"], optimizer=hp["optimizer"])
+    module.load_state_dict(ckpt["state_dict"])
+    module.eval()
+    return module

@@ -1,0 +1,186 @@
+"""Composition: turn the YAML ``model`` node into checked plugin instances.
+
+A node names a plugin and its arguments (``{name: cnn, out_dim: 64, ...}``). Arguments
+are checked against the plugin's signature, and declared widths against each other and
+against the data, before any training starts; every error names the components involved.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from drivelab import registry
+from drivelab.contracts import DECLARED_WIDTHS, KIND_TO_BASE, DataSpec
+from drivelab.errors import CompositionError
+
+
+def _plain(node: Any) -> dict[str, Any]:
+    """DictConfig or Mapping -> plain dict (resolved), so plugins never see OmegaConf types."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(node, DictConfig):
+            return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        pass
+    if not isinstance(node, Mapping):
+        raise CompositionError(
+            f"Expected a mapping like {{name: <plugin>, ...arguments}}, got {type(node).__name__}: "
+            f"{node!r}."
+        )
+    return dict(node)
+
+
+def check_arguments(kind: str, name: str, factory: Any, kwargs: Mapping[str, Any]) -> None:
+    """Unknown or missing constructor arguments -> one error naming plugin and argument."""
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # builtins without a signature: let the call decide
+        return
+    params = {
+        p.name: p
+        for p in sig.parameters.values()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"
+    }
+    accepts_var_kw = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+    problems = []
+    if not accepts_var_kw:
+        for arg in kwargs:
+            if arg not in params:
+                close = difflib.get_close_matches(arg, list(params), n=1, cutoff=0.6)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                problems.append(f"unknown argument '{arg}'{hint}")
+    for pname, p in params.items():
+        if p.default is inspect.Parameter.empty and pname not in kwargs:
+            problems.append(f"missing required argument '{pname}'")
+    if problems:
+        accepted = ", ".join(
+            f"{n}" + ("" if p.default is inspect.Parameter.empty else f"={p.default!r}")
+            for n, p in params.items()
+        )
+        raise CompositionError(
+            f"{kind} '{name}': {'; '.join(problems)}. It accepts: {accepted or '(nothing)'}. "
+            f"Fix model.{kind if kind != 'loss' else 'losses'} in your YAML or override it on "
+            f"the command line."
+        )
+
+
+def build_component(kind: str, node: Any) -> nn.Module:
+    """Instantiate one plugin of ``kind`` (encoder, temporal, planner, loss) from its node."""
+    kwargs = _plain(node)
+    name = kwargs.pop("name", None)
+    if not name:
+        raise CompositionError(
+            f"model.{kind} has no 'name': say which plugin to use, e.g. {kind}: {{name: ...}}; "
+            f"`python -m drivelab.plugins` lists the names."
+        )
+    factory = registry.get(registry.KIND_TO_GROUP[kind], name)
+    check_arguments(kind, name, factory, kwargs)
+    try:
+        obj = factory(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise CompositionError(f"{kind} '{name}' rejected its arguments {kwargs}: {exc}") from exc
+    base = KIND_TO_BASE[kind]
+    if not isinstance(obj, base):
+        raise CompositionError(
+            f"{kind} '{name}' built a {type(obj).__name__}, which is not a "
+            f"drivelab.contracts.{base.__name__}; plugins of this group must subclass it."
+        )
+    missing = [w for w in DECLARED_WIDTHS[kind] if not isinstance(getattr(obj, w, None), int)]
+    if missing:
+        raise CompositionError(
+            f"{kind} '{name}' does not declare its width(s) {', '.join(missing)} as int "
+            f"attributes; drivelab needs them to check the model before training."
+        )
+    obj.plugin_name = name  # type: ignore[attr-defined]
+    return obj
+
+
+@dataclass(frozen=True)
+class _Port:
+    owner: str  # "data" or "encoder 'cnn'"
+    attr: str
+    value: int
+
+    def __str__(self) -> str:
+        return f"{self.owner} {self.attr}={self.value}"
+
+
+def _label(kind: str, module: nn.Module) -> str:
+    return f"{kind} '{getattr(module, 'plugin_name', type(module).__name__)}'"
+
+
+def check_widths(spec: DataSpec, encoder: nn.Module, temporal: nn.Module, planner: nn.Module):
+    """Every declared width against its neighbour's; one error listing each mismatch."""
+    enc, tmp, pln = _label("encoder", encoder), _label("temporal", temporal), _label(
+        "planner", planner
+    )
+
+    def port(owner: str, obj: Any, attr: str) -> _Port:
+        return _Port(owner, attr, int(getattr(obj, attr)))
+
+    links = [
+        (_Port("data", "image_channels", spec.image_channels), port(enc, encoder, "in_channels")),
+        (_Port("data", "ego_dim", spec.ego_dim), port(enc, encoder, "ego_dim")),
+        (port(enc, encoder, "out_dim"), port(tmp, temporal, "in_dim")),
+        (port(tmp, temporal, "out_dim"), port(pln, planner, "in_dim")),
+        (_Port("data", "goal_dim", spec.goal_dim), port(pln, planner, "goal_dim")),
+        (_Port("data", "ego_dim", spec.ego_dim), port(pln, planner, "ego_dim")),
+        (_Port("data", "horizon", spec.horizon), port(pln, planner, "horizon")),
+    ]
+    bad = [f"{a} but {b}" for a, b in links if a.value != b.value]
+    if bad:
+        raise CompositionError(
+            "Width mismatch: "
+            + "; ".join(bad)
+            + ". The output width of each component must equal the input width of the next "
+            "(and the data's): change one side in the YAML."
+        )
+
+
+def dry_run(model: nn.Module, spec: DataSpec, losses: nn.Module | None = None) -> None:
+    """One forward (and loss) on a zero batch: shapes that contradict the declared widths fail."""
+    from drivelab.model import DrivingModel
+
+    assert isinstance(model, DrivingModel)
+    batch = spec.example_batch(2)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            outputs = model(batch)
+    except Exception as exc:
+        raise CompositionError(
+            f"The composed model fails on a zero batch of the data's shapes "
+            f"({', '.join(f'{k} {list(v.shape)}' for k, v in batch.items())}): "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
+    finally:
+        model.train(was_training)
+    wp = outputs.get("waypoints")
+    if model.planner.produces == "waypoints" and (
+        wp is None or tuple(wp.shape) != (2, spec.horizon, 2)
+    ):
+        got = None if wp is None else list(wp.shape)
+        raise CompositionError(
+            f"{_label('planner', model.planner)} returned waypoints of shape {got}; the contract "
+            f"is [B, H={spec.horizon}, 2]."
+        )
+    if losses is not None:
+        try:
+            with torch.no_grad():
+                losses(batch, outputs)
+        except CompositionError:
+            raise
+        except Exception as exc:
+            raise CompositionError(
+                f"The losses ({', '.join(getattr(losses, 'names', []))}) fail on the model's "
+                f"outputs for a zero batch: {type(exc).__name__}: {exc}"
+            ) from exc

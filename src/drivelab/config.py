@@ -1,0 +1,100 @@
+"""Hydra glue: where the config tree lives, plugin config folders, and OmegaConf resolvers.
+
+Plugins ship config folders through the ``drivelab.conf`` entry-point group: the entry
+point names a package (``mypkg.conf``) whose directory holds group folders such as
+``model/planner/my_planner.yaml``. They join Hydra's search path as a
+``hydra.searchpath=[...]`` override that drivelab's CLIs add (:func:`with_plugin_searchpath`;
+the compose API: :func:`compose`). This avoids Hydra's ``hydra_plugins`` namespace scan,
+which misses PEP 660 editable installs (hydra#3252), so editable and wheel installs behave
+the same.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from drivelab import registry
+from drivelab.errors import PluginImportError
+
+#: The repository's config tree (drivelab is installed from its checkout: `make setup`).
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+SWEEPS_DIR = CONF_DIR.parent / "sweeps"
+
+
+def plugin_searchpath() -> list[str]:
+    """Search-path entries (``file://...``) for every installed ``drivelab.conf`` entry point."""
+    paths = []
+    for entry in registry.entries(registry.CONF):
+        module = entry.value.split(":")[0]
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError) as exc:
+            spec, error = None, exc
+        else:
+            error = None
+        locations = list(spec.submodule_search_locations or []) if spec else []
+        if not locations:
+            raise PluginImportError(
+                f"Config folder '{entry.value}' of plugin '{entry.name}' (distribution "
+                f"{entry.distribution} {entry.version}) is not an importable package"
+                f"{f': {error}' if error else ''}. It must be a package (a folder with "
+                f"__init__.py) shipped by {entry.distribution}; reinstall it."
+            )
+        paths.extend(f"file://{Path(loc).resolve()}" for loc in locations)
+    return paths
+
+
+def _quote(path: str) -> str:
+    return "'" + path.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def with_plugin_searchpath(overrides: list[str]) -> list[str]:
+    """``overrides`` plus the plugin config folders in ``hydra.searchpath`` (merged if present)."""
+    ours = [_quote(p) for p in plugin_searchpath()]
+    if not ours:
+        return list(overrides)
+    out, merged = [], False
+    for arg in overrides:
+        key, sep, value = arg.partition("=")
+        if sep and key.lstrip("+") == "hydra.searchpath":
+            value = value.strip()
+            inner = value[1:-1].strip() if value.startswith("[") and value.endswith("]") else value
+            arg = f"{key}=[{','.join([inner, *ours] if inner else ours)}]"
+            merged = True
+        out.append(arg)
+    if not merged:
+        out.append(f"hydra.searchpath=[{','.join(ours)}]")
+    return out
+
+
+def compose(overrides: list[str] | tuple[str, ...] = (), config_name: str = "train",
+            config_dir: Path | None = None, return_hydra_config: bool = False):
+    """Hydra's compose API over drivelab's config tree, with the plugin config folders."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(config_dir or CONF_DIR)):
+        return hydra_compose(config_name=config_name,
+                             overrides=with_plugin_searchpath(list(overrides)),
+                             return_hydra_config=return_hydra_config)
+
+
+def cpu_count() -> int:
+    """Cores this process may use (affinity-aware), the default number of parallel jobs."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return os.cpu_count() or 1
+
+
+def register_resolvers() -> None:
+    """Register drivelab's resolvers once per process (idempotent)."""
+    if not OmegaConf.has_resolver("drivelab_cpus"):
+        OmegaConf.register_new_resolver("drivelab_cpus", cpu_count)
+
+
+register_resolvers()

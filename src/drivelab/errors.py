@@ -1,0 +1,34 @@
+"""User-facing errors: one paragraph a researcher can act on, raised before any training starts."""
+
+from __future__ import annotations
+
+
+class DrivelabError(Exception):
+    """Base class of every error drivelab reports to a user without a traceback.
+
+    Subclasses take a single message so that they pickle cleanly across joblib workers.
+    """
+
+
+class PluginError(DrivelabError):
+    """A plugin could not be found, was offered twice, or failed to import."""
+
+
+class UnknownPluginError(PluginError):
+    """No installed distribution offers the requested name in the group."""
+
+
+class DuplicatePluginError(PluginError):
+    """Two distributions offer the same name in one group."""
+
+
+class PluginImportError(PluginError):
+    """The plugin's module raised while being imported."""
+
+
+class CompositionError(DrivelabError):
+    """The model described by the YAML cannot be built: bad arguments or mismatched widths."""
+
+
+class DataError(DrivelabError):
+    """Training data is missing, corrupt or does not match what the model expects."""

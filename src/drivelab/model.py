@@ -1,0 +1,141 @@
+"""The composed driving model: encoder per frame -> temporal over history -> planner.
+
+This is the one forward pass every imitation experiment shares (DESIGN.md "Data flow");
+the closed-loop Agent calls :meth:`DrivingModel.encode` once per frame and
+:meth:`DrivingModel.plan` on its own FIFO buffer of past features.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from drivelab.compose import _plain, build_component, check_widths, dry_run
+from drivelab.contracts import DataSpec, Encoder, Planner, TemporalModule
+from drivelab.errors import CompositionError
+
+
+class DrivingModel(nn.Module):
+    """encoder (per frame) -> temporal (current + K history tokens) -> planner."""
+
+    def __init__(self, encoder: Encoder, temporal: TemporalModule, planner: Planner):
+        super().__init__()
+        self.encoder = encoder
+        self.temporal = temporal
+        self.planner = planner
+
+    def encode(self, image: Tensor, ego: Tensor) -> Tensor:
+        """``image [B,C,H,W]``, ``ego [B,E]`` -> ``tokens [B,N,d]``."""
+        return self.encoder(image, ego)
+
+    def encode_window(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Encode the current frame and, if the temporal module reads it, the K history frames.
+
+        History frames go through the encoder in one batch of ``B*K`` frames. A temporal
+        module with ``uses_history = False`` gets an empty ``[B,0,N,d]`` history instead.
+        """
+        image, ego = batch["image"], batch["ego"]
+        b = image.shape[0]
+        if not self.temporal.uses_history:
+            current = self.encode(image, ego)
+            return current, current.new_zeros(b, 0, *current.shape[1:])
+        h_img, h_ego = batch["history_image"], batch["history_ego"]
+        k = h_img.shape[1]
+        frames = torch.cat([image.unsqueeze(1), h_img], dim=1).flatten(0, 1)
+        egos = torch.cat([ego.unsqueeze(1), h_ego], dim=1).flatten(0, 1)
+        tokens = self.encode(frames, egos).unflatten(0, (b, k + 1))
+        return tokens[:, 0], tokens[:, 1:]
+
+    def plan(
+        self, current: Tensor, history: Tensor, history_mask: Tensor, goal: Tensor, ego: Tensor
+    ) -> dict[str, Any]:
+        """Temporal fusion then planning; returns the outputs dict the losses read."""
+        t_out = self.temporal(current, history, history_mask)
+        p_out = self.planner(t_out.context, goal, ego)
+        return {
+            "waypoints": p_out.waypoints,
+            "actions": p_out.actions,
+            "planner": p_out.extras,
+            "temporal": t_out.info,
+        }
+
+    def forward(self, batch: Mapping[str, Tensor]) -> dict[str, Any]:
+        current, history = self.encode_window(batch)
+        mask = batch["history_mask"]
+        if history.shape[1] == 0:
+            mask = mask[:, :0]
+        return self.plan(current, history, mask, batch["goal"], batch["ego"])
+
+
+class LossSet(nn.Module):
+    """The YAML list of losses: total = sum_i weight_i * sum(terms of loss_i)."""
+
+    def __init__(self, losses: Sequence[tuple[str, nn.Module, float]]):
+        super().__init__()
+        if not losses:
+            raise CompositionError(
+                "model.losses is empty: list at least one loss, e.g. "
+                "losses: [{name: waypoint_l1, weight: 1.0}]."
+            )
+        self.names = [name for name, _, _ in losses]
+        self.weights = [float(w) for _, _, w in losses]
+        self.losses = nn.ModuleList([m for _, m, _ in losses])
+
+    def forward(self, batch: Mapping[str, Tensor], outputs: Mapping[str, Any]):
+        total = None
+        terms: dict[str, Tensor] = {}
+        for name, weight, loss in zip(self.names, self.weights, self.losses, strict=True):
+            for key, value in loss(batch, outputs).items():
+                if key in terms:
+                    raise CompositionError(
+                        f"Two losses report a term named '{key}' (the second is '{name}'); "
+                        f"term names must be unique."
+                    )
+                terms[key] = value
+                total = weight * value if total is None else total + weight * value
+        return total, terms
+
+
+def build_losses(nodes: Any) -> LossSet:
+    """``[{name, weight, ...args}, ...]`` -> LossSet (weight defaults to 1.0)."""
+    try:
+        from omegaconf import ListConfig, OmegaConf
+
+        if isinstance(nodes, ListConfig):
+            nodes = OmegaConf.to_container(nodes, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(nodes, Mapping):  # {label: {name, weight}} also accepted, so experiments merge
+        nodes = list(nodes.values())
+    if not isinstance(nodes, Sequence) or isinstance(nodes, str):
+        raise CompositionError(f"model.losses must be a list of {{name, weight}}, got {nodes!r}.")
+    built = []
+    for node in nodes:
+        kwargs = _plain(node)
+        weight = kwargs.pop("weight", 1.0)
+        module = build_component("loss", kwargs)
+        built.append((module.plugin_name, module, weight))
+    return LossSet(built)
+
+
+def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[DrivingModel, LossSet]:
+    """Build encoder, temporal, planner and losses from ``model_cfg``; check widths and shapes."""
+    cfg = _plain(model_cfg)
+    for kind in ("encoder", "temporal", "planner"):
+        if kind not in cfg:
+            raise CompositionError(
+                f"The model node has no '{kind}': compose one with model/{kind}=<name> "
+                f"(see conf/model/{kind}/)."
+            )
+    encoder = build_component("encoder", cfg["encoder"])
+    temporal = build_component("temporal", cfg["temporal"])
+    planner = build_component("planner", cfg["planner"])
+    check_widths(spec, encoder, temporal, planner)
+    model = DrivingModel(encoder, temporal, planner)
+    losses = build_losses(cfg.get("losses", []))
+    if check:
+        dry_run(model, spec, losses)
+    return model, losses

@@ -1,0 +1,167 @@
+"""``python -m drivelab.train [hydra overrides]``: compose, check, train, write metrics.json.
+
+The run dir (``hydra.run.dir``) gets ``status.json`` at once, ``checkpoints/last.ckpt`` and
+``best.ckpt`` while training, and ``metrics.json`` (final validation metrics, seed,
+config_hash, git_rev, wall_time_s) only when the run succeeded. A config error exits
+non-zero before training with one paragraph, not a stack of Hydra internals. Started
+again in the same run dir, a killed run resumes from ``last.ckpt``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+
+from drivelab.config import CONF_DIR, with_plugin_searchpath
+from drivelab.errors import CompositionError, DrivelabError
+from drivelab.training.runinfo import config_hash, git_revision, read_json, write_json_atomic
+
+log = logging.getLogger("drivelab.train")
+
+
+def _instantiate(node: DictConfig, what: str, **kwargs: Any) -> Any:
+    """hydra.utils.instantiate with errors that name the config node."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as exc:
+        cause = exc.__cause__
+        if isinstance(cause, DrivelabError):
+            raise cause from None
+        raise CompositionError(f"Could not build `{what}` from the config: {exc}") from exc
+
+
+def _summary(lit: Any, dm: Any, cfg: DictConfig, run_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"drivelab run ({cfg.get('scale_name', '?')} scale)", show_header=True)
+    table.add_column("part")
+    table.add_column("plugin / setting")
+    table.add_column("parameters", justify="right")
+    for kind in ("encoder", "temporal", "planner"):
+        module = getattr(lit.model, kind)
+        n = sum(p.numel() for p in module.parameters())
+        table.add_row(kind, module.plugin_name, f"{n:,}")
+    table.add_row("losses", ", ".join(
+        f"{n} x{w:g}" for n, w in zip(lit.losses.names, lit.losses.weights, strict=True)), "")
+    table.add_row("data", dm.describe(), "")
+    table.add_row("run dir", str(run_dir), "")
+    Console(stderr=True).print(table)
+
+
+def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
+    """Build everything, check it, train, validate; return the metrics.json content."""
+    import lightning as L
+    import torch
+
+    from drivelab.training.imitation import ImitationModule
+
+    started = time.perf_counter()
+    if cfg.get("torch_threads"):
+        torch.set_num_threads(int(cfg.torch_threads))
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+
+    dm = _instantiate(cfg.data, "data")
+    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+    assert isinstance(model_cfg, dict)
+    lit = ImitationModule.from_config(model_cfg, dm.spec, optimizer=model_cfg.get("optimizer", {}))
+    if "synthetic" in dm.describe():
+        log.warning(
+            "Training on synthetic TEST data generated in code: no expert dataset is configured "
+            "yet. Numbers from this run say the pipeline works, not how well a model drives."
+        )
+    callbacks = [_instantiate(c, f"callbacks.{k}") for k, c in (cfg.get("callbacks") or {}).items()]
+    loggers = [_instantiate(c, f"logger.{k}") for k, c in (cfg.get("logger") or {}).items()]
+    trainer = _instantiate(cfg.trainer, "trainer", callbacks=callbacks, logger=loggers or False,
+                           default_root_dir=str(run_dir))
+    _summary(lit, dm, cfg, run_dir)
+
+    last = run_dir / "checkpoints" / "last.ckpt"
+    ckpt_path = str(last) if cfg.get("resume", True) and last.is_file() else None
+    if ckpt_path:
+        from drivelab.checkpoint import verify_checkpoint
+
+        verify_checkpoint(last)
+        log.info("Resuming from %s", last)
+    trainer.fit(lit, datamodule=dm, ckpt_path=ckpt_path)
+    results = trainer.validate(lit, datamodule=dm, verbose=False)
+    metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
+    for lg in loggers:
+        if type(lg).__name__ == "WandbLogger":
+            import wandb
+
+            wandb.finish()
+    return {
+        **metrics,
+        "seed": int(cfg.seed),
+        "epochs": int(trainer.current_epoch),
+        "wall_time_s": round(time.perf_counter() - started, 3),
+        "resumed": ckpt_path is not None,
+        "data": dm.describe(),
+    }
+
+
+def run(cfg: DictConfig) -> float | None:
+    """The Hydra task: bookkeeping around :func:`fit`; returns val/loss for sweepers."""
+    hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    multirun = hc.mode == RunMode.MULTIRUN
+    status_path = run_dir / "status.json"
+    try:
+        chash = config_hash(cfg)
+        previous = read_json(status_path)
+        if previous and previous.get("config_hash") not in (None, chash) and cfg.get("resume"):
+            raise CompositionError(
+                f"{run_dir} holds a run of a different config (hash {previous['config_hash']}, "
+                f"now {chash}); resuming would mix them. Pick a new hydra.run.dir, or pass "
+                f"resume=false to start over there."
+            )
+        write_json_atomic(status_path, {"status": "running", "config_hash": chash})
+        result = fit(cfg, run_dir)
+    except DrivelabError as exc:
+        write_json_atomic(status_path, {"status": "failed", "error": str(exc),
+                                        "error_type": type(exc).__name__})
+        if multirun:  # the launcher records the failure and the other jobs go on
+            log.error("%s: %s", type(exc).__name__, exc)
+            raise
+        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
+        raise SystemExit(2) from None
+    except BaseException as exc:
+        write_json_atomic(status_path, {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                                        "error_type": type(exc).__name__})
+        raise
+    result.update(config_hash=chash, git_rev=git_revision())
+    write_json_atomic(run_dir / "metrics.json", result)
+    write_json_atomic(status_path, {"status": "succeeded", "config_hash": chash})
+    log.info("metrics.json written to %s", run_dir)
+    return result.get("val/loss")
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+def _hydra_main(cfg: DictConfig) -> float | None:
+    return run(cfg)
+
+
+def main() -> None:
+    """Console entry point: Hydra's CLI with the plugin config folders on the search path."""
+    try:
+        sys.argv[1:] = with_plugin_searchpath(sys.argv[1:])
+    except DrivelabError as exc:
+        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
+        raise SystemExit(2) from None
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

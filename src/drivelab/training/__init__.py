@@ -1,0 +1,1 @@
+"""Training: the Lightning modules and the run bookkeeping (metrics.json, resume)."""

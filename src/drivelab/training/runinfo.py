@@ -1,0 +1,69 @@
+"""Run bookkeeping: config hash, git revision, atomic JSON files in the Hydra run dir.
+
+A run dir holds ``status.json`` (running / failed / succeeded, with the error) from the
+start, and ``metrics.json`` only once the run has succeeded, written atomically, so a
+killed or failed run never looks finished.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+#: top-level keys that do not change a run's numbers (where files go, how it is logged)
+NON_RESULT_KEYS = ("paths", "logger", "callbacks", "hydra", "task_name", "torch_threads",
+                   "resume")
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """sha256 (12 hex) of the resolved config without the keys that do not affect results."""
+    container = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(container, dict)
+    kept = {k: v for k, v in container.items() if k not in NON_RESULT_KEYS}
+    blob = json.dumps(kept, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def git_revision(path: Path | None = None) -> str:
+    """``git rev-parse HEAD`` of drivelab's checkout, ``+dirty`` if tracked files changed."""
+    where = path or Path(__file__).resolve().parents[3]
+    try:
+        rev = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(where), "status", "--porcelain", "-uno"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to ``path`` through a temp file and ``os.replace``: never half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, sort_keys=True, default=str)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    """The JSON object in ``path``, or None if it is missing or not valid JSON."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None

@@ -1,0 +1,21 @@
+# Example study: learning rate x seed, one training job per point, in parallel processes.
+#   make sweep SWEEP=example SCALE=smoke
+#   python -m drivelab.train --config-dir sweeps --config-name example scale=smoke
+# Each job writes <sweep dir>/<job num>/metrics.json; a failed job writes status.json
+# (failed) and the others still finish. On a cluster: hydra/launcher=submitit_slurm.
+defaults:
+  - train
+  - override hydra/launcher: joblib
+  - _self_
+
+task_name: sweep_example
+torch_threads: 1  # one thread per job: n_jobs jobs share the cores
+
+hydra:
+  mode: MULTIRUN
+  launcher:
+    n_jobs: ${drivelab_cpus:}  # one job per core by default
+  sweeper:
+    params:
+      model.optimizer.lr: 1.0e-3,3.0e-3
+      seed: 0,1

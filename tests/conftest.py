@@ -1,0 +1,46 @@
+"""Shared test setup: offline wandb, no network, helpers to run drivelab's CLIs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("WANDB_SILENT", "true")
+os.environ.setdefault("HYDRA_FULL_ERROR", "0")
+
+
+def run_cli(args: list[str], cwd: Path, timeout: float = 300,
+            env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``python <args>`` in a fresh interpreter (fresh metadata), output captured."""
+    full_env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", **(env or {})}
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, env=full_env)
+
+
+def train(run_dir: Path, *overrides: str, cwd: Path | None = None,
+          timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m drivelab.train scale=smoke logger=csv hydra.run.dir=<run_dir> <overrides>``."""
+    args = ["-m", "drivelab.train", "scale=smoke", "logger=csv", f"hydra.run.dir={run_dir}",
+            *overrides]
+    return run_cli(args, cwd=cwd or run_dir.parent, timeout=timeout)
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory) -> Path:
+    """Run dir of one finished smoke training, shared by the session: copy it to modify it."""
+    run_dir = tmp_path_factory.mktemp("smoke") / "run"
+    proc = train(run_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
