@@ -32,11 +32,11 @@ test-all: ## every test
 	$(PY) -m pytest -m "slow or not slow"
 
 lint: ## ruff
-	$(VENV)/bin/ruff check src plugins tests
+	$(VENV)/bin/ruff check src plugins tests bench docs
 
 format: ## ruff format + fixes
-	$(VENV)/bin/ruff check --fix src plugins tests
-	$(VENV)/bin/ruff format src plugins tests
+	$(VENV)/bin/ruff check --fix src plugins tests bench docs
+	$(VENV)/bin/ruff format src plugins tests bench docs
 
 train: ## the main job on the embedded default (SCALE=smoke|small|paper, ARGS=overrides)
 	$(PY) -m drivelab.train scale=$(SCALE) $(ARGS)

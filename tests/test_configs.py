@@ -14,7 +14,6 @@ from pathlib import Path
 import lightning as L
 import pytest
 import torch
-from fakedist import fake_site  # noqa: F401
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -23,6 +22,8 @@ from drivelab import registry
 from drivelab.config import CONF_DIR, SWEEPS_DIR, compose, cpu_count
 from drivelab.contracts import DataSpec
 from drivelab.model import DrivingModel, LossSet, build_model
+
+from fakedist import fake_site  # noqa: F401
 
 # --------------------------------------------------------------------------- discovery
 

@@ -18,10 +18,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from fakedist import fake_site  # noqa: F401
 
 from drivelab import config, registry
 from drivelab.errors import PluginImportError
+
+from fakedist import fake_site  # noqa: F401
 
 REPO = Path(__file__).resolve().parents[1]
 TEMPLATE = REPO / "docs" / "plugin-template"

@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from fakedist import fake_site  # noqa: F401
 
 from drivelab import registry
 from drivelab.errors import (
@@ -17,6 +16,8 @@ from drivelab.errors import (
     PluginImportError,
     UnknownPluginError,
 )
+
+from fakedist import fake_site  # noqa: F401
 
 ENC = registry.ENCODERS
 

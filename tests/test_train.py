@@ -11,11 +11,12 @@ import time
 
 import pytest
 import torch
-from conftest import REPO, read_json, run_cli, train
 
 from drivelab.checkpoint import load_checkpoint, load_model
 from drivelab.contracts import DataSpec
 from drivelab.errors import DataError
+
+from conftest import REPO, read_json, run_cli, train
 
 VAL_KEYS = ("val/loss", "val/ade", "val/fde", "val/waypoint_l1", "val/l2_1", "val/l2_4")
 

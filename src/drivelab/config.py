@@ -32,7 +32,7 @@ def plugin_searchpath() -> list[str]:
         module = entry.value.split(":")[0]
         try:
             spec = importlib.util.find_spec(module)
-        except (ImportError, ValueError) as exc:
+        except Exception as exc:  # noqa: BLE001 - the parent package's __init__ may raise anything
             spec, error = None, exc
         else:
             error = None

@@ -27,6 +27,22 @@ from drivelab.training.runinfo import config_hash, git_revision, read_json, writ
 log = logging.getLogger("drivelab.train")
 
 
+class _DropTips(logging.Filter):
+    """Lightning's advertising 'Tip' lines carry no information about the run."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Tip:" not in record.getMessage()
+
+
+def _quiet_lightning() -> None:
+    """One copy of each Lightning log line: through Hydra's handlers (console + train.log)."""
+    import lightning  # noqa: F401 - its __init__ adds a console handler of its own
+
+    logging.getLogger("lightning").handlers.clear()
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+        logging.getLogger(name).addFilter(_DropTips())
+
+
 def _instantiate(node: DictConfig, what: str, **kwargs: Any) -> Any:
     """hydra.utils.instantiate with errors that name the config node."""
     from hydra.errors import InstantiationException
@@ -68,6 +84,7 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     from drivelab.training.imitation import ImitationModule
 
     started = time.perf_counter()
+    _quiet_lightning()
     if cfg.get("torch_threads"):
         torch.set_num_threads(int(cfg.torch_threads))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
