@@ -7,10 +7,12 @@ PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 SCALE ?= small
 SWEEP ?= example
+CKPT ?=
+AGENT ?= checkpoint
 ARGS ?=
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
 
-.PHONY: help setup test test-slow test-all lint format train plugins sweep bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate plugins sweep bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-12s %s\n", $$1, $$2}'
@@ -38,8 +40,17 @@ format: ## ruff format + fixes
 	$(VENV)/bin/ruff check --fix src plugins tests bench docs
 	$(VENV)/bin/ruff format src plugins tests bench docs
 
-train: ## the main job on the embedded default (SCALE=smoke|small|paper, ARGS=overrides)
+train: ## the main job: collect expert data if absent, train, evaluate closed-loop (SCALE=, ARGS=)
+	$(PY) -m drivelab.pipeline scale=$(SCALE) $(ARGS)
+
+train-only: ## training alone on the data that exists (python -m drivelab.train)
 	$(PY) -m drivelab.train scale=$(SCALE) $(ARGS)
+
+collect: ## expert demonstrations into data/expert-$(SCALE) (resumes; ARGS="workers=N ...")
+	$(PY) -m drivelab.collect scale=$(SCALE) $(ARGS)
+
+evaluate: ## closed-loop suite: make evaluate CKPT=path/to.ckpt (or AGENT=expert|oracle|constant_velocity)
+	$(PY) -m drivelab.evaluate agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
 
 plugins: ## table of installed plugins (group, name, distribution, version, doc)
 	$(PY) -m drivelab.plugins
@@ -47,8 +58,9 @@ plugins: ## table of installed plugins (group, name, distribution, version, doc)
 sweep: ## a multirun from sweeps/ in parallel jobs (SWEEP=example SCALE=... ARGS=...)
 	$(PY) -m drivelab.train --config-dir sweeps --config-name $(SWEEP) scale=$(SCALE) $(ARGS)
 
-bench: ## benchmarks in bench/ (medians, side by side)
+bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost
 	$(PY) -m bench
+	$(PY) -m bench.closed_loop
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

@@ -2,13 +2,16 @@
 # Order: experiment files change the model; scale (last) sets sizes, so `scale=` changes only sizes.
 defaults:
   - _self_
-  - data: synthetic
+  - data: expert        # data=synthetic: test data generated in code
   - model: default
   - trainer: default
   - callbacks: default
   - logger: default
   - paths: default
   - hydra: default
+  - collect: default
+  - eval: default
+  - controller: pid
   - experiment: null
   - scale: small
 
@@ -18,5 +21,7 @@ seed: 0
 torch_threads: null
 # pick up checkpoints/last.ckpt in the run dir, so a killed job started again resumes
 resume: true
+# worker processes for collection and closed-loop evaluation (default: the machine's cores)
+workers: ${drivelab_cpus:}
 # Plugin config folders (entry-point group drivelab.conf) join hydra.searchpath through
 # drivelab's CLI (drivelab/config.py: with_plugin_searchpath), for editable and wheel installs.

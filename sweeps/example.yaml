@@ -5,6 +5,7 @@
 # (failed) and the others still finish. On a cluster: hydra/launcher=submitit_slurm.
 defaults:
   - train
+  - override data: synthetic  # the mechanism on test data: no dataset needed
   - override hydra/launcher: joblib
   - _self_
 

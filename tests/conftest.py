@@ -27,8 +27,9 @@ def run_cli(args: list[str], cwd: Path, timeout: float = 300,
 
 def train(run_dir: Path, *overrides: str, cwd: Path | None = None,
           timeout: float = 300) -> subprocess.CompletedProcess:
-    """``python -m drivelab.train scale=smoke logger=csv hydra.run.dir=<run_dir> <overrides>``."""
-    args = ["-m", "drivelab.train", "scale=smoke", "logger=csv", f"hydra.run.dir={run_dir}",
+    """``python -m drivelab.train scale=smoke data=synthetic logger=csv hydra.run.dir=...``."""
+    args = ["-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
+            f"hydra.run.dir={run_dir}",
             *overrides]
     return run_cli(args, cwd=cwd or run_dir.parent, timeout=timeout)
 

@@ -85,7 +85,7 @@ def test_unknown_plugin_name():
     msg = build_error(node, error=UnknownPluginError)
     assert "'mlpp'" in msg
     assert registry.PLANNERS in msg  # drivelab.planners
-    assert "Available: mlp (drivelab-basic)" in msg
+    assert "mlp (drivelab-basic)" in msg
     assert "Did you mean: mlp?" in msg
 
 
@@ -303,7 +303,8 @@ def test_errors_are_drivelab_errors():
 def _train(tmp_path: Path, *overrides: str) -> tuple[subprocess.CompletedProcess, Path]:
     run_dir = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "drivelab.train", "scale=smoke", "logger=csv", *overrides,
+        [sys.executable, "-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
+         *overrides,
          f"hydra.run.dir={run_dir}"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300,
     )

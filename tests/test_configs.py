@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 import pytest
 import torch
 from hydra.core.hydra_config import HydraConfig
@@ -40,9 +41,12 @@ GROUPS = (
     "paths",
     "scale",
     "experiment",
+    "collect",
+    "eval",
+    "controller",
 )
 #: YAML files under conf/ that are not an option of one of GROUPS.
-NOT_IN_A_GROUP = {"train.yaml", "hydra/default.yaml"}
+NOT_IN_A_GROUP = {"train.yaml", "evaluate.yaml", "hydra/default.yaml"}
 
 
 def options(group: str) -> list[str]:
@@ -71,8 +75,10 @@ def hydra_cfg(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator:
     out = tmp_path / "out"
 
     def make(*overrides: str) -> DictConfig:
+        data = [] if any(o.startswith("data=") for o in overrides) else ["data=synthetic"]
         cfg = compose(
-            ["scale=smoke", f"paths.root_dir={tmp_path}", f"paths.output_dir={out}", *overrides],
+            ["scale=smoke", *data, f"paths.root_dir={tmp_path}", f"paths.output_dir={out}",
+             *overrides],
             return_hydra_config=True,
         )
         HydraConfig().set_config(cfg)
@@ -138,6 +144,12 @@ def test_yaml_loads(path: Path):
 @pytest.mark.parametrize("group,option", _params("data"))
 def test_data_option(hydra_cfg, group, option):
     cfg = hydra_cfg(f"{group}={option}")
+    if "root" in cfg.data:  # on-disk data: write a small TEST dataset where the config looks
+        from test_shards import ids_in, write_test_dataset
+
+        episodes = [("test_straight", s, True, "straight", 60) for s in ids_in("train", 3)]
+        episodes += [("test_straight", s, True, "straight", 60) for s in ids_in("val", 1)]
+        write_test_dataset(Path(cfg.data.root), episodes, image=cfg.data.spec.image_size)
     dm = instantiate(cfg.data)
     assert isinstance(dm, L.LightningDataModule)
     spec = dm.spec
@@ -340,3 +352,32 @@ def test_sweep_example_with_plugin_config_folder(fake_site):  # noqa: F811
     paths = [str(p) for p in cfg.hydra.searchpath]
     assert paths[0] == f"file://{CONF_DIR}"
     assert any("dltest_sweepconf_pkg" in p for p in paths[1:]), paths
+
+
+@pytest.mark.parametrize("option", options("controller"))
+def test_controller_option_builds_the_pid(hydra_cfg, option):
+    from drivelab.sim.control import PIDController
+
+    cfg = hydra_cfg(f"controller={option}")
+    controller = PIDController(**cfg.controller)
+    action = controller.control(np.array([[2.5, 0.0], [5.0, 0.0], [7.5, 0.0], [10.0, 0.0]],
+                                         np.float32), 5.0)
+    assert action.shape == (2,) and abs(float(action[1])) < 1e-6
+
+
+def test_collect_and_eval_nodes_follow_the_scale(hydra_cfg):
+    from drivelab.collect import planned_episodes
+    from drivelab.sim.suite import SCENARIOS
+
+    cfg = hydra_cfg()
+    smoke_cfg = smoke()
+    planned = planned_episodes(OmegaConf.to_container(cfg.collect, resolve=True))
+    assert len(planned) == len(SCENARIOS) * smoke_cfg.collect.episodes_per_scenario
+    assert cfg.eval.first_seed > max(seed for _, seed in planned)
+    assert cfg.eval.episodes_per_scenario == smoke_cfg.eval.episodes_per_scenario
+
+
+def test_evaluate_config_composes():
+    cfg = compose(["agent=oracle", "episodes=2", "scale=smoke"], config_name="evaluate")
+    assert cfg.agent == "oracle" and cfg.episodes == 2 and cfg.task_name == "evaluate"
+    assert "controller" in cfg and "eval" in cfg

@@ -73,7 +73,7 @@ def _plugin_rows(cwd: Path, env: dict[str, str] | None = None) -> list[dict]:
 
 def _train(cwd: Path, planner: str, run_dir: Path, *extra: str,
            env: dict[str, str] | None = None) -> dict:
-    _run([sys.executable, "-m", "drivelab.train", "scale=smoke", "logger=csv",
+    _run([sys.executable, "-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
           f"model/planner={planner}", f"hydra.run.dir={run_dir}", *extra], cwd=cwd, env=env)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert math.isfinite(metrics["val/loss"]), metrics
@@ -193,7 +193,7 @@ def test_fake_dist_config_folder_trains(fake_site, tmp_path):  # noqa: F811
     # in-process: the config folder is on the plugin search path, and Hydra composes it
     conf_dir = (root / FAKE_MODULE / "conf").resolve()
     assert f"file://{conf_dir}" in config.plugin_searchpath()
-    cfg = config.compose([f"model/planner={FAKE_PLANNER}", "scale=smoke"])
+    cfg = config.compose([f"model/planner={FAKE_PLANNER}", "scale=smoke", "data=synthetic"])
     assert cfg.model.planner.name == FAKE_PLANNER
     assert cfg.model.planner.in_dim == cfg.model.width == 32
     assert cfg.model.planner.horizon == cfg.data.spec.horizon

@@ -111,7 +111,7 @@ def test_other_config_in_the_same_run_dir_is_refused(smoke_run, tmp_path):
 
 def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    args = [sys.executable, "-m", "drivelab.train", "scale=smoke", "logger=csv",
+    args = [sys.executable, "-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
             "trainer.max_epochs=40", f"hydra.run.dir={run_dir}"]
     proc = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -136,7 +136,8 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
 def test_sweep_failing_job_keeps_the_others(tmp_path):
     sweep_dir = tmp_path / "sweep"
     proc = run_cli(["-m", "drivelab.train", "-m", "hydra/launcher=joblib",
-                    "hydra.launcher.n_jobs=2", "scale=smoke", "logger=csv", "torch_threads=1",
+                    "hydra.launcher.n_jobs=2", "scale=smoke", "data=synthetic", "logger=csv",
+                    "torch_threads=1",
                     "model.planner.layers=1,0", f"hydra.sweep.dir={sweep_dir}"], cwd=tmp_path)
     assert proc.returncode != 0
     ok, failed = sweep_dir / "0", sweep_dir / "1"
@@ -149,7 +150,7 @@ def test_sweep_failing_job_keeps_the_others(tmp_path):
 def test_example_sweep_runs_every_job_in_parallel(tmp_path):
     sweep_dir = tmp_path / "sweep"
     proc = run_cli(["-m", "drivelab.train", "--config-dir", str(REPO / "sweeps"),
-                    "--config-name", "example", "scale=smoke", "logger=csv",
+                    "--config-name", "example", "scale=smoke", "data=synthetic", "logger=csv",
                     f"hydra.sweep.dir={sweep_dir}"], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir())

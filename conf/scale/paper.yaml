@@ -13,3 +13,7 @@ model:
   width: 256
 trainer:
   max_epochs: 30
+collect:
+  episodes_per_scenario: 111
+eval:
+  episodes_per_scenario: 20

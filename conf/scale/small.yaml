@@ -10,3 +10,7 @@ model:
   width: 64
 trainer:
   max_epochs: 8
+collect:
+  episodes_per_scenario: 12
+eval:
+  episodes_per_scenario: 3

@@ -13,3 +13,8 @@ model:
 trainer:
   max_epochs: 4
   log_every_n_steps: 1
+collect:
+  episodes_per_scenario: 2
+  val_fraction: 0.34  # a few episodes still give a validation split
+eval:
+  episodes_per_scenario: 1

@@ -10,17 +10,14 @@ again in the same run dir, a killed run resumes from ``last.ckpt``.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import hydra
 from hydra.core.hydra_config import HydraConfig
-from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from drivelab.config import CONF_DIR, with_plugin_searchpath
+from drivelab.cli import hydra_entry
 from drivelab.errors import CompositionError, DrivelabError
 from drivelab.training.runinfo import config_hash, git_revision, read_json, write_json_atomic
 
@@ -95,8 +92,9 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     lit = ImitationModule.from_config(model_cfg, dm.spec, optimizer=model_cfg.get("optimizer", {}))
     if "synthetic" in dm.describe():
         log.warning(
-            "Training on synthetic TEST data generated in code: no expert dataset is configured "
-            "yet. Numbers from this run say the pipeline works, not how well a model drives."
+            "Training on synthetic TEST data generated in code (data=synthetic), not on expert "
+            "driving: numbers from this run say the pipeline works, not how well a model drives. "
+            "The expert dataset is data=expert (the default; `make collect`)."
         )
     callbacks = [_instantiate(c, f"callbacks.{k}") for k, c in (cfg.get("callbacks") or {}).items()]
     loggers = [_instantiate(c, f"logger.{k}") for k, c in (cfg.get("logger") or {}).items()]
@@ -133,7 +131,6 @@ def run(cfg: DictConfig) -> float | None:
     """The Hydra task: bookkeeping around :func:`fit`; returns val/loss for sweepers."""
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
-    multirun = hc.mode == RunMode.MULTIRUN
     status_path = run_dir / "status.json"
     try:
         chash = config_hash(cfg)
@@ -149,11 +146,8 @@ def run(cfg: DictConfig) -> float | None:
     except DrivelabError as exc:
         write_json_atomic(status_path, {"status": "failed", "error": str(exc),
                                         "error_type": type(exc).__name__})
-        if multirun:  # the launcher records the failure and the other jobs go on
-            log.error("%s: %s", type(exc).__name__, exc)
-            raise
-        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
-        raise SystemExit(2) from None
+        log.error("%s: %s", type(exc).__name__, exc)
+        raise  # drivelab.cli: one paragraph and exit 2, or a failed job in a multirun
     except BaseException as exc:
         write_json_atomic(status_path, {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                                         "error_type": type(exc).__name__})
@@ -165,19 +159,7 @@ def run(cfg: DictConfig) -> float | None:
     return result.get("val/loss")
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
-def _hydra_main(cfg: DictConfig) -> float | None:
-    return run(cfg)
-
-
-def main() -> None:
-    """Console entry point: Hydra's CLI with the plugin config folders on the search path."""
-    try:
-        sys.argv[1:] = with_plugin_searchpath(sys.argv[1:])
-    except DrivelabError as exc:
-        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
-        raise SystemExit(2) from None
-    _hydra_main()
+main = hydra_entry(run)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,17 @@
-"""Data: the window schema, the DataModule that serves windows, and data sources."""
+"""Data: the window schema, the DataModule that serves windows, and data sources.
 
-from drivelab.data.datamodule import DrivingDataModule
+``DrivingDataModule`` is imported lazily: collection and evaluation workers import
+``drivelab.data.schema`` and ``drivelab.data.shards`` without paying for Lightning.
+"""
+
 from drivelab.data.schema import WINDOW_FIELDS
 
 __all__ = ["DrivingDataModule", "WINDOW_FIELDS"]
+
+
+def __getattr__(name: str):
+    if name == "DrivingDataModule":
+        from drivelab.data.datamodule import DrivingDataModule
+
+        return DrivingDataModule
+    raise AttributeError(f"module 'drivelab.data' has no attribute {name!r}")

@@ -26,8 +26,11 @@ class DrivingDataModule(L.LightningDataModule):
         num_workers: int = 0,
         seed: int = 0,
         spec: Any = None,
+        root: Any = None,
     ):
-        """``spec``: the widths declared in ``data.spec`` (what model YAMLs interpolate)."""
+        """``spec``: the widths declared in ``data.spec`` (what model YAMLs interpolate);
+        ``root``: where on-disk data lives (read by the collector; the source interpolates it).
+        """
         super().__init__()
         self.source = source
         self.batch_size = int(batch_size)

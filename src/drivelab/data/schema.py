@@ -23,3 +23,24 @@ EGO_FIELDS = ("speed", "heading", "steering", "acceleration", "lateral_offset")
 COMMANDS = ("left", "straight", "right")
 EGO_DIM = len(EGO_FIELDS)
 GOAL_DIM = len(COMMANDS) + 2
+
+#: What an expert episode stores per control step (10 Hz) on disk, T steps per episode.
+#: Raw physical units; the window source normalises ego by EGO_SCALE. field -> (shape, dtype)
+STEP_FIELDS: dict[str, tuple[str, str]] = {
+    "image": ("[T,3,H,W] rendered top-down RGB the model sees", "uint8"),
+    "ego": ("[T,5] speed m/s, heading rad, steering rad, acceleration m/s^2, lateral offset m",
+            "float32"),
+    "command": ("[T] index into COMMANDS (next manoeuvre on the route)", "int8"),
+    "goal_xy": ("[T,2] goal position in the ego frame (x forward, y left), m", "float32"),
+    "bev": ("[T,6,Hb,Wb] drivable, lane lines, vehicles, ego, route, signal (255 red, 128 green)",
+            "uint8"),
+    "action": ("[T,2] expert's ContinuousAction [acc, steer] in [-1, 1]", "float32"),
+    "pose": ("[T,3] ego world x, y, heading (highway-env frame)", "float32"),
+    "neighbours": ("[T,M,7] present, x, y, vx, vy, heading, length of the M nearest vehicles, "
+                   "world frame", "float32"),
+}
+BEV_CHANNELS = ("drivable", "lane_lines", "vehicles", "ego", "route", "signal")
+#: divide raw ego measurements by these to get the model's ego vector (order of EGO_FIELDS)
+EGO_SCALE = (20.0, 1.0, 1.0, 5.0, 1.0)
+#: goal_xy is divided by this in the model's goal vector (command one-hot + goal_xy / scale)
+GOAL_SCALE = 30.0

@@ -23,7 +23,9 @@ class ImitationModule(L.LightningModule):
     def __init__(self, model: dict[str, Any], spec: dict[str, Any], optimizer: dict[str, Any]):
         super().__init__()
         self.save_hyperparameters()
-        self.spec = DataSpec(**{**spec, "image_size": tuple(spec["image_size"])})
+        size = spec["image_size"]
+        size = (size, size) if isinstance(size, int) else tuple(size)
+        self.spec = DataSpec(**{**spec, "image_size": size})
         self.model, self.losses = build_model(model, self.spec)
         self.optimizer_cfg = dict(optimizer)
 

@@ -17,9 +17,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-#: top-level keys that do not change a run's numbers (where files go, how it is logged)
+#: top-level keys that do not change the trained weights (where files go, how the run is
+#: logged, how many processes, how it is evaluated afterwards)
 NON_RESULT_KEYS = ("paths", "logger", "callbacks", "hydra", "task_name", "torch_threads",
-                   "resume")
+                   "resume", "workers", "eval", "controller", "agent", "ckpt", "episodes")
 
 
 def config_hash(cfg: DictConfig) -> str:

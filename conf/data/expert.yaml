@@ -1,0 +1,29 @@
+# Expert driving collected from the highway-env scenario suite (`make collect`), served as
+# training windows from one HDF5 shard per episode (drivelab.data.episodes).
+_target_: drivelab.data.DrivingDataModule
+batch_size: 32
+num_workers: 2   # HDF5 reads in worker processes (one file handle set per worker)
+seed: ${seed}
+# one dataset per scale (they differ in image size); `data.root=DIR` to use another
+root: ${paths.data_dir}/expert-${scale_name}
+# widths the model YAMLs interpolate; checked against the dataset's manifest.json
+spec:
+  image_channels: 3
+  image_size: 64
+  ego_dim: 5        # speed, heading, steering, acceleration, lateral offset
+  goal_dim: 5       # command one-hot (left, straight, right) + goal (x, y)
+  horizon: 4        # future waypoints at 2 Hz (TEX-Drive Sec. 4.1)
+  history: 4        # K1 history frames per window
+  stride: 5         # one history frame every `stride` control steps
+source:
+  _target_: drivelab.data.episodes.EpisodeSource
+  root: ${..root}
+  spec: ${..spec}
+  include_failed: false   # failed expert episodes stay on disk, flagged, out of training
+  verify: size            # size | sha256 (reads every byte) | none
+  max_episodes: null      # per split, a stable subset (int or {train: n, val: m})
+  train_windows: null     # at most this many windows per split (scale files set these)
+  val_windows: null
+  window_stride: 1        # a window at every `window_stride`-th step
+  full_horizon: true      # only steps whose 4 waypoints lie inside the episode
+  bev: false              # also serve the 6-channel BEV (privileged input)

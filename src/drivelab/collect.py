@@ -1,0 +1,187 @@
+"""``python -m drivelab.collect [scale=...] [workers=N] [data.root=DIR]``: expert demonstrations.
+
+Runs the privileged expert through every scenario of the suite in ``workers`` processes
+(default: the machine's cores), one episode per task, and writes one HDF5 shard per
+episode plus ``manifest.json`` under ``data.root``. Shards are written atomically by the
+workers; only the main process writes the manifest, after every finished episode, so a
+killed collection started again resumes with no duplicated or missing episode, and a
+shard that is truncated or corrupt is detected, named and collected again.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from drivelab.cli import hydra_entry
+from drivelab.errors import DrivelabError
+
+log = logging.getLogger("drivelab.collect")
+
+
+def episode_id(scenario: str, seed: int) -> str:
+    return f"{scenario}-{seed:05d}"
+
+
+def planned_episodes(collect: dict[str, Any]) -> list[tuple[str, int]]:
+    """(scenario, seed) for every episode the config asks for, in a stable order."""
+    from drivelab.sim.suite import SCENARIOS
+
+    names = collect.get("scenarios") or list(SCENARIOS)
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        raise DrivelabError(
+            f"collect.scenarios names unknown scenarios {unknown}; the suite has "
+            f"{', '.join(SCENARIOS)}."
+        )
+    n = int(collect["episodes_per_scenario"])
+    first = int(collect.get("first_seed", 0))
+    return [(name, seed) for name in names for seed in range(first, first + n)]
+
+
+def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dict, dict]:
+    """Drive one expert episode and record every control step (runs in a worker)."""
+    import numpy as np
+
+    from drivelab.sim.expert import make_expert
+    from drivelab.sim.record import StepRecorder
+    from drivelab.sim.suite import SCENARIOS, make_env
+
+    started = time.perf_counter()
+    env = make_env(scenario)
+    try:
+        env.reset(seed=seed)
+        expert = make_expert(env)
+        expert.reset(env)
+        recorder = StepRecorder(**settings.get("recorder", {}))
+        steps: list[dict[str, np.ndarray]] = []
+        info: dict[str, Any] = {}
+        total_reward = 0.0
+        while True:
+            action = np.asarray(expert.act(env), dtype=np.float32)
+            steps.append(recorder.record(env, action))
+            _, reward, terminated, truncated, info = env.step(action)
+            total_reward += float(reward)
+            if terminated or truncated:
+                break
+        status = info.get("drivelab", {})
+    finally:
+        env.close()
+    arrays = {key: np.stack([s[key] for s in steps]) for key in steps[0]}
+    outcome = {k: status.get(k) for k in ("success", "crashed", "hit_static", "timed_out",
+                                          "route_completion", "red_light", "speeding_steps",
+                                          "off_road_steps")}
+    meta = {
+        "episode_id": episode_id(scenario, seed),
+        "scenario": scenario,
+        "ability": SCENARIOS[scenario].ability,
+        "seed": seed,
+        "length": len(steps),
+        "outcome": outcome,
+        "reward": total_reward,
+        "wall_time_s": round(time.perf_counter() - started, 3),
+    }
+    return arrays, meta
+
+
+def _collect_one(scenario: str, seed: int, root: str, settings: dict[str, Any]) -> dict:
+    """Worker task: run, write the shard atomically, return the manifest record."""
+    from drivelab.data.shards import write_episode
+
+    arrays, meta = run_episode(scenario, seed, settings)
+    info = write_episode(Path(root), meta["episode_id"], arrays, meta)
+    return {**meta, **asdict(info)}
+
+
+def collect(cfg: DictConfig) -> dict[str, Any]:
+    """Collect every planned episode that is not yet on disk (verified); return a summary."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from drivelab.data.manifest import Manifest
+
+    c = OmegaConf.to_container(cfg.collect, resolve=True)
+    assert isinstance(c, dict)
+    root = Path(cfg.data.root)
+    planned = planned_episodes(c)
+    manifest = Manifest.load_or_create(root, **_dataset_meta(cfg, c))
+    todo = manifest.missing([episode_id(s, seed) for s, seed in planned], deep=True)
+    todo_set = set(todo)
+    jobs = [(s, seed) for s, seed in planned if episode_id(s, seed) in todo_set]
+    workers = max(1, int(cfg.get("workers") or 1))
+    log.info("%d episodes planned, %d on disk, %d to collect with %d workers into %s",
+             len(planned), len(planned) - len(jobs), len(jobs), workers, root)
+    settings = {"recorder": c.get("recorder", {})}
+    failures: list[str] = []
+    started = time.perf_counter()
+    with Progress("[progress.description]{task.description}", BarColumn(),
+                  MofNCompleteColumn(), TimeElapsedColumn(), transient=False) as progress:
+        task = progress.add_task("collecting expert episodes", total=len(jobs))
+        if workers == 1:
+            for s, seed in jobs:
+                manifest.add(_collect_one(s, seed, str(root), settings))
+                manifest.save()
+                progress.advance(task)
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                futures = {pool.submit(_collect_one, s, seed, str(root), settings): (s, seed)
+                           for s, seed in jobs}
+                for fut in as_completed(futures):
+                    s, seed = futures[fut]
+                    try:
+                        manifest.add(fut.result())
+                        manifest.save()
+                    except Exception as exc:  # noqa: BLE001 - one bad episode must not lose others
+                        failures.append(f"{episode_id(s, seed)}: {type(exc).__name__}: {exc}")
+                        log.error("episode %s failed: %s", episode_id(s, seed), exc)
+                    progress.advance(task)
+    summary = manifest.summary()
+    summary["collected_now"] = len(jobs) - len(failures)
+    summary["wall_time_s"] = round(time.perf_counter() - started, 2)
+    if failures:
+        raise DrivelabError(
+            f"{len(failures)} episode(s) failed to collect (the others are saved; run the same "
+            f"command again to retry them): " + "; ".join(failures[:5])
+        )
+    return summary
+
+
+def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
+    """Dataset-level manifest fields; a resumed collection must match them."""
+    from drivelab.sim.record import StepRecorder
+
+    recorder = StepRecorder(**c.get("recorder", {}))
+    return {"image_size": recorder.image_size, "bev_size": recorder.bev_size,
+            "horizon": int(cfg.data.spec.horizon), "val_fraction": float(c["val_fraction"]),
+            "collection": {"scenarios": c.get("scenarios"), "recorder": c.get("recorder")}}
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="expert dataset")
+    for col in ("scenario", "episodes", "success", "train", "val", "frames"):
+        table.add_column(col, justify="right" if col != "scenario" else "left")
+    for name, row in summary.get("per_scenario", {}).items():
+        table.add_row(name, str(row["episodes"]), f"{row['success_rate']:.0%}",
+                      str(row["train"]), str(row["val"]), str(row["frames"]))
+    Console(stderr=True).print(table)
+
+
+def _task(cfg: DictConfig) -> None:
+    print_summary(collect(cfg))
+
+
+main = hydra_entry(_task, overrides=["task_name=collect"])
+
+
+if __name__ == "__main__":
+    main()

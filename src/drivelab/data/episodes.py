@@ -1,0 +1,311 @@
+"""Training windows served from expert episode shards (:mod:`drivelab.data.shards`).
+
+:class:`EpisodeSource` is a data source for :class:`drivelab.data.DrivingDataModule`: it
+reads the manifest, checks it against the data spec and the shards against the manifest,
+and hands out one :class:`EpisodeWindows` dataset per split.
+
+Memory stays flat however large the dataset: a dataset holds only the episodes' shard paths
+and an ``[E+1]`` offset array (window ``i`` -> episode, step by binary search); no frame is
+read before ``__getitem__``. HDF5 files are opened lazily in the process that reads them
+(one small LRU of handles per process id, so DataLoader workers never share a handle forked
+from the parent) and a window reads only its ``K1 + 1`` frames.
+
+Window at step ``t`` of an episode of ``T`` steps (schema in :mod:`drivelab.data.schema`):
+``image`` = frame ``t`` / 255; ``ego`` = raw ego / EGO_SCALE; ``goal`` = command one-hot +
+goal_xy / GOAL_SCALE; ``history_*`` = frames ``t - stride*K1 ... t - stride`` (oldest first,
+zeros and ``history_mask`` False before the episode start); ``waypoints[k]`` = ego position
+at ``t + 5(k+1)`` (2 Hz) in the ego frame of ``t`` (x forward, y left), with
+``waypoint_mask`` False past the episode's end; ``action`` = the expert's action at ``t``;
+``bev`` (if asked) = the 6-channel BEV / 255.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import OrderedDict
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from drivelab.contracts import DataSpec
+from drivelab.data.manifest import LABELS, Manifest
+from drivelab.data.schema import COMMANDS, EGO_DIM, EGO_SCALE, GOAL_DIM, GOAL_SCALE
+from drivelab.data.shards import RECOLLECT, open_shard
+from drivelab.errors import DataError
+from drivelab.sim.base import world_to_ego
+
+WAYPOINT_STEPS = int(LABELS["waypoint_steps"])  # control steps between label waypoints
+#: per-step arrays a window needs besides frames; loaded whole when an episode is opened
+SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose")
+VERIFY_MODES = ("none", "size", "sha256")
+
+
+class EpisodeSource:
+    """Expert windows from the dataset at ``root`` (see the module docstring).
+
+    ``spec``: ``data.spec`` (image_channels, image_size, ego_dim, goal_dim, horizon, history,
+    stride). ``include_failed``: also train on episodes where the expert failed.
+    ``verify``: check every shard's size (default), its sha256 (slow, reads every byte) or
+    nothing before training. ``max_episodes``: at most this many episodes per split (an int,
+    or ``{"train": n, "val": m}``), a stable hash-ordered subset. ``train_windows`` /
+    ``val_windows``: at most this many windows per split, evenly spaced over the index (the
+    scale files set these; None: all). ``window_stride``: a window every this many steps.
+    ``full_horizon``: only steps whose whole waypoint horizon lies inside the episode, so
+    ``waypoint_mask`` is all True (losses that ignore the mask then never see padding).
+    ``bev``: add the BEV (privileged input for teachers and auxiliary losses).
+    ``max_open_files``: HDF5 handles kept open per process (an LRU, ~0.4 MB each). Measured
+    on 2 CPU cores: a window from an open episode ~0.8 ms, ~3.5 ms if it must open one.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        spec: Mapping[str, Any],
+        include_failed: bool = False,
+        verify: str = "size",
+        max_episodes: int | Mapping[str, int] | None = None,
+        train_windows: int | None = None,
+        val_windows: int | None = None,
+        window_stride: int = 1,
+        full_horizon: bool = True,
+        bev: bool = False,
+        max_open_files: int = 64,
+    ):
+        s = dict(spec)
+        size = s.get("image_size", 64)
+        s["image_size"] = (size, size) if isinstance(size, int) else tuple(size)
+        self.spec = DataSpec(**s)
+        self.root = os.fspath(root)
+        self.include_failed = bool(include_failed)
+        self.window_stride = int(window_stride)
+        self.full_horizon = bool(full_horizon)
+        self.bev = bool(bev)
+        self.max_open_files = int(max_open_files)
+        if self.window_stride < 1:
+            raise DataError(f"window_stride={window_stride} must be >= 1.")
+        if verify not in VERIFY_MODES:
+            raise DataError(f"verify={verify!r} is unknown; use one of {VERIFY_MODES}.")
+        self._check_spec()
+        self.manifest = Manifest.load(self.root)
+        self._check_manifest()
+        self._records = {}
+        for split in ("train", "val"):
+            records = self.manifest.episodes(split, include_failed=self.include_failed)
+            cap = max_episodes.get(split) if isinstance(max_episodes, Mapping) else max_episodes
+            if cap is not None and len(records) > cap:
+                keep = sorted(records, key=lambda r: hashlib.sha256(
+                    r.episode_id.encode()).digest())[: int(cap)]
+                records = sorted(keep, key=lambda r: r.episode_id)
+            self._records[split] = records
+        self._window_caps = {"train": train_windows, "val": val_windows}
+        if verify != "none":
+            self._verify(deep=verify == "sha256")
+        self.failed_excluded = 0 if self.include_failed else sum(
+            not r.success for r in self.manifest.records.values())
+        self._sizes = {split: len(self._windows(split)) for split in ("train", "val")}
+
+    def _check_spec(self) -> None:
+        """The widths this source produces are fixed by the schema: say so if spec differs."""
+        fixed = {"image_channels": 3, "ego_dim": EGO_DIM, "goal_dim": GOAL_DIM}
+        for key, want in fixed.items():
+            if getattr(self.spec, key) != want:
+                raise DataError(
+                    f"The expert data provides {key}={want} (drivelab.data.schema); data.spec "
+                    f"asks for {key}={getattr(self.spec, key)}: set data.spec.{key}: {want}."
+                )
+        if self.spec.stride < 1 or self.spec.history < 0 or self.spec.horizon < 1:
+            raise DataError(f"data.spec needs stride >= 1, history >= 0 and horizon >= 1, got "
+                            f"{self.spec}.")
+
+    def _check_manifest(self) -> None:
+        """The dataset on disk must be what data.spec declares (image size, horizon)."""
+        m = self.manifest
+        for key, have, want in (("image_size", list(m.image_size), list(self.spec.image_size)),
+                                ("horizon", m.horizon, self.spec.horizon)):
+            if have != want:
+                raise DataError(
+                    f"The expert dataset {m.path} was collected with {key}={have}, but "
+                    f"data.spec.{key}={want}: set data.spec.{key} to match, or collect a "
+                    f"dataset with that {key} (`make collect`) into another data.source.root."
+                )
+
+    def _verify(self, deep: bool) -> None:
+        problems = []
+        for records in self._records.values():
+            for record in records:
+                problem = self.manifest.problem(record, deep=deep)
+                if problem is not None:
+                    problems.append(problem)
+        if problems:
+            shown = "\n  ".join(problems[:5])
+            more = f"\n  ... and {len(problems) - 5} more" if len(problems) > 5 else ""
+            raise DataError(f"{len(problems)} expert shard(s) under {self.root} are broken:\n  "
+                            f"{shown}{more}\n{RECOLLECT}")
+
+    def _windows(self, split: str) -> EpisodeWindows:
+        if split not in self._records:
+            raise DataError(f"Unknown split {split!r}; expected train or val.")
+        return EpisodeWindows(self, self._records[split], self._window_caps[split])
+
+    def dataset(self, split: str) -> EpisodeWindows:
+        """The windows of ``split``; a DataError if it has none (training would be silent)."""
+        windows = self._windows(split)
+        if len(windows) == 0:
+            m = self.manifest
+            in_split = [r for r in m.records.values() if r.split == split]
+            raise DataError(
+                f"The expert dataset at {self.root} has no {split} windows: {len(in_split)} of "
+                f"its {len(m.records)} episodes are in {split} (val_fraction="
+                f"{m.val_fraction}, by a hash of the episode id), "
+                f"{sum(not r.success for r in in_split)} of them failed"
+                f"{' (excluded)' if not self.include_failed else ''}, and an episode needs "
+                f"more than {WAYPOINT_STEPS * self.spec.horizon} steps to yield a window with "
+                f"full_horizon. Collect more episodes (collect.episodes_per_scenario)."
+            )
+        return windows
+
+    def describe(self) -> str:
+        episodes = sum(len(r) for r in self._records.values())
+        scenarios = sorted({r.scenario for rs in self._records.values() for r in rs})
+        failed = (f"; {self.failed_excluded} failed episodes excluded"
+                  if self.failed_excluded else "")
+        return (
+            f"expert data at {self.root}: {self._sizes['train']} train / {self._sizes['val']} "
+            f"val windows from {episodes} episodes (scenarios {', '.join(scenarios) or 'none'})"
+            f"{failed}"
+        )
+
+
+class EpisodeWindows(Dataset):
+    """The windows of one split. Holds paths and offsets only; frames are read per item."""
+
+    def __init__(self, source: EpisodeSource, records: list, max_windows: int | None):
+        spec = source.spec
+        self.spec = spec
+        self.root = source.root
+        self.bev = source.bev
+        self.window_stride = source.window_stride
+        self.max_open_files = source.max_open_files
+        self.paths = [os.path.join(source.root, r.shard) for r in records]
+        self.episode_ids = [r.episode_id for r in records]
+        self.lengths = lengths = np.array([r.length for r in records], dtype=np.int64)
+        usable = lengths - (WAYPOINT_STEPS * spec.horizon if source.full_horizon else 0)
+        counts = np.where(usable > 0, (usable - 1) // self.window_stride + 1, 0)
+        self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        total = int(self.offsets[-1])
+        self.picks = None
+        if max_windows is not None and total > int(max_windows):
+            self.picks = np.linspace(0, total - 1, int(max_windows)).round().astype(np.int64)
+        self._pid: int | None = None
+        #: episode -> (open h5py.File, small arrays, h5py datasets looked up so far)
+        self._open: OrderedDict[int, tuple[Any, dict[str, np.ndarray], dict]] = OrderedDict()
+
+    def __len__(self) -> int:
+        return int(len(self.picks) if self.picks is not None else self.offsets[-1])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(episode number in this split, step t) of window ``index``."""
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        flat = int(self.picks[index]) if self.picks is not None else index
+        episode = int(np.searchsorted(self.offsets, flat, side="right")) - 1
+        return episode, (flat - int(self.offsets[episode])) * self.window_stride
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled for spawned workers without open handles (each process opens its own)."""
+        state = self.__dict__.copy()
+        state["_pid"], state["_open"] = None, OrderedDict()
+        return state
+
+    def _episode(self, episode: int) -> tuple[Any, dict[str, np.ndarray], dict]:
+        """(open h5py file, small per-step arrays, dataset cache) of an episode, for this
+        process only (an LRU of ``max_open_files``)."""
+        pid = os.getpid()
+        if self._pid != pid:  # forked or first use: never reuse a parent's HDF5 handles
+            self._pid, self._open = pid, OrderedDict()
+        if episode in self._open:
+            self._open.move_to_end(episode)
+            return self._open[episode]
+        path = self.paths[episode]
+        h5 = open_shard(path, rdcc_nbytes=128 * 1024)
+        try:  # the full structure check ran at construction (verify=); here only what is read
+            h, w = self.spec.image_size
+            image = h5["image"]
+            if image.shape[1:] != (3, h, w):
+                raise DataError(f"Shard {path} has images {image.shape[1:]}, data.spec "
+                                f"expects (3, {h}, {w}). {RECOLLECT}")
+            small = {name: h5[name][...] for name in SMALL_FIELDS}
+            if any(len(v) != self.lengths[episode] for v in small.values()):
+                raise DataError(f"Shard {path} does not hold the {self.lengths[episode]} steps "
+                                f"the manifest lists. {RECOLLECT}")
+        except (OSError, KeyError) as exc:
+            h5.close()
+            raise DataError(f"Shard {path} is unreadable ({exc!r}). {RECOLLECT}") from exc
+        except BaseException:
+            h5.close()
+            raise
+        self._open[episode] = (h5, small, {"image": image})
+        while len(self._open) > self.max_open_files:
+            old = self._open.popitem(last=False)[1][0]
+            old.close()
+        return self._open[episode]
+
+    def _frames(self, entry: tuple[Any, dict, dict], name: str, steps: list[int],
+                path: str) -> np.ndarray:
+        """Frames at ``steps`` as uint8, one read per step (h5py's fancy indexing and
+        ``read_direct`` are 2-5x slower per frame); the dataset object is cached per file."""
+        h5, _, cache = entry
+        ds = cache.get(name)
+        if ds is None:
+            ds = cache[name] = h5[name]
+        try:
+            return np.stack([ds[step] for step in steps])
+        except OSError as exc:
+            raise DataError(f"Shard {path}: '{name}' does not decode ({exc}). {RECOLLECT}"
+                            ) from exc
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        episode, t = self.locate(index)
+        entry = self._episode(episode)
+        small = entry[1]
+        path = self.paths[episode]
+        spec = self.spec
+        k, h, w = spec.history, *spec.image_size
+        length = small["ego"].shape[0]
+        hist_steps = t - spec.stride * np.arange(k, 0, -1)  # oldest first
+        mask = hist_steps >= 0
+        real = [int(s) for s in hist_steps[mask]]
+        frames = self._frames(entry, "image", [*real, t], path)
+        history_image = np.zeros((k, 3, h, w), dtype=np.float32)
+        history_image[mask] = frames[:-1] / np.float32(255.0)
+        scale = np.asarray(EGO_SCALE, dtype=np.float32)
+        history_ego = np.zeros((k, EGO_DIM), dtype=np.float32)
+        history_ego[mask] = small["ego"][hist_steps[mask]] / scale
+        goal = np.zeros(GOAL_DIM, dtype=np.float32)
+        goal[int(small["command"][t])] = 1.0
+        goal[len(COMMANDS):] = small["goal_xy"][t] / GOAL_SCALE
+        future = t + WAYPOINT_STEPS * np.arange(1, spec.horizon + 1)
+        waypoint_mask = future < length
+        pose = small["pose"]
+        waypoints = np.zeros((spec.horizon, 2), dtype=np.float32)
+        waypoints[waypoint_mask] = world_to_ego(pose[future[waypoint_mask], :2], pose[t, :2],
+                                                float(pose[t, 2]))
+        window = {
+            "image": torch.from_numpy(frames[-1]).float().div_(255.0),
+            "ego": torch.from_numpy(small["ego"][t] / scale),
+            "goal": torch.from_numpy(goal),
+            "history_image": torch.from_numpy(history_image),
+            "history_ego": torch.from_numpy(history_ego),
+            "history_mask": torch.from_numpy(mask),
+            "waypoints": torch.from_numpy(waypoints),
+            "waypoint_mask": torch.from_numpy(waypoint_mask),
+            "action": torch.from_numpy(small["action"][t].copy()),
+        }
+        if self.bev:
+            window["bev"] = torch.from_numpy(self._frames(entry, "bev", [t], path)[0]).float() \
+                .div_(255.0)
+        return window

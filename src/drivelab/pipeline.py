@@ -1,0 +1,91 @@
+"""``make train`` (``python -m drivelab.pipeline``): the main job, end to end.
+
+1. collect the expert dataset if it is absent or incomplete (``drivelab.collect`` resumes);
+2. train the configured experiment (``drivelab.train``: metrics.json, checkpoints);
+3. drive the best checkpoint closed-loop through the suite, beside the reference rows
+   (expert, waypoint oracle, constant velocity; cached per evaluation setting under the
+   data root, since they do not depend on the model);
+4. print DS, SR and per-ability success side by side and write ``eval.json`` in the run dir.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from drivelab.cli import hydra_entry
+from drivelab.training.runinfo import read_json, write_json_atomic
+
+log = logging.getLogger("drivelab.pipeline")
+REFERENCES = ("expert", "oracle", "constant_velocity")
+
+
+def _uses_expert_data(cfg: DictConfig) -> bool:
+    return "root" in cfg.data and "EpisodeSource" in str(cfg.data.source.get("_target_", ""))
+
+
+def _reference(kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: list[str],
+               episodes: int) -> dict[str, Any]:
+    """A reference row, computed once per evaluation setting and cached under the data root."""
+    from drivelab import evaluate as ev
+
+    key_src = {"kind": kind, "scenarios": scenarios, "episodes": episodes,
+               "first_seed": int(cfg.eval.first_seed), "controller": settings["controller"],
+               "recorder": settings["recorder"], "spec": settings["spec"],
+               "planner": settings["reference_model"]["planner"] if kind != "expert" else None}
+    key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
+    cache = Path(cfg.paths.data_dir) / "references" / f"{kind}-{key}.json"
+    cached = read_json(cache)
+    if cached is not None:
+        log.info("reference %s: cached %s", kind, cache)
+        return cached
+    report = ev.evaluate(kind, settings, scenarios, episodes, int(cfg.eval.first_seed),
+                         int(cfg.workers), None, gifs_per_scenario=0, label=kind)
+    write_json_atomic(cache, report)
+    return report
+
+
+def main_job(cfg: DictConfig) -> dict[str, Any]:
+    from drivelab import evaluate as ev
+    from drivelab import train as tr
+    from drivelab.sim.suite import SCENARIOS
+
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if _uses_expert_data(cfg):
+        from drivelab.collect import collect, print_summary
+
+        print_summary(collect(cfg))
+    else:
+        log.warning("data=%s is not expert data: skipping collection",
+                    cfg.data.source.get("_target_"))
+    tr.run(cfg)  # exits non-zero itself on a config error
+    ckpt = run_dir / "checkpoints" / "best.ckpt"
+    if not ckpt.is_file():
+        ckpt = run_dir / "checkpoints" / "last.ckpt"
+    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else list(SCENARIOS)
+    episodes = int(cfg.eval.episodes_per_scenario)
+    settings = ev.eval_settings(cfg, str(ckpt))
+    model = ev.evaluate("checkpoint", settings, scenarios, episodes, int(cfg.eval.first_seed),
+                        int(cfg.workers), run_dir / "eval", int(cfg.eval.gifs_per_scenario),
+                        label=f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})")
+    refs = {k: _reference(k, cfg, settings, scenarios, episodes) for k in REFERENCES}
+    report = {**model, "ckpt": str(ckpt),
+              "references": {k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
+                             for k, r in refs.items()}}
+    write_json_atomic(run_dir / "eval.json", report)
+    ev.print_report([model, *refs.values()])
+    log.info("run dir: %s (checkpoint, metrics.json, eval.json)", run_dir)
+    return report
+
+
+main = hydra_entry(main_job)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Simulation: the highway-env scenario suite, privileged expert, recorder and PID control."""

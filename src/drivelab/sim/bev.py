@@ -1,0 +1,338 @@
+"""Vectorised semantic bird's-eye-view raster of a highway-env scene, centred on the ego.
+
+The BEV is the privileged, perception-free view of the scene that experts, auxiliary
+losses and visualisation use (the model's *input* is the rendered RGB image, see
+:mod:`drivelab.sim.record`). Channels are :data:`drivelab.data.schema.BEV_CHANNELS`:
+
+``drivable``   255 on every lane of the road network (all lanes' geometry).
+``lane_lines`` 255 on continuous lane sides (``CONTINUOUS``/``CONTINUOUS_LINE``: do not
+               cross), 128 on striped ones (may cross); drawn solid, one pixel wide.
+``vehicles``   255 inside the rotated box of every other vehicle and solid road object
+               (obstacles; non-solid landmarks are skipped).
+``ego``        255 inside the ego box (always axis-aligned and at the same pixels).
+``route``      255 on the route lanes: ``env.unwrapped.route_lanes()`` if the scenario
+               defines it, else the ego's ``route`` (IDM/MDP egos), else its current lane.
+``signal``     stop lines of ``env.unwrapped.signals()``: 255 when red, 128 when green.
+
+Frame and extent (defaults, all configurable): 64 x 64 pixels at 1 m/px, rotated so that the
+ego heading points **up** (row 0 is farthest ahead) and the ego's left is the image's left.
+The ego centre sits 48 m below the top edge, so the raster covers 48 m ahead, 16 m behind and
++-32 m to the sides. 48 m is about 2 s at highway speed, the planning horizon (4 waypoints at
+2 Hz, TEX-Drive Sec. 4.1); 16 m behind keeps a tailgater or a merging car in view. The probe
+in shared/notes/highway-env.md Sec. 2 used 128 x 128 at 0.5 m/px for the same extent
+(1.7-4.3 ms/frame); at 1 m/px a car is 5 x 2 px, enough for the 64-px CNNs drivelab trains,
+and ``size=128, resolution=0.5`` gives the finer raster.
+
+Pixel ``(i, j)`` has its centre at ego-frame ``x = ahead - (i + 0.5) * res`` (forward) and
+``y = W * res / 2 - (j + 0.5) * res`` (left), so with the defaults the ego box (5 m x 2 m)
+covers rows 45-50 and columns 31-32.
+
+How it is fast: the lane geometry of a road network is converted once (cached per network
+object) into straight segments -- a ``StraightLane`` is one exact segment however long, any
+other lane (circular, sine, poly) a chain of ``geometry_step``-metre chords. Per frame, all
+segments are clipped against the view rectangle at once (Liang-Barsky), the visible parts are
+sampled on a lattice of spacing ``res / 2`` along and across the lane (dense enough that every
+pixel fully inside a lane contains a sample), and the samples are scattered into the raster
+with one fancy-indexed assignment per channel. Vehicles are rotated-box tests of the pixel
+centres against every vehicle in view. Measured on the shared 2-core dev machine (loaded):
+0.5-0.7 ms/frame on highway-fast / the 3-lane test road, 0.6-1.9 ms/frame on the drivelab
+scenarios (ramp merge to roundabout, up to 428 segments); tests/test_sim_record.py times it.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivelab.data.schema import BEV_CHANNELS
+
+#: value of the signal channel on a stop line, per light state
+SIGNAL_VALUES: dict[str, int] = {"red": 255, "green": 128}
+#: value of the lane_lines channel per highway-env LineType (NONE = 0 draws nothing)
+LINE_VALUES: dict[int, int] = {1: 128, 2: 255, 3: 255}  # STRIPED, CONTINUOUS, CONTINUOUS_LINE
+
+_CH = {name: k for k, name in enumerate(BEV_CHANNELS)}
+
+
+@dataclass
+class _Geometry:
+    """Straight segments of every lane of one road network (world frame, highway-env units)."""
+
+    start: np.ndarray  # [S, 2]
+    direction: np.ndarray  # [S, 2] unit
+    length: np.ndarray  # [S]
+    width: np.ndarray  # [S]
+    lane: np.ndarray  # [S] int: index into lane_keys
+    left: np.ndarray  # [S] int LineType of side 0 (lateral -w/2, the lane's left)
+    right: np.ndarray  # [S] int LineType of side 1 (lateral +w/2)
+    lane_keys: list[tuple[str, str, int]]
+    lane_ids: dict[int, int]  # id(lane object) -> index into lane_keys
+    n_lanes: int
+
+
+def _lane_segments(lane: Any, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-line vertices ``[n+1, 2]`` and per-chord widths ``[n]`` of one lane."""
+    from highway_env.road.lane import StraightLane
+
+    length = float(lane.length)
+    if type(lane) is StraightLane:  # exact: one segment (a highway lane is 10 km long)
+        return np.stack([lane.start, lane.end]).astype(np.float64), np.array([lane.width])
+    n = max(1, math.ceil(length / step))
+    s = np.linspace(0.0, length, n + 1)
+    pts = np.array([lane.position(si, 0.0) for si in s], dtype=np.float64)
+    widths = np.array([lane.width_at(m) for m in 0.5 * (s[:-1] + s[1:])])
+    return pts, widths
+
+
+def _build_geometry(network: Any, step: float) -> _Geometry:
+    starts, dirs, lens, widths, lane_idx, left, right = [], [], [], [], [], [], []
+    keys: list[tuple[str, str, int]] = []
+    ids: dict[int, int] = {}
+    for _from, tos in network.graph.items():
+        for _to, lanes in tos.items():
+            for k, lane in enumerate(lanes):
+                li = len(keys)
+                keys.append((_from, _to, k))
+                ids[id(lane)] = li
+                pts, w = _lane_segments(lane, step)
+                d = np.diff(pts, axis=0)
+                seg_len = np.linalg.norm(d, axis=1)
+                ok = seg_len > 1e-9
+                if not ok.any():
+                    continue
+                starts.append(pts[:-1][ok])
+                dirs.append(d[ok] / seg_len[ok, None])
+                lens.append(seg_len[ok])
+                widths.append(w[ok])
+                lane_idx.append(np.full(int(ok.sum()), li))
+                types = lane.line_types or (0, 0)
+                left.append(np.full(int(ok.sum()), int(types[0])))
+                right.append(np.full(int(ok.sum()), int(types[1])))
+    if not starts:
+        z2, z1 = np.zeros((0, 2)), np.zeros(0)
+        return _Geometry(z2, z2, z1, z1, z1.astype(int), z1.astype(int), z1.astype(int),
+                         keys, ids, len(keys))
+    cat = np.concatenate
+    return _Geometry(cat(starts), cat(dirs), cat(lens), cat(widths), cat(lane_idx),
+                     cat(left), cat(right), keys, ids, len(keys))
+
+
+def _count_lanes(network: Any) -> int:
+    return sum(len(lanes) for tos in network.graph.values() for lanes in tos.values())
+
+
+class BEVRasterizer:
+    """Callable ``env -> uint8 [len(BEV_CHANNELS), H, W]`` semantic BEV (see module docstring).
+
+    Args:
+        size: raster size in pixels, ``int`` for square or ``(H, W)``.
+        resolution: metres per pixel.
+        ahead: metres from the ego centre to the top edge (the rest of ``H * resolution``
+            lies behind the ego).
+        geometry_step: chord length (m) approximating curved lanes; 1 m keeps the chord error
+            of a 10 m-radius turn at 1.25 cm.
+    """
+
+    def __init__(self, size: int | Sequence[int] = 64, resolution: float = 1.0,
+                 ahead: float = 48.0, geometry_step: float = 1.0):
+        h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
+        if h <= 0 or w <= 0 or resolution <= 0:
+            raise ValueError(f"BEV size and resolution must be positive, got {size}, {resolution}")
+        if not 0 <= ahead <= h * resolution:
+            raise ValueError(f"ahead={ahead} m must lie within the raster's {h * resolution} m")
+        self.height, self.width = h, w
+        self.resolution, self.ahead = float(resolution), float(ahead)
+        self.geometry_step = float(geometry_step)
+        # view rectangle in the ego frame (x forward, y left)
+        self.x_max, self.x_min = self.ahead, self.ahead - h * self.resolution
+        self.y_max = w * self.resolution / 2
+        self.y_min = -self.y_max
+        self.radius = math.hypot(max(self.x_max, -self.x_min), self.y_max)
+        xs = self.ahead - (np.arange(h) + 0.5) * self.resolution
+        ys = self.y_max - (np.arange(w) + 0.5) * self.resolution
+        px, py = np.meshgrid(xs, ys, indexing="ij")
+        self._px, self._py = px.ravel(), py.ravel()  # pixel centres, ego frame, [H*W]
+        self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return len(BEV_CHANNELS), self.height, self.width
+
+    # ------------------------------------------------------------------ geometry
+
+    def geometry(self, network: Any) -> _Geometry:
+        """The cached segment geometry of ``network`` (rebuilt when lanes were added)."""
+        geom = self._cache.get(network)
+        if geom is None or geom.n_lanes != _count_lanes(network):
+            geom = _build_geometry(network, self.geometry_step)
+            self._cache[network] = geom
+        return geom
+
+    def _pixels(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Flat pixel indices of the ego-frame points that fall inside the raster."""
+        rows = np.floor((self.ahead - x) / self.resolution).astype(np.int64)
+        cols = np.floor((self.y_max - y) / self.resolution).astype(np.int64)
+        ok = (rows >= 0) & (rows < self.height) & (cols >= 0) & (cols < self.width)
+        return rows[ok] * self.width + cols[ok]
+
+    # ------------------------------------------------------------------ rendering
+
+    def __call__(self, env: Any) -> np.ndarray:
+        u = env.unwrapped
+        ego = u.vehicle
+        pos = np.asarray(ego.position, dtype=np.float64)
+        heading = float(ego.heading)
+        c, s = math.cos(heading), math.sin(heading)
+        out = np.zeros((len(BEV_CHANNELS), self.height * self.width), dtype=np.uint8)
+        geom = self.geometry(u.road.network)
+
+        self._draw_lanes(out, geom, pos, c, s, self._route_ids(u, geom))
+        self._draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
+        ego_box = ((np.abs(self._px) <= ego.LENGTH / 2 + 1e-6)
+                   & (np.abs(self._py) <= ego.WIDTH / 2 + 1e-6))
+        out[_CH["ego"], ego_box] = 255
+        self._draw_signals(out[_CH["signal"]], u, pos, c, s)
+        return out.reshape(len(BEV_CHANNELS), self.height, self.width)
+
+    def _to_ego(self, wx: np.ndarray, wy: np.ndarray, pos: np.ndarray, c: float, s: float):
+        dx, dy = wx - pos[0], wy - pos[1]
+        return c * dx + s * dy, s * dx - c * dy  # x forward, y left (see base.world_to_ego)
+
+    def _draw_lanes(self, out: np.ndarray, g: _Geometry, pos: np.ndarray, c: float, s: float,
+                    route_ids: np.ndarray) -> None:
+        if not len(g.length):
+            return
+        x0, y0 = self._to_ego(g.start[:, 0], g.start[:, 1], pos, c, s)
+        dx = c * g.direction[:, 0] + s * g.direction[:, 1]
+        dy = s * g.direction[:, 0] - c * g.direction[:, 1]
+        # Liang-Barsky: clip every segment (parameter t in metres) to the view rectangle
+        # grown by half the lane width plus a pixel, so partially visible lanes are kept.
+        margin = g.width / 2 + self.resolution
+        t0 = np.zeros_like(g.length)
+        t1 = g.length.copy()
+        keep = np.ones(len(t0), dtype=bool)
+        for p, q in ((-dx, x0 - (self.x_min - margin)), (dx, (self.x_max + margin) - x0),
+                     (-dy, y0 - (self.y_min - margin)), (dy, (self.y_max + margin) - y0)):
+            parallel = np.abs(p) < 1e-12
+            keep &= ~(parallel & (q < 0))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = np.where(parallel, 0.0, q / np.where(parallel, 1.0, p))
+            t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
+            t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
+        vis = np.flatnonzero(keep & (t1 >= t0))
+        if not len(vis):
+            return
+        ds = self.resolution / 2
+        span = t1[vis] - t0[vis]
+        n = np.floor(span / ds).astype(np.int64) + 2  # samples per segment, both ends included
+        seg = np.repeat(vis, n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        t = t0[seg] + np.minimum(k * ds, np.repeat(span, n))
+        cx, cy = x0[seg] + t * dx[seg], y0[seg] + t * dy[seg]
+        # highway-env's lateral axis (-dir_y, dir_x) (+r, the lane's right) in the ego frame
+        lx, ly = dy[seg], -dx[seg]
+        half = g.width[seg] / 2
+        m = max(2, math.ceil(float(g.width[vis].max()) / ds) + 1)
+        frac = np.linspace(-1.0, 1.0, m)[None, :]
+        # samples exactly on a lane edge would spill into the next pixel: pull them 0.1 mm in
+        r = (half[:, None] - 1e-4) * frac  # [N, m]
+        ax = cx[:, None] + r * lx[:, None]
+        ay = cy[:, None] + r * ly[:, None]
+        out[_CH["drivable"], self._pixels(ax.ravel(), ay.ravel())] = 255
+        if len(route_ids):
+            on_route = np.isin(g.lane[seg], route_ids)
+            if on_route.any():
+                out[_CH["route"], self._pixels(ax[on_route].ravel(), ay[on_route].ravel())] = 255
+        lines = out[_CH["lane_lines"]]
+        for value in sorted(set(LINE_VALUES.values())):  # striped first, continuous wins
+            types = [t for t, v in LINE_VALUES.items() if v == value]
+            for side, sign in ((g.left, -1.0), (g.right, 1.0)):
+                sel = np.isin(side[seg], types)
+                if sel.any():
+                    hx = cx[sel] + sign * half[sel] * lx[sel]
+                    hy = cy[sel] + sign * half[sel] * ly[sel]
+                    lines[self._pixels(hx, hy)] = value
+
+    def _route_ids(self, u: Any, g: _Geometry) -> np.ndarray:
+        """Indices (into ``g.lane_keys``) of the route lanes, see the module docstring."""
+        lanes: Iterable[Any] | None = None
+        if callable(getattr(u, "route_lanes", None)):
+            lanes = u.route_lanes()
+        if not lanes:
+            lanes = getattr(u.vehicle, "route", None) or [u.vehicle.lane_index]
+        ids: list[int] = []
+        key_to_id = {key: i for i, key in enumerate(g.lane_keys)}
+        for item in lanes:
+            if item is None:
+                continue
+            if isinstance(item, list):  # an index that went through YAML/JSON
+                item = tuple(item)
+            if isinstance(item, tuple):
+                if len(item) == 3 and item[2] is None:  # "any lane of this road"
+                    ids += [i for i, key in enumerate(g.lane_keys) if key[:2] == item[:2]]
+                elif item in key_to_id:
+                    ids.append(key_to_id[item])
+            elif id(item) in g.lane_ids:  # a lane object
+                ids.append(g.lane_ids[id(item)])
+        return np.asarray(ids, dtype=np.int64)
+
+    @staticmethod
+    def _others(u: Any, ego: Any) -> list[Any]:
+        objs = [v for v in u.road.vehicles if v is not ego]
+        objs += [o for o in getattr(u.road, "objects", []) if getattr(o, "solid", True)]
+        return objs
+
+    def _draw_boxes(self, channel: np.ndarray, objs: list[Any], pos: np.ndarray,
+                    heading: float) -> None:
+        if not objs:
+            return
+        xy = np.array([o.position for o in objs], dtype=np.float64)
+        hv = np.array([o.heading for o in objs], dtype=np.float64)
+        half_l = np.array([o.LENGTH for o in objs], dtype=np.float64) / 2
+        half_w = np.array([o.WIDTH for o in objs], dtype=np.float64) / 2
+        c, s = math.cos(heading), math.sin(heading)
+        vx, vy = self._to_ego(xy[:, 0], xy[:, 1], pos, c, s)
+        near = np.hypot(vx, vy) <= self.radius + np.hypot(half_l, half_w)
+        if not near.any():
+            return
+        vx, vy, rel = vx[near], vy[near], hv[near] - heading
+        half_l, half_w = half_l[near], half_w[near]
+        # a world heading h_v points along (cos(h_v - h), -sin(h_v - h)) in the ego frame
+        fx, fy = np.cos(rel), -np.sin(rel)
+        ddx = self._px[None, :] - vx[:, None]
+        ddy = self._py[None, :] - vy[:, None]
+        along = np.abs(ddx * fx[:, None] + ddy * fy[:, None]) <= half_l[:, None] + 1e-6
+        across = np.abs(-ddx * fy[:, None] + ddy * fx[:, None]) <= half_w[:, None] + 1e-6
+        channel[(along & across).any(axis=0)] = 255
+
+    def _draw_signals(self, channel: np.ndarray, u: Any, pos: np.ndarray, c: float,
+                      s: float) -> None:
+        if not callable(getattr(u, "signals", None)):
+            return
+        ds = self.resolution / 2
+        for sig in u.signals():
+            if sig.state not in SIGNAL_VALUES:
+                raise ValueError(f"signal state must be one of {sorted(SIGNAL_VALUES)}, got "
+                                 f"'{sig.state}' (scenario {type(u).__name__}.signals())")
+            width = 4.0
+            if sig.lane_index is not None:
+                width = float(u.road.network.get_lane(sig.lane_index).width_at(0.0))
+            ch, sh = math.cos(sig.heading), math.sin(sig.heading)
+            half = width / 2 - 1e-4  # like the lane samples: stay off the pixel edges
+            r = np.linspace(-half, half, max(2, math.ceil(width / ds) + 1))
+            along = np.array([0.0, ds])
+            rr, aa = np.meshgrid(r, along)
+            wx = sig.position[0] + aa * ch - rr * sh
+            wy = sig.position[1] + aa * sh + rr * ch
+            ex, ey = self._to_ego(wx.ravel(), wy.ravel(), pos, c, s)
+            channel[self._pixels(ex, ey)] = SIGNAL_VALUES[sig.state]
+
+
+def rasterize(env: Any, **kwargs: Any) -> np.ndarray:
+    """One-off :class:`BEVRasterizer` call (build the rasteriser once in loops: it caches)."""
+    return BEVRasterizer(**kwargs)(env)
