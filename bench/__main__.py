@@ -35,7 +35,7 @@ def bench_scale(scale: str, repeats: int) -> dict[str, float]:
     from drivelab.config import compose
     from drivelab.model import build_model
 
-    cfg = compose([f"scale={scale}", "paths.output_dir=/tmp/drivelab-bench"],
+    cfg = compose([f"scale={scale}", "data=synthetic", "paths.output_dir=/tmp/drivelab-bench"],
                   return_hydra_config=True)
     HydraConfig().set_config(cfg)
     dm = instantiate(cfg.data)

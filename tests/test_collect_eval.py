@@ -90,7 +90,7 @@ def test_killed_collection_resumes_without_duplicates(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     done_before = set(manifest(tmp_path)["episodes"])
-    assert 1 <= len(done_before) < 6
+    assert 0 < len(done_before) < 6
     again = run_cli(args[1:], cwd=tmp_path, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     after = manifest(tmp_path)["episodes"]
