@@ -16,10 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivelab.data.schema import COMMANDS, EGO_SCALE, GOAL_SCALE
-from drivelab.sim.base import SIM_HZ, world_to_ego
-
-WAYPOINT_STEP = SIM_HZ // 2  # 2 Hz waypoints from 10 Hz control (TEX-Drive Sec. 4.1)
+from drivelab.data.schema import WAYPOINT_STEPS, ego_goal_vectors
+from drivelab.sim.base import world_to_ego
 
 
 def model_inputs(record: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -28,12 +26,8 @@ def model_inputs(record: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Ten
     The same normalisation the training windows use (:mod:`drivelab.data.schema`).
     """
     image = torch.from_numpy(np.ascontiguousarray(record["image"])).float().div_(255.0)
-    ego = torch.from_numpy(np.asarray(record["ego"], np.float32) / np.asarray(EGO_SCALE,
-                                                                             np.float32))
-    goal = np.zeros(len(COMMANDS) + 2, np.float32)
-    goal[int(record["command"])] = 1.0
-    goal[len(COMMANDS):] = np.asarray(record["goal_xy"], np.float32) / GOAL_SCALE
-    return image.unsqueeze(0), ego.unsqueeze(0), torch.from_numpy(goal).unsqueeze(0)
+    ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"])
+    return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
 
 
 class ModelAgent:
@@ -144,7 +138,7 @@ class WaypointOracle:
         # one deepcopy for both, so the expert's references into the env map to the copy
         sim, expert = copy.deepcopy((env.unwrapped, self.expert))
         poses = []
-        for _ in range(self.horizon * WAYPOINT_STEP + self.replan_every):
+        for _ in range(self.horizon * WAYPOINT_STEPS + self.replan_every):
             action = expert.act(sim)
             sim.step(np.asarray(action, np.float32))
             poses.append(np.array(sim.vehicle.position, dtype=np.float64))
@@ -156,7 +150,7 @@ class WaypointOracle:
         if self.plan is None or self.since >= self.replan_every:
             self.plan, self.since = self._shadow(env), 0
         ego = env.unwrapped.vehicle
-        idx = [min(self.since + WAYPOINT_STEP * (k + 1) - 1, len(self.plan) - 1)
+        idx = [min(self.since + WAYPOINT_STEPS * (k + 1) - 1, len(self.plan) - 1)
                for k in range(self.horizon)]
         waypoints = world_to_ego(self.plan[idx], np.asarray(ego.position), float(ego.heading))
         self.since += 1

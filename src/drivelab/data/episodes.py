@@ -32,13 +32,12 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
-from drivelab.data.manifest import LABELS, Manifest
-from drivelab.data.schema import COMMANDS, EGO_DIM, EGO_SCALE, GOAL_DIM, GOAL_SCALE
+from drivelab.data.manifest import Manifest
+from drivelab.data.schema import EGO_DIM, EGO_SCALE, GOAL_DIM, WAYPOINT_STEPS, ego_goal_vectors
 from drivelab.data.shards import RECOLLECT, open_shard
 from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
 
-WAYPOINT_STEPS = int(LABELS["waypoint_steps"])  # control steps between label waypoints
 #: per-step arrays a window needs besides frames; loaded whole when an episode is opened
 SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose")
 VERIFY_MODES = ("none", "size", "sha256")
@@ -282,12 +281,9 @@ class EpisodeWindows(Dataset):
         frames = self._frames(entry, "image", [*real, t], path)
         history_image = np.zeros((k, 3, h, w), dtype=np.float32)
         history_image[mask] = frames[:-1] / np.float32(255.0)
-        scale = np.asarray(EGO_SCALE, dtype=np.float32)
         history_ego = np.zeros((k, EGO_DIM), dtype=np.float32)
-        history_ego[mask] = small["ego"][hist_steps[mask]] / scale
-        goal = np.zeros(GOAL_DIM, dtype=np.float32)
-        goal[int(small["command"][t])] = 1.0
-        goal[len(COMMANDS):] = small["goal_xy"][t] / GOAL_SCALE
+        history_ego[mask] = small["ego"][hist_steps[mask]] / np.asarray(EGO_SCALE, np.float32)
+        ego, goal = ego_goal_vectors(small["ego"][t], small["command"][t], small["goal_xy"][t])
         future = t + WAYPOINT_STEPS * np.arange(1, spec.horizon + 1)
         waypoint_mask = future < length
         pose = small["pose"]
@@ -296,7 +292,7 @@ class EpisodeWindows(Dataset):
                                                 float(pose[t, 2]))
         window = {
             "image": torch.from_numpy(frames[-1]).float().div_(255.0),
-            "ego": torch.from_numpy(small["ego"][t] / scale),
+            "ego": torch.from_numpy(ego),
             "goal": torch.from_numpy(goal),
             "history_image": torch.from_numpy(history_image),
             "history_ego": torch.from_numpy(history_ego),

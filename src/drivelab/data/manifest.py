@@ -33,15 +33,14 @@ from typing import Any
 import drivelab
 from drivelab.data.shards import RECOLLECT, SCHEMA_VERSION, ShardInfo, verify_shard
 from drivelab.errors import DataError
-from drivelab.sim.base import SIM_HZ
+from drivelab.data.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 from drivelab.training.runinfo import write_json_atomic
 
 MANIFEST_NAME = "manifest.json"
 FORMAT = "drivelab-expert-episodes"
 SPLITS = ("train", "val")
-WAYPOINT_DT = 0.5  # s between label waypoints (2 Hz, TEX-Drive Sec. 4.1)
 #: how training labels are derived from the stored poses (recorded in the manifest)
-LABELS = {"waypoint_dt": WAYPOINT_DT, "waypoint_steps": round(WAYPOINT_DT * SIM_HZ),
+LABELS = {"waypoint_dt": WAYPOINT_DT, "waypoint_steps": WAYPOINT_STEPS,
           "sim_hz": SIM_HZ, "frame": "ego: x forward, y left, metres"}
 
 

@@ -19,6 +19,11 @@ WINDOW_FIELDS: dict[str, tuple[str, str]] = {
     "waypoints": ("[H,2] future ego positions in the current ego frame", "float32"),
 }
 
+SIM_HZ = 10  # simulation and control steps per second
+CONTROL_DT = 1.0 / SIM_HZ  # s per control step
+WAYPOINT_DT = 0.5  # s between future waypoints (2 Hz, TEX-Drive Sec. 4.1)
+WAYPOINT_STEPS = round(WAYPOINT_DT * SIM_HZ)  # control steps between waypoints
+
 EGO_FIELDS = ("speed", "heading", "steering", "acceleration", "lateral_offset")
 COMMANDS = ("left", "straight", "right")
 EGO_DIM = len(EGO_FIELDS)
@@ -44,3 +49,18 @@ BEV_CHANNELS = ("drivable", "lane_lines", "vehicles", "ego", "route", "signal")
 EGO_SCALE = (20.0, 1.0, 1.0, 5.0, 1.0)
 #: goal_xy is divided by this in the model's goal vector (command one-hot + goal_xy / scale)
 GOAL_SCALE = 30.0
+
+
+def ego_goal_vectors(ego, command, goal_xy):
+    """Raw ego ``[..., 5]``, command index, goal_xy ``[2]`` -> the model's ego and goal vectors.
+
+    ego / EGO_SCALE; goal = one-hot(command) over COMMANDS + goal_xy / GOAL_SCALE. The one
+    normalisation shared by the training windows and the closed-loop agent.
+    """
+    import numpy as np
+
+    ego_v = np.asarray(ego, dtype=np.float32) / np.asarray(EGO_SCALE, dtype=np.float32)
+    goal = np.zeros(GOAL_DIM, dtype=np.float32)
+    goal[int(command)] = 1.0
+    goal[len(COMMANDS):] = np.asarray(goal_xy, dtype=np.float32) / np.float32(GOAL_SCALE)
+    return ego_v, goal

@@ -19,10 +19,8 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
-from drivelab.data.schema import COMMANDS, EGO_DIM, GOAL_DIM
+from drivelab.data.schema import COMMANDS, CONTROL_DT, EGO_DIM, GOAL_DIM, WAYPOINT_DT
 
-CONTROL_DT = 0.1  # s per simulator step (10 Hz), as the highway-env data will be
-WAYPOINT_DT = 0.5  # s between future waypoints (2 Hz, TEX-Drive Sec. 4.1)
 VIEW_M = 40.0  # metres ahead covered by the image (and +-VIEW_M/2 sideways)
 GOAL_DISTANCE = 30.0  # m along the route where the goal point sits
 

@@ -19,9 +19,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from drivelab.data.schema import COMMANDS, SIM_HZ  # noqa: F401 - part of this contract
+
 ABILITIES = ("merging", "overtaking", "emergency_brake", "give_way", "traffic_sign")
-SIM_HZ = 10  # simulation and control frequency (steps per second)
-COMMANDS = ("left", "straight", "right")  # the goal/route command one-hot order
 
 #: highway-env config every scenario starts from (scenarios update it in default_config)
 BASE_CONFIG: dict[str, Any] = {
