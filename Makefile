@@ -7,12 +7,13 @@ PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 SCALE ?= small
 SWEEP ?= example
+STUDY ?= tex_table4
 CKPT ?=
 AGENT ?= checkpoint
 ARGS ?=
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
 
-.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate plugins sweep bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop plugins sweep ablation sweep-k2k3 report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-12s %s\n", $$1, $$2}'
@@ -52,11 +53,36 @@ collect: ## expert demonstrations into data/expert-$(SCALE) (resumes; ARGS="work
 evaluate: ## closed-loop suite: make evaluate CKPT=path/to.ckpt (or AGENT=expert|oracle|constant_velocity)
 	$(PY) -m drivelab.evaluate agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
 
+openloop: ## open-loop L2/ADE/FDE/collision/FPS on the val split: make openloop CKPT=path (or AGENT=constant_velocity)
+	$(PY) -m drivelab.openloop agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
+
 plugins: ## table of installed plugins (group, name, distribution, version, doc)
 	$(PY) -m drivelab.plugins
 
 sweep: ## a multirun from sweeps/ in parallel jobs (SWEEP=example SCALE=... ARGS=...)
 	$(PY) -m drivelab.train --config-dir sweeps --config-name $(SWEEP) scale=$(SCALE) $(ARGS)
+
+STUDY_REFS = outputs/sweeps/$(1)-$(SCALE)/references
+define references
+	test -f $(call STUDY_REFS,$(1))/constant_velocity/eval.json || $(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/constant_velocity
+	test -f $(call STUDY_REFS,$(1))/expert/eval.json || $(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/expert
+endef
+
+ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then the report (SCALE=small)
+	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(call references,tex_table4)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
+
+sweep-k2k3: ## TEX-Drive Fig. 3: K2 swept (K3=2) and K3 swept (K2=3), 3 seeds, CSVs + curves.png
+	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(call references,tex_k2k3)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k2k3 scale=$(SCALE) $(ARGS); \
+	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(ARGS); \
+	  b=$$?; $(PY) -m drivelab.report sweeps/tex_k2k3.yaml --scale $(SCALE); exit $$((a || b))
+
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3 SCALE=...)
+	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
 bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost
 	$(PY) -m bench

@@ -115,3 +115,235 @@ def test_model_inputs_normalise_like_the_training_windows():
     assert ego[0, 0].item() == 10.0 / EGO_SCALE[0]
     assert goal[0].tolist()[:3] == [0.0, 1.0, 0.0]
     assert goal[0, 3].item() == 1.0 and goal[0, 4].item() == np.float32(-3.0 / GOAL_SCALE)
+
+
+# --- plan_every > 1: planning at 2 Hz, encoding only the frames a plan reads, holding ------
+
+
+class LinearEncoder(Encoder):
+    """Test encoder with random weights: one d=3 token from image and ego; logs frame ids."""
+
+    def __init__(self):
+        super().__init__()
+        self.in_channels, self.ego_dim, self.out_dim, self.num_tokens = 3, 5, 3, 1
+        self.img, self.ego = nn.Linear(48, 3), nn.Linear(5, 3)
+        self.frames: list[int] = []
+        self.threads: list[int] = []
+
+    def forward(self, image, ego):
+        self.frames += [round(v) for v in (image.mean(dim=(1, 2, 3)) * 255).tolist()]
+        self.threads.append(torch.get_num_threads())
+        return (self.img(image.flatten(1)) + self.ego(ego)).unsqueeze(1)
+
+
+class MeanHistoryTemporal(TemporalModule):
+    """Test temporal module: current + mean of the real history frames; keeps what it saw."""
+
+    def __init__(self, uses_history: bool = True):
+        super().__init__()
+        self.in_dim = self.out_dim = 3
+        self.uses_history = uses_history
+        self.seen: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def forward(self, current, history, history_mask):
+        self.seen.append((history.clone(), history_mask.clone()))
+        w = history_mask.float()[..., None, None]
+        context = current + (history * w).sum(1) / w.sum(1).clamp(min=1.0)
+        return TemporalOutput(context=context, info={"weights": history_mask.float()})
+
+
+class LinearPlanner(Planner):
+    """Test planner: waypoints a random linear map of context, goal and ego; counts calls."""
+
+    def __init__(self):
+        super().__init__()
+        self.in_dim, self.goal_dim, self.ego_dim, self.horizon = 3, 5, 5, 4
+        self.head = nn.Linear(3 + 5 + 5, 8)
+        self.calls = 0
+
+    def forward(self, context, goal, ego):
+        self.calls += 1
+        wp = self.head(torch.cat([context[:, 0], goal, ego], -1)).view(-1, 4, 2)
+        return PlannerOutput(waypoints=wp, extras={"routing": wp.mean(1).softmax(-1)})
+
+
+def _linear_agent(k1=3, stride=2, plan_every=5, uses_history=True, controller=None):
+    torch.manual_seed(0)
+    spec = DataSpec(image_channels=3, image_size=(4, 4), ego_dim=5, goal_dim=5, horizon=4,
+                    history=k1, stride=stride)
+    model = DrivingModel(LinearEncoder(), MeanHistoryTemporal(uses_history), LinearPlanner())
+    agent = ModelAgent(SimpleNamespace(model=model, spec=spec), controller or FakeController(),
+                       plan_every=plan_every)
+    agent.reset()
+    return agent, model
+
+
+def _frame(frame: int) -> dict[str, np.ndarray]:
+    """A step whose image and ego both depend on the frame (so features differ per frame)."""
+    record = _record(frame)
+    record["ego"] = np.array([10.0 + frame, 0.01 * frame, 0, 0.1 * frame, 0], np.float32)
+    record["goal_xy"] = np.array([30.0 - frame, -3.0], np.float32)
+    return record
+
+
+def _env(x=0.0, y=0.0, heading=0.0):
+    """A fake env exposing only the ego's odometry (what the agent may read)."""
+    return SimpleNamespace(unwrapped=SimpleNamespace(
+        vehicle=SimpleNamespace(position=np.array([x, y]), heading=heading)))
+
+
+def test_plan_every_5_plans_once_per_5_steps_and_encodes_only_the_frames_read():
+    agent, model = _linear_agent(k1=3, stride=2, plan_every=5)
+    env = _env()
+    for t in range(20):
+        agent.act(env, _frame(t))
+    assert model.planner.calls == 4  # t = 0, 5, 10, 15
+    # plan t reads t, t-2, t-4, t-6; 16, 18 are for the plan at t = 20, 19 for t = 25;
+    # 2, 7, 12, 17 are read by no plan
+    assert model.encoder.frames == [0, 1, 3, 4, 5, 6, 8, 9, 10, 11, 13, 14, 15, 16, 18, 19]
+    assert len(agent.features) <= 3 * 2 + 1
+    # without history only the planning frames go through the encoder
+    agent, model = _linear_agent(k1=3, stride=2, plan_every=5, uses_history=False)
+    for t in range(20):
+        agent.act(env, _frame(t))
+    assert model.planner.calls == 4 and model.encoder.frames == [0, 5, 10, 15]
+    assert all(h.shape[1] == 0 for h, _ in model.temporal.seen)
+
+
+def test_history_at_a_plan_step_is_the_encoding_of_frames_t_minus_stride_i():
+    k1, stride = 3, 2
+    agent, model = _linear_agent(k1=k1, stride=stride, plan_every=5)
+    env = _env()
+    for t in range(16):
+        agent.act(env, _frame(t))
+    history, mask = model.temporal.seen[-1]  # the plan at t = 15: frames 9, 11, 13
+    with torch.no_grad():
+        direct = [model.encode(*model_inputs(_frame(f))[:2]) for f in (9, 11, 13)]
+    assert mask.tolist() == [[True, True, True]]
+    torch.testing.assert_close(history[0], torch.cat(direct), rtol=0, atol=0)
+    history, mask = model.temporal.seen[1]  # t = 5: frames -1 (none), 1, 3
+    assert mask.tolist() == [[False, True, True]] and history[0, 0].abs().sum() == 0
+    torch.testing.assert_close(history[0, 2], model.encode(*model_inputs(_frame(3))[:2])[0])
+
+
+def test_plan_every_1_is_the_training_forward_on_the_same_frames():
+    k1, stride = 2, 3
+    agent, model = _linear_agent(k1=k1, stride=stride, plan_every=1)
+    frames = [_frame(t) for t in range(12)]
+    for record in frames:
+        agent.act(None, record)
+    assert model.planner.calls == 12 and model.encoder.frames == list(range(12))
+    for t in range(stride * k1, 12):  # full history: the training window of step t
+        image, ego, goal = model_inputs(frames[t])
+        past = [model_inputs(frames[t - stride * (k1 - i)]) for i in range(k1)]
+        batch = {"image": image, "ego": ego, "goal": goal,
+                 "history_image": torch.stack([p[0][0] for p in past])[None],
+                 "history_ego": torch.stack([p[1][0] for p in past])[None],
+                 "history_mask": torch.ones(1, k1, dtype=torch.bool)}
+        with torch.no_grad():
+            expected = model(batch)["waypoints"][0].numpy()
+        sent, speed = agent.controller.calls[t]
+        np.testing.assert_allclose(sent, expected, rtol=0, atol=1e-6)
+        assert speed == frames[t]["ego"][0]
+
+
+def test_held_waypoints_are_the_planned_world_points_in_the_moved_ego_frame():
+    from drivelab.sim.base import world_to_ego
+
+    agent, model = _linear_agent(k1=2, stride=5, plan_every=10)
+    env = _env(100.0, 50.0, 0.3)
+    agent.act(env, _frame(0))
+    planned = agent.controller.calls[-1][0]  # s = 0: the planner's own waypoints
+    world = ModelAgent.ego_to_world(planned, np.array([100.0, 50.0]), 0.3)
+    np.testing.assert_allclose(world_to_ego(world, np.array([100.0, 50.0]), 0.3), planned,
+                               atol=1e-9)
+    for s in range(1, 6):  # the ego drives somewhere else and turns
+        vehicle = env.unwrapped.vehicle
+        vehicle.position, vehicle.heading = vehicle.position + [1.5, -0.4], 0.3 + 0.05 * s
+        agent.act(env, _frame(s))
+    sent = agent.controller.calls[-1][0]  # s = 5: w_1 (0.5 s) is passed in time, dropped
+    pos, head = env.unwrapped.vehicle.position, env.unwrapped.vehicle.heading
+    back = ModelAgent.ego_to_world(sent, pos, head)
+    np.testing.assert_allclose(back[:3], world[1:], atol=1e-4)  # float32 waypoints
+    np.testing.assert_allclose(sent[:3], world_to_ego(world[1:], pos, head), atol=1e-5)
+    np.testing.assert_allclose(back[3], 2 * world[3] - world[2], atol=1e-4)  # extrapolated
+    assert model.planner.calls == 1
+
+
+def test_held_constant_speed_plan_is_the_same_plan_for_an_ego_on_it_and_does_not_brake():
+    """Re-timing keeps the PID's 0.5 s spacing: a car following a 20 m/s plan sees it still."""
+    from drivelab.sim.control import PIDController
+
+    agent, model = _linear_agent(k1=0, stride=1, plan_every=5, controller=PIDController())
+    heading, v = 0.4, 20.0
+    plan = np.stack([v * 0.5 * np.arange(1, 5), np.zeros(4)], -1).astype(np.float32)
+    with torch.no_grad():
+        model.planner.head.weight.zero_()
+        model.planner.head.bias.copy_(torch.from_numpy(plan.reshape(-1)))
+    env = _env(10.0, -5.0, heading)
+    for s in range(5):
+        env.unwrapped.vehicle.position = np.array([10.0, -5.0]) + v * 0.1 * s * np.array(
+            [np.cos(heading), np.sin(heading)])
+        record = _frame(s)
+        record["ego"][0] = v
+        agent.act(env, record)
+        np.testing.assert_allclose(agent.waypoints, plan, atol=1e-4)
+        assert not agent.controller.info["brake"]
+    assert model.planner.calls == 1
+
+
+def test_extras_are_kept_between_plans_and_refreshed_at_each_plan():
+    agent, model = _linear_agent(k1=2, stride=1, plan_every=5)
+    env = _env()
+    seen, planned = [], []
+    for t in range(7):
+        agent.act(env, _frame(t))
+        seen.append(agent.extras)
+        planned.append(agent.planned)
+    assert planned == [True, False, False, False, False, True, False]
+    assert {"planner/routing", "temporal/weights"} <= set(seen[3])
+    assert seen[1] is seen[4] and seen[5] is not seen[4]
+    np.testing.assert_array_equal(seen[0]["temporal/weights"], [0.0, 0.0])
+    np.testing.assert_array_equal(seen[5]["temporal/weights"], [1.0, 1.0])
+
+
+def test_pose_comes_from_the_record_without_env_and_is_required_to_hold():
+    import pytest
+
+    from drivelab.errors import DrivelabError
+
+    agent, _ = _linear_agent(plan_every=5)
+    with pytest.raises(DrivelabError, match="pose"):
+        agent.act(None, _frame(0))
+    agent.reset()
+    for t in range(3):
+        record = _frame(t)
+        record["pose"] = np.array([5.0 + t, 2.0, 0.1], np.float32)
+        agent.act(None, record)
+    with pytest.raises(ValueError, match="plan_every"):
+        _linear_agent(plan_every=0)
+
+
+def test_agent_runs_torch_with_one_thread_and_restores_the_setting():
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        agent, model = _linear_agent(plan_every=1)
+        agent.act(None, _frame(0))
+        assert model.encoder.threads == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_ego_to_world_inverts_world_to_ego():
+    from drivelab.sim.base import world_to_ego
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        points, xy, heading = rng.normal(size=(4, 2)) * 20, rng.normal(size=2) * 500, \
+            rng.uniform(-4, 4)
+        world = ModelAgent.ego_to_world(points, xy, heading)
+        np.testing.assert_allclose(world_to_ego(world, xy, heading), points, atol=1e-9)
+    # heading pi/2 faces world +y: ego forward -> +y, ego left (y) -> +x, as world_to_ego reads
+    np.testing.assert_allclose(ModelAgent.ego_to_world([[1.0, 0.0], [0.0, 1.0]], 0.0, np.pi / 2),
+                               [[0.0, 1.0], [1.0, 0.0]], atol=1e-12)

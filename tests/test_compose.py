@@ -69,6 +69,35 @@ def test_tiny_model_builds_and_runs():
     assert model.planner.mlp[0].weight.grad is not None
 
 
+@pytest.mark.parametrize("history_grad", [True, False])
+def test_history_grad_false_encodes_history_frames_without_gradient(history_grad):
+    """model.history_grad: false -> the K history frames reach the encoder under no_grad."""
+    from drivelab.contracts import TemporalModule, TemporalOutput
+
+    class HistoryOnly(TemporalModule):  # the context is the history mean: no current frame
+        in_dim = out_dim = W
+
+        def forward(self, current, history, history_mask):
+            return TemporalOutput(context=history.mean(dim=1))
+
+    model, _ = build_model({**tiny_node(), "history_grad": history_grad}, SPEC, check=False)
+    model.temporal = HistoryOnly()
+    batch = SPEC.example_batch(2)
+    batch["history_image"] = torch.rand_like(batch["history_image"])
+    current, history = model.encode_window(batch)
+    assert history.shape[:2] == (2, SPEC.history)
+    with torch.no_grad():  # the same features either way
+        ref = model.encode(batch["history_image"].flatten(0, 1), batch["history_ego"].flatten(0, 1))
+    assert torch.allclose(history.flatten(0, 1), ref, atol=1e-6)
+    out = model(batch)
+    out["waypoints"].sum().backward()
+    grad = model.encoder.proj.weight.grad
+    if history_grad:
+        assert grad is not None and grad.abs().sum() > 0
+    else:
+        assert grad is None or grad.abs().sum() == 0
+
+
 def test_model_built_from_a_dictconfig():
     from omegaconf import OmegaConf
 

@@ -46,7 +46,7 @@ GROUPS = (
     "controller",
 )
 #: YAML files under conf/ that are not an option of one of GROUPS.
-NOT_IN_A_GROUP = {"train.yaml", "evaluate.yaml", "hydra/default.yaml"}
+NOT_IN_A_GROUP = {"train.yaml", "evaluate.yaml", "openloop.yaml", "hydra/default.yaml"}
 
 
 def options(group: str) -> list[str]:

@@ -167,3 +167,46 @@ def test_constant_velocity_planner_keeps_lane_and_speed():
     log = drive(ctrl, plan, 10.0, ego_speed=20.0)
     assert np.abs(log["speed"] - 20.0).max() < 0.1
     assert np.abs(log["lat"]).max() < 0.05
+
+
+def _oracle_run(expert_state: str, steps: int, seed: int = 100007):
+    """The waypoint oracle (conf/controller/pid.yaml gains) on overtake ``seed``: per-step
+    target lane of the oracle's expert, ego y, and the final ScenarioStatus."""
+    from omegaconf import OmegaConf
+
+    from drivelab.agent import WaypointOracle
+    from drivelab.config import CONF_DIR
+    from drivelab.sim.suite import make_env as make_scenario
+
+    gains = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "controller" / "pid.yaml"))
+    env = make_scenario("overtake", render=False)
+    env.reset(seed=seed)
+    oracle = WaypointOracle(PIDController(**gains), expert_state=expert_state)
+    oracle.reset(env)
+    lanes, ys, info = [], [], {}
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(oracle.act(env, {}))
+        lanes.append(oracle.expert.target_lane_index[2])
+        ys.append(env.unwrapped.vehicle.position[1])
+        if terminated or truncated:
+            break
+    env.close()
+    return np.asarray(lanes), np.asarray(ys), info.get("drivelab", {})
+
+
+def test_waypoint_oracle_keeps_its_plans_lane_change():
+    """Overtake seed 100007 (leader at 3.6 m/s): the PID starts the planned lane change
+    before the expert's lane-change timer fires. Carrying the shadow expert's decisions
+    ("plan") commits to the change and overtakes as the expert does (168 steps); an expert
+    run on the real env ("real") sees the ego 0.6 m off its lane centre, counts itself as
+    still changing back into it, never targets lane 0 and the ego straddles the lanes."""
+    lanes, ys, status = _oracle_run("plan", 300)
+    assert status["success"] and not status["crashed"]
+    assert len(lanes) < 190  # the expert itself needs 168 steps
+    assert (lanes == 0).any() and ys.min() < 0.5  # it did drive in the left lane (y = 0)
+    lanes_real, ys_real, _ = _oracle_run("real", 60)  # the first 6 s show the dead-lock
+    assert not (lanes_real == 0).any() and 1.5 < ys_real[-1] < 3.5
+    with pytest.raises(ValueError, match="expert_state"):
+        from drivelab.agent import WaypointOracle
+
+        WaypointOracle(PIDController(), expert_state="shadow")

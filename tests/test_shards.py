@@ -74,6 +74,7 @@ def fake_episode(length: int = 60, path: str = "straight", image: int = IMAGE,
         "action": np.stack([0.001 * t, -0.001 * t], 1).astype(np.float32),
         "pose": np.stack([x + 100.0, y + 8.0, heading], 1).astype(np.float32),
         "neighbours": np.zeros((length, 3, 7), dtype=np.float32),
+        "perturbed": np.zeros(length, dtype=bool),
     }
 
 
@@ -389,6 +390,28 @@ def test_window_index_options(dataset: Path):
     assert f"{len(full.dataset('train'))} train / 10 val windows from 4 episodes" in text
 
 
+def test_windows_skip_steps_whose_label_horizon_holds_collection_noise(tmp_path: Path):
+    """A perturbation at steps 30..34 removes exactly the windows t with [t, t+20) touching it."""
+    seed = ids_in("train", 1)[0]
+    meta = fake_meta("test_straight", seed)
+    arrays = fake_episode(60)
+    arrays["perturbed"][30:35] = True
+    manifest = Manifest.load_or_create(tmp_path, image_size=IMAGE, bev_size=BEV,
+                                       horizon=HORIZON, collection={"note": "test data"})
+    manifest.add(manifest.record(write_episode(tmp_path, episode_id("test_straight", seed),
+                                               arrays, meta), meta))
+    manifest.save()
+    horizon = WAYPOINT_STEPS * HORIZON
+    clean = source(tmp_path, max_episodes={"val": 0}).dataset("train")
+    steps = [clean.locate(i)[1] for i in range(len(clean))]
+    expected = [t for t in range(60 - horizon)
+                if not any(30 <= u < 35 for u in range(t, t + horizon))]
+    assert steps == expected and 10 in steps and 11 not in steps and 35 in steps
+    assert clean[steps.index(35)]["image"][0, 0, 0] == pytest.approx(35 / 255)
+    everything = source(tmp_path, skip_perturbed=False, max_episodes={"val": 0}).dataset("train")
+    assert len(everything) == 60 - horizon
+
+
 def test_spec_must_match_the_manifest(dataset: Path):
     with pytest.raises(DataError) as err:
         source(dataset, spec={"image_size": 32})
@@ -452,7 +475,8 @@ def test_memory_stays_flat(tmp_path: Path):
     assert len(train) + len(src.dataset("val")) == 200 * 30
     data_bytes = 200 * 30 * (3 * IMAGE * IMAGE + 6 * BEV * BEV)
     held = _ndarray_bytes(src) + _ndarray_bytes(train)
-    assert held < 8 * 1024 and held < data_bytes / 100, held  # offsets only, no frames
+    # the index only: offsets per episode + one int32 step per window, no frames
+    assert held <= 4 * 200 * 30 + 16 * 1024 and held < data_bytes / 100, held
     assert not train._open  # nothing opened until a window is read
     for i in range(0, len(train), 97):
         train[i]

@@ -6,3 +6,13 @@ val_fraction: 0.05         # per scenario, by episode (Bench2Drive's 950/50 mix)
 recorder:
   image_size: ${data.spec.image_size}
   neighbours: 8
+# Recovery data (drivelab.sim.noise): in a fraction of the episodes the executed action is
+# perturbed for a few steps now and then; the stored action stays the expert's, and training
+# uses only steps whose 2 s label horizon is noise-free. episode_fraction: 0 turns it off.
+noise:
+  episode_fraction: 1.0
+  start_prob: 0.06     # per step, when no perturbation is running
+  min_steps: 3
+  max_steps: 8
+  steer: 0.3           # peak |steering offset|, ContinuousAction units ([-1, 1]): ~0.2-2 m off
+  accel: 0.3           # peak |acceleration offset|

@@ -13,11 +13,14 @@ max_throttle: 0.75       # TransFuser's throttle cap, as a fraction of +5 m/s^2
 max_brake: 1.0
 brake_speed: 0.4         # m/s: desired speed below this -> brake (TransFuser's 0.4)
 brake_ratio: 1.1         # brake when planned/current speed < 1 / 1.1
-# aim point distances (m), shorter than the code defaults (2.25 / 3.0, tuned on lane keeping):
-# the waypoint oracle then tracks the expert's lane changes (overtake: 4/4 seeds instead of
-# 2/4 behind a slow leader; docs/closed-loop.md)
-aim_distance_slow: 1.5
-aim_distance_fast: 2.0
+# aim point: the first waypoint >= 2.25 m (desired speed < 5.5 m/s) or 3.0 m away (TransFuser's).
+# It only matters below ~6 m/s: waypoint 1 is 0.5 s ahead. 1.5 / 2.0 m were used for a while
+# against the oracle straddling the lanes on overtake; the cause was the oracle's expert state
+# (drivelab.agent.WaypointOracle), and with it fixed both give 30/30 overtake seeds
+# (100010-100039) and 6/6 on intersection, roundabout, traffic_light, hard_brake
+# (docs/closed-loop.md).
+aim_distance_slow: 2.25
+aim_distance_fast: 3.0
 aim_speed_threshold: 5.5
 waypoint_dt: 0.5         # 2 Hz waypoints
 control_dt: 0.1          # 10 Hz control

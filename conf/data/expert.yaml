@@ -20,6 +20,7 @@ source:
   root: ${..root}
   spec: ${..spec}
   include_failed: false   # failed expert episodes stay on disk, flagged, out of training
+  skip_perturbed: true    # no window whose label horizon holds collection noise (sim/noise.py)
   verify: size            # size | sha256 (reads every byte) | none
   max_episodes: null      # per split, a stable subset (int or {train: n, val: m})
   train_windows: null     # at most this many windows per split (scale files set these)

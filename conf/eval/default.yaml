@@ -3,7 +3,9 @@ scenarios: null            # null: the whole suite
 episodes_per_scenario: 5
 first_seed: 100000         # never overlaps the training seeds
 gifs_per_scenario: 1
-plan_every: 1              # control steps between planner calls (1: every 10 Hz step)
+references: true           # make train's reference rows (expert, oracle, constant velocity); sweeps: false
+plan_every: 5              # control steps between planner calls: 5 = TEX-Drive's 2 Hz
+                           # (1: plan every 10 Hz step); held in between (drivelab.agent)
 reference_planner:         # the constant-velocity reference row
   name: constant_velocity
   in_dim: ${model.width}

@@ -11,6 +11,6 @@ model:
 trainer:
   max_epochs: 8
 collect:
-  episodes_per_scenario: 12
+  episodes_per_scenario: 24
 eval:
   episodes_per_scenario: 3

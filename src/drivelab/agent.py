@@ -1,10 +1,10 @@
 """Closed-loop agents: a trained model behind a FIFO feature buffer and PID, plus references.
 
-:class:`ModelAgent` (shared/DESIGN.md "Closed loop") encodes each frame once, keeps the
-encoded features of the last ``K1 * stride`` steps (the TEX-Drive historical feature
-buffer: K1 frames, one every ``stride`` steps), plans ego-frame waypoints and turns them
-into highway-env ContinuousAction with the PID controller. The references drive the same
-controller (waypoint oracle) or act directly (expert).
+:class:`ModelAgent` (shared/DESIGN.md "Closed loop") encodes each frame a plan reads once,
+keeps those features (the TEX-Drive historical feature buffer: K1 frames, one every
+``stride`` steps), plans ego-frame waypoints every ``plan_every`` steps, holds them in the
+world frame in between and turns them into highway-env ContinuousAction with the PID.
+The references drive the same controller (waypoint oracle) or act directly (expert).
 """
 
 from __future__ import annotations
@@ -31,55 +31,159 @@ def model_inputs(record: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Ten
 
 
 class ModelAgent:
-    """A trained DrivingModel in the loop: FIFO buffer of K1 features, planner, PID."""
+    """A trained DrivingModel in the loop: FIFO buffer of K1 features, a plan every
+    ``plan_every`` steps, the held plan re-expressed in the ego frame in between, PID.
+
+    Planning: at steps t = 0, P, 2P, ... (P = ``plan_every``; TEX-Drive predicts at 2 Hz,
+    i.e. P = 5 at drivelab's 10 Hz) the temporal module gets the features of frames
+    ``t - stride*K1 ... t - stride`` (oldest first; mask False, features zero, before the
+    episode start: the training windows mask those frames too) and the planner returns the
+    ego-frame waypoints ``w_1 .. w_H`` at ``k * 0.5 s``. Only frames some plan step reads
+    are encoded: frame t iff ``t + stride*i`` is a plan step for some i in 0..K1 (i = 0
+    only, when the temporal module has ``uses_history = False``); features are dropped once
+    no later plan can read them.
+
+    Holding (P > 1): the plan is stored in the world frame with the ego position at planning
+    time, ``p_0`` (the ego's own odometry: ``env.unwrapped.vehicle``, else the record's
+    ``pose``), as the trajectory ``p_0, w_1 .. w_H`` at times 0, 0.5, ..., H * 0.5 s. s steps
+    later the PID gets that trajectory sampled at ``s * 0.1 + k * 0.5 s``, k = 1..H,
+    re-expressed in the current ego frame (:func:`drivelab.sim.base.world_to_ego`): the part
+    already passed *in time* is dropped; the remaining planned waypoints are used exactly
+    where a sample falls on one (s a multiple of 5), linearly interpolated in between, and
+    past w_H the last segment is extrapolated at its own velocity, so the PID always gets H
+    points. Choice: the PID reads ``|w_1| / 0.5 s`` as the plan's speed and
+    ``|w_2 - w_1| / 0.5 s`` as the desired one (sim/control.py), so the raw remaining points
+    would, 4 steps after a 20 m/s plan, read 4 m/s "now" and fire the brake-ratio rule;
+    re-timing keeps its 2 Hz spacing. With P = 1 the planner's waypoints go to the PID as is.
+
+    ``torch_threads`` (1; None leaves torch's setting): threads for the batch-1 encode/plan
+    calls, restored afterwards; measured on 2 cores, 1 thread is faster (bench/closed_loop.py).
+    """
 
     kind = "model"
     needs_observation = True  # the recorded image/ego/goal of each step
 
-    def __init__(self, module: Any, controller: Any, plan_every: int = 1):
+    def __init__(self, module: Any, controller: Any, plan_every: int = 1,
+                 torch_threads: int | None = 1):
+        if int(plan_every) < 1:
+            raise ValueError(f"plan_every={plan_every}: it counts control steps between "
+                             f"planner calls and must be >= 1 (5 = TEX-Drive's 2 Hz).")
         self.model = module.model.eval()
         self.spec = module.spec
         self.controller = controller
-        self.plan_every = max(1, int(plan_every))
+        self.plan_every = int(plan_every)
+        self.torch_threads = None if torch_threads is None else int(torch_threads)
         self.k1, self.stride = int(self.spec.history), int(self.spec.stride)
-        self.buffer: deque[torch.Tensor] = deque(maxlen=self.k1 * self.stride + 1)
-        self.t = 0
-        self.waypoints: np.ndarray | None = None
-        self.extras: dict[str, np.ndarray] = {}
+        self.uses_history = bool(self.model.temporal.uses_history) and self.k1 > 0
+        lags = range(self.k1 + 1) if self.uses_history else range(1)
+        #: needed[t % P]: whether frame t is read by a plan step (t + stride*i, i in lags)
+        self.needed = [any((r + self.stride * i) % self.plan_every == 0 for i in lags)
+                       for r in range(self.plan_every)]
+        #: (step, tokens [1,N,d]) of the encoded frames a later plan still reads, oldest first
+        self.features: deque[tuple[int, torch.Tensor]] = deque()
+        self._empty: tuple[torch.Tensor, torch.Tensor] | None = None  # no-history inputs
+        self._resample: dict[int, np.ndarray] = {}  # s -> sampling weights over the plan
+        self.reset()
 
     def reset(self, env: Any = None) -> None:
-        self.buffer.clear()
+        self.features.clear()
         self.controller.reset()
-        self.t, self.waypoints, self.extras = 0, None, {}
+        self.t, self.plan_step = 0, 0
+        self.planned = False  # whether this step called the planner (evaluate logs it)
+        self.plan_waypoints: np.ndarray | None = None  # [H,2] planner output, at plan_step
+        self.plan_world: np.ndarray | None = None  # [H+1,2] world p_0, w_1..w_H (P > 1)
+        self.waypoints: np.ndarray | None = None  # [H,2] handed to the PID this step
+        self.extras: dict[str, np.ndarray] = {}
 
-    def _history(self, current: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _history(self, t: int, current: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Features of frames t - stride*K1 ... t - stride (oldest first) and their mask."""
-        hist = current.new_zeros(1, self.k1, *current.shape[1:])
-        mask = torch.zeros(1, self.k1, dtype=torch.bool)
-        for i in range(self.k1):
-            back = self.stride * (self.k1 - i)  # steps before now
-            if back < len(self.buffer):
-                hist[0, i] = self.buffer[-1 - back][0]
-                mask[0, i] = True
+        if not self.uses_history:
+            if self._empty is None or self._empty[0].shape[2:] != current.shape[1:]:
+                self._empty = (current.new_zeros(1, 0, *current.shape[1:]),
+                               torch.zeros(1, 0, dtype=torch.bool))
+            return self._empty
+        stored = dict(self.features)
+        steps = [t - self.stride * (self.k1 - i) for i in range(self.k1)]
+        zero = current.new_zeros(current.shape)
+        hist = torch.cat([stored.get(s, zero) for s in steps]).unsqueeze(0)
+        mask = torch.tensor([[s in stored for s in steps]], dtype=torch.bool)
         return hist, mask
 
-    @torch.no_grad()
-    def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
+    def _infer(self, t: int, record: dict[str, np.ndarray], plan: bool) -> None:
+        """Encode frame t (kept if a later plan reads it) and, if ``plan``, plan from it."""
         image, ego, goal = model_inputs(record)
         tokens = self.model.encode(image, ego)
-        self.buffer.append(tokens)
-        if self.waypoints is None or self.t % self.plan_every == 0:
-            if self.model.temporal.uses_history:
-                history, mask = self._history(tokens)
-            else:
-                history = tokens.new_zeros(1, 0, *tokens.shape[1:])
-                mask = torch.zeros(1, 0, dtype=torch.bool)
+        if self.uses_history:
+            oldest = t - self.stride * self.k1  # plans at steps >= t read no earlier frame
+            while self.features and self.features[0][0] < oldest:
+                self.features.popleft()
+            self.features.append((t, tokens))
+        if plan:
+            history, mask = self._history(t, tokens)
             out = self.model.plan(tokens, history, mask, goal, ego)
-            self.waypoints = out["waypoints"][0].numpy()
+            self.plan_waypoints = out["waypoints"][0].numpy()
             self.extras = {f"planner/{k}": v[0].numpy() for k, v in out["planner"].items()
                            if torch.is_tensor(v)}
             self.extras.update({f"temporal/{k}": v[0].numpy()
                                 for k, v in out["temporal"].items() if torch.is_tensor(v)})
+
+    @staticmethod
+    def ego_pose(env: Any, record: dict[str, np.ndarray]) -> tuple[np.ndarray, float]:
+        """The ego's own world pose (x, y), heading: its odometry, no other scene state."""
+        vehicle = getattr(getattr(env, "unwrapped", env), "vehicle", None)
+        if vehicle is not None:
+            return np.asarray(vehicle.position, dtype=np.float64), float(vehicle.heading)
+        if "pose" in record:
+            pose = np.asarray(record["pose"], dtype=np.float64)
+            return pose[:2], float(pose[2])
+        from drivelab.errors import DrivelabError
+
+        raise DrivelabError("ModelAgent with plan_every > 1 holds its plan in the world frame "
+                            "and needs the ego pose: pass the env (env.unwrapped.vehicle) or "
+                            "a record with 'pose' (StepRecorder records it), or plan_every=1.")
+
+    @staticmethod
+    def ego_to_world(points: np.ndarray, ego_xy: np.ndarray, heading: float) -> np.ndarray:
+        """Ego frame (x forward, y left) ``[..., 2]`` -> world xy: inverse of world_to_ego."""
+        c, s = np.cos(heading), np.sin(heading)
+        # world = ego_xy + R(heading) (x, -y): x_w = c x + s y, y_w = s x - c y (y left)
+        return np.asarray(points, dtype=np.float64) @ np.array([[c, s], [s, -c]]) + ego_xy
+
+    def held_waypoints(self, s: int, ego_xy: np.ndarray, heading: float) -> np.ndarray:
+        """The held plan ``s`` steps after planning, sampled at s + 5 (k+1) steps, ego frame."""
+        weights = self._resample.get(s)
+        if weights is None:  # [H, H+1] linear interpolation (extrapolation past w_H) matrix
+            h = len(self.plan_world) - 1
+            j = (s + WAYPOINT_STEPS * np.arange(1, h + 1)) / WAYPOINT_STEPS  # in 0.5 s units
+            idx = np.minimum(np.floor(j).astype(np.int64), h - 1)
+            weights = np.zeros((h, h + 1))
+            weights[np.arange(h), idx] = 1.0 - (j - idx)
+            weights[np.arange(h), idx + 1] = j - idx
+            self._resample[s] = weights
+        return world_to_ego(weights @ self.plan_world, ego_xy, heading).astype(np.float32)
+
+    def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
+        t = self.t
+        plan = self.planned = self.plan_waypoints is None or t % self.plan_every == 0
+        if plan or self.needed[t % self.plan_every]:
+            threads = torch.get_num_threads()
+            if self.torch_threads is not None and threads != self.torch_threads:
+                torch.set_num_threads(self.torch_threads)
+            try:
+                with torch.inference_mode():
+                    self._infer(t, record, plan)
+            finally:
+                if torch.get_num_threads() != threads:
+                    torch.set_num_threads(threads)
+        if self.plan_every == 1:
+            self.waypoints = self.plan_waypoints
+        elif plan:
+            self.plan_step, self.waypoints = t, self.plan_waypoints
+            ego_xy, heading = self.ego_pose(env, record)
+            self.plan_world = np.concatenate(
+                [ego_xy[None], self.ego_to_world(self.plan_waypoints, ego_xy, heading)])
+        else:
+            self.waypoints = self.held_waypoints(t - self.plan_step, *self.ego_pose(env, record))
         self.t += 1
         return self.controller.control(self.waypoints, float(record["ego"][0]))
 
@@ -111,17 +215,35 @@ class WaypointOracle:
     included, so the future is the one the real env would see) for ``H * 5 + replan_every``
     steps; the ego poses of that shadow rollout are re-expressed in the current ego frame
     at every step (2 Hz samples, H of them) and fed to the same controller as the models.
-    A real expert runs alongside on the real env (its action unused) so that its internal
-    state (MOBIL's lane-change timer, the search's current choice) is the one copied into
-    each shadow rollout: a fresh expert per rollout would postpone every lane change forever.
+
+    The expert's internal state (MOBIL's target lane and lane-change timer, the search's
+    current choice) is carried from plan to plan. ``expert_state="plan"`` (default): the
+    next rollout starts from the shadow expert as it was ``replan_every`` steps into the
+    current one, so the oracle keeps the decisions its plan committed to. ``"real"`` (the
+    earlier scheme) runs an expert alongside on the real env, its action unused, and copies
+    that one; but the PID starts a planned lane change before the expert's own timer fires
+    (waypoint 1 is 0.5 s ahead), and once the ego is 0.6 m off its lane centre that expert
+    counts itself as still "changing" back into its lane and never decides the change:
+    every later plan says "back right, then left" and the ego straddles the lanes behind
+    the leader until the time limit (overtake, docs/closed-loop.md). A fresh expert per
+    rollout would postpone every lane change forever (its timer restarts at 0). The carried
+    copy outlives its shadow env, so an expert must hold decision state only, no references
+    into the env (true of every drivelab expert).
     """
 
     kind = "oracle"
     needs_observation = False
+    EXPERT_STATES = ("plan", "real")
 
-    def __init__(self, controller: Any, horizon: int = 4, replan_every: int = 5):
+    def __init__(self, controller: Any, horizon: int = 4, replan_every: int = 5,
+                 expert_state: str = "plan"):
+        if expert_state not in self.EXPERT_STATES:
+            raise ValueError(f"expert_state={expert_state!r}: use 'plan' (carry the shadow "
+                             "expert's decisions) or 'real' (an expert run on the real env)")
         self.controller, self.horizon = controller, int(horizon)
         self.replan_every = max(1, int(replan_every))
+        self.expert_state = expert_state
+        self._next_expert: Any = None  # the shadow expert replan_every steps in
         self.plan: np.ndarray | None = None  # [L, 2] future world positions, 10 Hz
         self.since = 0
         self.extras: dict[str, np.ndarray] = {}
@@ -132,27 +254,35 @@ class WaypointOracle:
         self.expert = make_expert(env)
         self.expert.reset(env)
         self.controller.reset()
-        self.plan, self.since = None, 0
+        self.plan, self.since, self._next_expert = None, 0, None
 
-    def _shadow(self, env: Any) -> np.ndarray:
+    def _shadow(self, env: Any) -> tuple[np.ndarray, Any]:
+        """The expert's rollout from now: ego positions ``[L, 2]`` (one per 10 Hz step) and a
+        copy of the rollout's expert after ``replan_every`` steps (the next plan's start)."""
         # one deepcopy for both, so the expert's references into the env map to the copy
         sim, expert = copy.deepcopy((env.unwrapped, self.expert))
-        poses = []
-        for _ in range(self.horizon * WAYPOINT_STEPS + self.replan_every):
+        poses, carried = [], None
+        for k in range(self.horizon * WAYPOINT_STEPS + self.replan_every):
+            if k == self.replan_every:
+                carried = copy.deepcopy(expert)
             action = expert.act(sim)
             sim.step(np.asarray(action, np.float32))
             poses.append(np.array(sim.vehicle.position, dtype=np.float64))
             if sim.vehicle.crashed:
                 break
-        return np.stack(poses)
+        return np.stack(poses), carried if carried is not None else expert
 
     def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
         if self.plan is None or self.since >= self.replan_every:
-            self.plan, self.since = self._shadow(env), 0
+            if self.expert_state == "plan" and self._next_expert is not None:
+                self.expert = self._next_expert
+            self.plan, self._next_expert = self._shadow(env)
+            self.since = 0
         ego = env.unwrapped.vehicle
         idx = [min(self.since + WAYPOINT_STEPS * (k + 1) - 1, len(self.plan) - 1)
                for k in range(self.horizon)]
         waypoints = world_to_ego(self.plan[idx], np.asarray(ego.position), float(ego.heading))
         self.since += 1
-        self.expert.act(env)  # advance the real expert's state as if it drove this step
+        if self.expert_state == "real":
+            self.expert.act(env)  # advance the real expert's state as if it drove this step
         return self.controller.control(waypoints.astype(np.float32), float(ego.speed))

@@ -50,11 +50,14 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
     import numpy as np
 
     from drivelab.sim.expert import make_expert
+    from drivelab.sim.noise import ActionNoise
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import SCENARIOS, make_env
 
     started = time.perf_counter()
     env = make_env(scenario)
+    noise = ActionNoise(**(settings.get("noise") or {}))
+    noise.reset(scenario, seed)
     try:
         env.reset(seed=seed)
         expert = make_expert(env)
@@ -65,8 +68,9 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
         total_reward = 0.0
         while True:
             action = np.asarray(expert.act(env), dtype=np.float32)
-            steps.append(recorder.record(env, action))
-            _, reward, terminated, truncated, info = env.step(action)
+            executed, perturbed = noise(action)
+            steps.append(recorder.record(env, action, perturbed))
+            _, reward, terminated, truncated, info = env.step(executed)
             total_reward += float(reward)
             if terminated or truncated:
                 break
@@ -83,6 +87,7 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
         "ability": SCENARIOS[scenario].ability,
         "seed": seed,
         "length": len(steps),
+        "perturbed_steps": int(arrays["perturbed"].sum()),
         "outcome": outcome,
         "reward": total_reward,
         "wall_time_s": round(time.perf_counter() - started, 3),
@@ -116,7 +121,7 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
     workers = max(1, int(cfg.get("workers") or 1))
     log.info("%d episodes planned, %d on disk, %d to collect with %d workers into %s",
              len(planned), len(planned) - len(jobs), len(jobs), workers, root)
-    settings = {"recorder": c.get("recorder", {})}
+    settings = {"recorder": c.get("recorder", {}), "noise": c.get("noise") or {}}
     failures: list[str] = []
     started = time.perf_counter()
     with Progress("[progress.description]{task.description}", BarColumn(),
@@ -160,7 +165,8 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     recorder = StepRecorder(**c.get("recorder", {}))
     return {"image_size": recorder.image_size, "bev_size": recorder.bev_size,
             "horizon": int(cfg.data.spec.horizon), "val_fraction": float(c["val_fraction"]),
-            "collection": {"scenarios": c.get("scenarios"), "recorder": c.get("recorder")}}
+            "collection": {"scenarios": c.get("scenarios"), "recorder": c.get("recorder"),
+                           "noise": c.get("noise")}}
 
 
 def print_summary(summary: dict[str, Any]) -> None:

@@ -63,7 +63,7 @@ def run_episode(kind: str, scenario: str, seed: int, settings: dict[str, Any],
     env = make_env(scenario)
     agent = build_agent(kind, settings)
     recorder = StepRecorder(**settings.get("recorder", {}), bev=False)
-    frames, extras = [], []
+    frames, extras, motion = [], [], []
     reward, steps, info = 0.0, 0, {}
     no_action = np.zeros(2, np.float32)
     try:
@@ -73,7 +73,10 @@ def run_episode(kind: str, scenario: str, seed: int, settings: dict[str, Any],
             record = recorder.record(env, no_action) if agent.needs_observation else {}
             action = np.asarray(agent.act(env, record), np.float32)
             if agent.extras:
-                extras.append(agent.extras)
+                extras.append({**agent.extras,
+                               "planned": np.asarray(getattr(agent, "planned", True), bool)})
+                ego = env.unwrapped.vehicle  # logged ego motion, for behavioural phases (Fig. 4)
+                motion.append((*ego.position, ego.heading, ego.speed, *action))
             if gif:
                 frames.append(env.render())
             _, r, terminated, truncated, info = env.step(action)
@@ -89,6 +92,7 @@ def run_episode(kind: str, scenario: str, seed: int, settings: dict[str, Any],
     if out_dir and extras:
         keys = sorted(set().union(*extras))
         arrays = {k.replace("/", "__"): np.stack([e[k] for e in extras if k in e]) for k in keys}
+        arrays["ego_motion"] = np.asarray(motion, np.float32)  # x, y, heading, speed, acc, steer
         Path(out_dir, "extras").mkdir(parents=True, exist_ok=True)
         np.savez_compressed(Path(out_dir, "extras", f"{episode}.npz"), **arrays)
     if out_dir and frames:

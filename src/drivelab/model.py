@@ -21,11 +21,13 @@ from drivelab.errors import CompositionError
 class DrivingModel(nn.Module):
     """encoder (per frame) -> temporal (current + K history tokens) -> planner."""
 
-    def __init__(self, encoder: Encoder, temporal: TemporalModule, planner: Planner):
+    def __init__(self, encoder: Encoder, temporal: TemporalModule, planner: Planner,
+                 history_grad: bool = True):
         super().__init__()
         self.encoder = encoder
         self.temporal = temporal
         self.planner = planner
+        self.history_grad = bool(history_grad)
 
     def encode(self, image: Tensor, ego: Tensor) -> Tensor:
         """``image [B,C,H,W]``, ``ego [B,E]`` -> ``tokens [B,N,d]``."""
@@ -36,6 +38,10 @@ class DrivingModel(nn.Module):
 
         History frames go through the encoder in one batch of ``B*K`` frames. A temporal
         module with ``uses_history = False`` gets an empty ``[B,0,N,d]`` history instead.
+        With ``history_grad=False`` (YAML ``model.history_grad``) the K history frames are
+        encoded without gradient, as the closed-loop FIFO buffer holds features computed at
+        earlier steps (TEX-Drive Sec. 3.2 "stores previously encoded features"): the encoder
+        learns from the current frame only, and training skips K1 backward passes per window.
         """
         image, ego = batch["image"], batch["ego"]
         b = image.shape[0]
@@ -44,6 +50,11 @@ class DrivingModel(nn.Module):
             return current, current.new_zeros(b, 0, *current.shape[1:])
         h_img, h_ego = batch["history_image"], batch["history_ego"]
         k = h_img.shape[1]
+        if not self.history_grad:
+            current = self.encode(image, ego)
+            with torch.no_grad():
+                history = self.encode(h_img.flatten(0, 1), h_ego.flatten(0, 1))
+            return current, history.unflatten(0, (b, k))
         frames = torch.cat([image.unsqueeze(1), h_img], dim=1).flatten(0, 1)
         egos = torch.cat([ego.unsqueeze(1), h_ego], dim=1).flatten(0, 1)
         tokens = self.encode(frames, egos).unflatten(0, (b, k + 1))
@@ -134,7 +145,8 @@ def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[Dri
     temporal = build_component("temporal", cfg["temporal"])
     planner = build_component("planner", cfg["planner"])
     check_widths(spec, encoder, temporal, planner)
-    model = DrivingModel(encoder, temporal, planner)
+    model = DrivingModel(encoder, temporal, planner,
+                         history_grad=bool(cfg.get("history_grad", True)))
     losses = build_losses(cfg.get("losses", []))
     if check:
         dry_run(model, spec, losses)

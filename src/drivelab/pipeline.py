@@ -5,7 +5,13 @@
 3. drive the best checkpoint closed-loop through the suite, beside the reference rows
    (expert, waypoint oracle, constant velocity; cached per evaluation setting under the
    data root, since they do not depend on the model);
-4. print DS, SR and per-ability success side by side and write ``eval.json`` in the run dir.
+4. print DS, SR and per-ability success side by side and write ``eval.json`` in the run dir;
+5. write ``result.json``: the one file a study's report step reads (experiment, seed, the
+   swept values, closed-loop metrics, Table 3's specialisation metrics, validation metrics).
+
+In a sweep (``sweeps/``) every job is one pipeline run. ``eval.references=false`` skips the
+reference rows (the study computes them once); a job whose ``result.json`` matches its config
+hash is skipped, and a killed one resumes from its ``last.ckpt``, so a study is re-runnable.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from drivelab.cli import hydra_entry
-from drivelab.training.runinfo import read_json, write_json_atomic
+from drivelab.training.runinfo import config_hash, git_revision, read_json, write_json_atomic
 
 log = logging.getLogger("drivelab.pipeline")
 REFERENCES = ("expert", "oracle", "constant_velocity")
@@ -51,12 +57,53 @@ def _reference(kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: 
     return report
 
 
+def _swept(cfg: DictConfig) -> dict[str, Any]:
+    """The experiment choice and the command-line overrides of this job (its study coordinates)."""
+    hc = HydraConfig.get()
+    overrides = {}
+    for item in hc.overrides.task:
+        key, _, value = item.partition("=")
+        overrides[key.lstrip("+~")] = value
+    return {"experiment": hc.runtime.choices.get("experiment") or "default",
+            "overrides": overrides}
+
+
+def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
+    """``result.json``: what a study's report reads from one job (see the module docstring)."""
+    from drivelab.eval.routing import specialization_from_dir
+
+    metrics = read_json(run_dir / "metrics.json") or {}
+    result = {
+        **_swept(cfg),
+        "seed": int(cfg.seed),
+        "scale": str(cfg.get("scale_name", "")),
+        "temporal": str(cfg.model.temporal.name),
+        "planner": str(cfg.model.planner.name),
+        "overall": report["overall"],
+        "per_ability": report["per_ability"],
+        "per_scenario": report["per_scenario"],
+        "specialization": specialization_from_dir(run_dir / "eval" / "extras"),
+        "val": {k: v for k, v in metrics.items() if k.startswith("val/")},
+        "train_wall_time_s": metrics.get("wall_time_s"),
+        "eval_wall_time_s": report.get("wall_time_s"),
+        "config_hash": chash,
+        "git_rev": git_revision(),
+    }
+    write_json_atomic(run_dir / "result.json", result)
+    return result
+
+
 def main_job(cfg: DictConfig) -> dict[str, Any]:
     from drivelab import evaluate as ev
     from drivelab import train as tr
     from drivelab.sim.suite import SCENARIOS
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    chash = config_hash(cfg)
+    done = read_json(run_dir / "result.json")
+    if done and done.get("config_hash") == chash and cfg.get("resume", True):
+        log.info("%s already holds result.json for this config: skipping", run_dir)
+        return done
     if _uses_expert_data(cfg):
         from drivelab.collect import collect, print_summary
 
@@ -74,13 +121,15 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     model = ev.evaluate("checkpoint", settings, scenarios, episodes, int(cfg.eval.first_seed),
                         int(cfg.workers), run_dir / "eval", int(cfg.eval.gifs_per_scenario),
                         label=f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})")
-    refs = {k: _reference(k, cfg, settings, scenarios, episodes) for k in REFERENCES}
+    refs = ({k: _reference(k, cfg, settings, scenarios, episodes) for k in REFERENCES}
+            if cfg.eval.get("references", True) else {})
     report = {**model, "ckpt": str(ckpt),
               "references": {k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
                              for k, r in refs.items()}}
     write_json_atomic(run_dir / "eval.json", report)
     ev.print_report([model, *refs.values()])
-    log.info("run dir: %s (checkpoint, metrics.json, eval.json)", run_dir)
+    write_result(cfg, run_dir, report, chash)
+    log.info("run dir: %s (checkpoint, metrics.json, eval.json, result.json)", run_dir)
     return report
 
 

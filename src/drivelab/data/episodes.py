@@ -4,9 +4,9 @@
 reads the manifest, checks it against the data spec and the shards against the manifest,
 and hands out one :class:`EpisodeWindows` dataset per split.
 
-Memory stays flat however large the dataset: a dataset holds only the episodes' shard paths
-and an ``[E+1]`` offset array (window ``i`` -> episode, step by binary search); no frame is
-read before ``__getitem__``. HDF5 files are opened lazily in the process that reads them
+Memory stays flat however large the dataset: a dataset holds only the episodes' shard paths,
+an ``[E+1]`` offset array and one int32 step per window (window ``i`` -> episode by binary
+search, then its step t); no frame is read before ``__getitem__``. HDF5 files are opened lazily in the process that reads them
 (one small LRU of handles per process id, so DataLoader workers never share a handle forked
 from the parent) and a window reads only its ``K1 + 1`` frames.
 
@@ -17,6 +17,15 @@ zeros and ``history_mask`` False before the episode start); ``waypoints[k]`` = e
 at ``t + 5(k+1)`` (2 Hz) in the ego frame of ``t`` (x forward, y left), with
 ``waypoint_mask`` False past the episode's end; ``action`` = the expert's action at ``t``;
 ``bev`` (if asked) = the 6-channel BEV / 255.
+
+With ``neighbours=True`` (open-loop evaluation, :mod:`drivelab.openloop`) a window also
+carries the logged neighbours at the waypoint times ``t + 5(k+1)``, in the ego frame of
+``t``: ``neighbours_xy [M,H,2]`` (row ``m`` of the neighbour log at that step),
+``neighbours_mask [M,H]`` (present and inside the episode), ``neighbours_heading [M,H]``
+(relative to the ego heading at ``t``, + = left) and ``neighbours_size [M,H,2]`` (logged
+length, and :data:`drivelab.sim.record.DEFAULT_WIDTH` since the log has no widths). The log
+sorts neighbours nearest first *at each step*, so row ``m`` is not one vehicle over time:
+the rows are a set of boxes per time, which is what a collision test needs. Padding is 0.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ from drivelab.data.schema import EGO_DIM, EGO_SCALE, GOAL_DIM, WAYPOINT_STEPS, e
 from drivelab.data.shards import RECOLLECT, open_shard
 from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
+from drivelab.sim.record import DEFAULT_WIDTH
 
 #: per-step arrays a window needs besides frames; loaded whole when an episode is opened
 SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose")
@@ -56,8 +66,13 @@ class EpisodeSource:
     ``full_horizon``: only steps whose whole waypoint horizon lies inside the episode, so
     ``waypoint_mask`` is all True (losses that ignore the mask then never see padding).
     ``bev``: add the BEV (privileged input for teachers and auxiliary losses).
+    ``neighbours``: add the logged neighbours at the waypoint times (module docstring; for
+    the open-loop collision rate, off by default so training windows are unchanged).
     ``max_open_files``: HDF5 handles kept open per process (an LRU, ~0.4 MB each). Measured
     on 2 CPU cores: a window from an open episode ~0.8 ms, ~3.5 ms if it must open one.
+    ``skip_perturbed``: leave out steps whose label horizon (the actions of steps t ..
+    t + 5H - 1) includes collection noise (:mod:`drivelab.sim.noise`), so every label is the
+    expert's own driving -- the steps right after a perturbation then teach recovery.
     """
 
     def __init__(
@@ -73,6 +88,8 @@ class EpisodeSource:
         full_horizon: bool = True,
         bev: bool = False,
         max_open_files: int = 64,
+        neighbours: bool = False,
+        skip_perturbed: bool = True,
     ):
         s = dict(spec)
         size = s.get("image_size", 64)
@@ -83,6 +100,8 @@ class EpisodeSource:
         self.window_stride = int(window_stride)
         self.full_horizon = bool(full_horizon)
         self.bev = bool(bev)
+        self.neighbours = bool(neighbours)
+        self.skip_perturbed = bool(skip_perturbed)
         self.max_open_files = int(max_open_files)
         if self.window_stride < 1:
             raise DataError(f"window_stride={window_stride} must be >= 1.")
@@ -187,13 +206,23 @@ class EpisodeWindows(Dataset):
         self.spec = spec
         self.root = source.root
         self.bev = source.bev
+        self.neighbours = source.neighbours
+        self.small_fields = SMALL_FIELDS + (("neighbours",) if self.neighbours else ())
         self.window_stride = source.window_stride
         self.max_open_files = source.max_open_files
         self.paths = [os.path.join(source.root, r.shard) for r in records]
         self.episode_ids = [r.episode_id for r in records]
+        self.scenarios = [r.scenario for r in records]
         self.lengths = lengths = np.array([r.length for r in records], dtype=np.int64)
         usable = lengths - (WAYPOINT_STEPS * spec.horizon if source.full_horizon else 0)
-        counts = np.where(usable > 0, (usable - 1) // self.window_stride + 1, 0)
+        steps = [np.arange(0, max(int(n), 0), self.window_stride, dtype=np.int32)
+                 for n in usable]
+        if source.skip_perturbed:
+            steps = [self._clean(i, st, WAYPOINT_STEPS * spec.horizon)
+                     for i, st in enumerate(steps)]
+        #: step t of every window, episode after episode (4 bytes a window)
+        self.window_steps = (np.concatenate(steps) if steps else np.zeros(0, np.int32))
+        counts = np.array([len(st) for st in steps], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         total = int(self.offsets[-1])
         self.picks = None
@@ -212,7 +241,24 @@ class EpisodeWindows(Dataset):
             raise IndexError(index)
         flat = int(self.picks[index]) if self.picks is not None else index
         episode = int(np.searchsorted(self.offsets, flat, side="right")) - 1
-        return episode, (flat - int(self.offsets[episode])) * self.window_stride
+        return episode, int(self.window_steps[flat])
+
+    def _clean(self, episode: int, steps: np.ndarray, horizon: int) -> np.ndarray:
+        """``steps`` whose actions t .. t + horizon - 1 were all the expert's own."""
+        if len(steps) == 0:
+            return steps
+        path = self.paths[episode]
+        try:
+            with open_shard(path) as h5:
+                perturbed = np.asarray(h5["perturbed"][...], dtype=bool)
+        except (OSError, KeyError) as exc:
+            raise DataError(f"Shard {path} has no readable 'perturbed' steps ({exc!r}). "
+                            f"{RECOLLECT}") from exc
+        if not perturbed.any():
+            return steps
+        count = np.concatenate([[0], np.cumsum(perturbed)])
+        end = np.minimum(steps + horizon, len(perturbed))
+        return steps[count[end] - count[steps] == 0]
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickled for spawned workers without open handles (each process opens its own)."""
@@ -237,7 +283,7 @@ class EpisodeWindows(Dataset):
             if image.shape[1:] != (3, h, w):
                 raise DataError(f"Shard {path} has images {image.shape[1:]}, data.spec "
                                 f"expects (3, {h}, {w}). {RECOLLECT}")
-            small = {name: h5[name][...] for name in SMALL_FIELDS}
+            small = {name: h5[name][...] for name in self.small_fields}
             if any(len(v) != self.lengths[episode] for v in small.values()):
                 raise DataError(f"Shard {path} does not hold the {self.lengths[episode]} steps "
                                 f"the manifest lists. {RECOLLECT}")
@@ -301,7 +347,38 @@ class EpisodeWindows(Dataset):
             "waypoint_mask": torch.from_numpy(waypoint_mask),
             "action": torch.from_numpy(small["action"][t].copy()),
         }
+        if self.neighbours:
+            window.update(self._neighbour_futures(small, t, future, waypoint_mask))
         if self.bev:
             window["bev"] = torch.from_numpy(self._frames(entry, "bev", [t], path)[0]).float() \
                 .div_(255.0)
         return window
+
+    @staticmethod
+    def _neighbour_futures(small: dict[str, np.ndarray], t: int, future: np.ndarray,
+                           inside: np.ndarray) -> dict[str, torch.Tensor]:
+        """The neighbour log at steps ``future`` ``[H]`` in the ego frame of ``t`` (module
+        docstring): the logged boxes a predicted trajectory is checked against."""
+        log = small["neighbours"]  # [T, M, 7]: present, x, y, vx, vy, heading, length (world)
+        pose = small["pose"]
+        m, h = log.shape[1], len(future)
+        xy = np.zeros((m, h, 2), dtype=np.float32)
+        heading = np.zeros((m, h), dtype=np.float32)
+        size = np.zeros((m, h, 2), dtype=np.float32)
+        mask = np.zeros((m, h), dtype=bool)
+        steps = future[inside]
+        if m and len(steps):
+            rows = log[steps].transpose(1, 0, 2).astype(np.float64)  # [M, h_in, 7]
+            present = rows[..., 0] > 0.5
+            ego_heading = float(pose[t, 2])
+            local = world_to_ego(rows[..., 1:3], pose[t, :2], ego_heading)
+            rel = -((rows[..., 5] - ego_heading + np.pi) % (2 * np.pi) - np.pi)  # + = left
+            xy[:, inside] = np.where(present[..., None], local, 0.0)
+            heading[:, inside] = np.where(present, rel, 0.0)
+            size[:, inside, 0] = np.where(present, rows[..., 6], 0.0)
+            size[:, inside, 1] = np.where(present, DEFAULT_WIDTH, 0.0)
+            mask[:, inside] = present
+        return {"neighbours_xy": torch.from_numpy(xy),
+                "neighbours_mask": torch.from_numpy(mask),
+                "neighbours_heading": torch.from_numpy(heading),
+                "neighbours_size": torch.from_numpy(size)}

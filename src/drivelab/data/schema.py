@@ -43,6 +43,8 @@ STEP_FIELDS: dict[str, tuple[str, str]] = {
     "pose": ("[T,3] ego world x, y, heading (highway-env frame)", "float32"),
     "neighbours": ("[T,M,7] present, x, y, vx, vy, heading, length of the M nearest vehicles, "
                    "world frame", "float32"),
+    "perturbed": ("[T] True where collection noise was added to the executed action (the "
+                  "stored action is the expert's own; drivelab.collect `collect.noise`)", "bool"),
 }
 BEV_CHANNELS = ("drivable", "lane_lines", "vehicles", "ego", "route", "signal")
 #: divide raw ego measurements by these to get the model's ego vector (order of EGO_FIELDS)

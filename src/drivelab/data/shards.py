@@ -57,7 +57,7 @@ from drivelab.data.schema import COMMANDS, STEP_FIELDS
 from drivelab.errors import DataError
 
 #: version of the shard layout (fields, dtypes, attributes); bump when a reader must change
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: + perturbed (collection noise)
 SHARD_DIR = "shards"
 SUFFIX = ".h5"
 COMPRESSION = "gzip"
@@ -75,6 +75,7 @@ TRAILING_SHAPES: dict[str, tuple[int | None, ...]] = {
     "action": (2,),
     "pose": (3,),
     "neighbours": (None, 7),
+    "perturbed": (),
 }
 if set(TRAILING_SHAPES) != set(STEP_FIELDS):  # keep this table in step with schema.py
     raise RuntimeError(

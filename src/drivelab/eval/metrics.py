@@ -35,7 +35,14 @@ the five abilities (:data:`drivelab.sim.base.ABILITIES`) of their success rates.
 
 Open loop: :func:`open_loop_metrics` compares predicted and logged waypoints (L2 per horizon
 step as Bench2Drive's "L2 Error", ADE, FDE) and checks the predicted trajectory for
-collisions with the logged neighbours at the same future times.
+collisions with the logged neighbours at the same future times. "Avg." is TEX-Drive's
+(Table 1 "Avg. L2", Table 5 "Avg." of L2 and Collision): the plain mean of the per-horizon
+values, e.g. ST-P3's (1.33 + 2.11 + 2.90) / 3 = 2.11 in Table 5. The collision test
+(:func:`boxes_overlap`) places the ego's ``ego_length x ego_width`` box (highway-env's 5 m x
+2 m) at every predicted waypoint, heading along the predicted motion, and each logged
+neighbour's box (its logged length and heading; width 2 m, the log has none) at the same
+time; two oriented rectangles collide when no separating axis exists (touching counts).
+:mod:`drivelab.openloop` runs these over the validation split.
 """
 
 from __future__ import annotations
@@ -304,11 +311,15 @@ def open_loop_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray | N
 
     Returns:
         ``l2_per_step`` (mean L2 at each horizon step, list of H), ``l2`` (dict
-        ``"0.5s" -> value``), ``l2_mean`` (mean over every valid waypoint: Bench2Drive's L2
-        Error), ``ade`` (mean per-sample average displacement), ``fde`` (mean L2 at each
-        sample's last valid step), ``samples``; with neighbours also ``collision_rate`` (the
-        fraction of samples whose predicted ego box overlaps a present neighbour box at some
-        valid step) and ``collision_steps`` (per-step overlap rate, list of H).
+        ``"0.5s" -> value``), ``l2_avg`` (mean of ``l2_per_step``: TEX-Drive's "Avg. L2"),
+        ``l2_mean`` (mean over every valid waypoint: Bench2Drive's L2 Error; equal to
+        ``l2_avg`` when every waypoint is valid), ``ade`` (mean per-sample average
+        displacement), ``fde`` (mean L2 at each sample's last valid step), ``samples``; with
+        neighbours also ``collision_rate`` (the fraction of samples whose predicted ego box
+        overlaps a present neighbour box at some valid step), ``collision_steps`` (per-step
+        overlap rate among the samples valid at that step, list of H), ``collision`` (the
+        same as ``"0.5s" -> value``) and ``collision_avg`` (their mean: TEX-Drive Table 5's
+        "Avg." collision).
     """
     pred = np.asarray(pred, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
@@ -330,6 +341,7 @@ def open_loop_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray | N
     out: dict[str, Any] = {
         "l2_per_step": [float(x) for x in per_step],
         "l2": {f"{(k + 1) * dt:g}s": float(per_step[k]) for k in range(h)},
+        "l2_avg": float(np.nanmean(per_step)) if mask.any() else float("nan"),
         "l2_mean": float(err[mask].mean()) if mask.any() else float("nan"),
         "ade": float(ade.mean()) if len(ade) else float("nan"),
         "fde": float(fde.mean()) if len(fde) else float("nan"),
@@ -351,5 +363,9 @@ def open_loop_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray | N
         hit &= present & mask[:, :, None]
         step_hit = hit.any(axis=2)  # [N, H]
         out["collision_rate"] = float(step_hit.any(axis=1).mean()) if n else float("nan")
-        out["collision_steps"] = [float(x) for x in step_hit.mean(axis=0)]
+        with np.errstate(invalid="ignore"):
+            steps = np.where(mask.any(0), step_hit.sum(0) / np.maximum(mask.sum(0), 1), np.nan)
+        out["collision_steps"] = [float(x) for x in steps]
+        out["collision"] = {f"{(k + 1) * dt:g}s": float(steps[k]) for k in range(h)}
+        out["collision_avg"] = float(np.nanmean(steps)) if mask.any() else float("nan")
     return _clean(out)

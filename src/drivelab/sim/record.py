@@ -209,9 +209,10 @@ class StepRecorder:
 
     # ------------------------------------------------------------------ one step
 
-    def record(self, env: Any, action: Sequence[float] | np.ndarray) -> dict[str, np.ndarray]:
-        """The STEP_FIELDS record of the current state; ``action`` is what the caller applies
-        next (the expert's ``[acc, steer]``)."""
+    def record(self, env: Any, action: Sequence[float] | np.ndarray,
+               perturbed: bool = False) -> dict[str, np.ndarray]:
+        """The STEP_FIELDS record of the current state; ``action`` is the expert's next
+        ``[acc, steer]``; ``perturbed``: the caller executes a noisy version of it instead."""
         u = env.unwrapped
         ego = u.vehicle
         action = np.asarray(action, dtype=np.float32).reshape(-1)
@@ -229,6 +230,7 @@ class StepRecorder:
             "action": action,
             "pose": self.pose(env),
             "neighbours": self.neighbours(env),
+            "perturbed": np.bool_(perturbed),
         }
         if self.bev is None:
             del out["bev"]
@@ -244,7 +246,7 @@ class StepRecorder:
         shapes = {
             "image": (3, h, w), "ego": (5,), "command": (), "goal_xy": (2,),
             "bev": None if self.bev is None else self.bev.shape, "action": (2,), "pose": (3,),
-            "neighbours": (self.num_neighbours, len(NEIGHBOUR_FIELDS)),
+            "neighbours": (self.num_neighbours, len(NEIGHBOUR_FIELDS)), "perturbed": (),
         }
         return {k: v for k, v in shapes.items() if v is not None}
 

@@ -1,0 +1,103 @@
+"""Expert-specialisation metrics of TEX-Drive Table 3 (Section 4.4), from closed-loop extras.
+
+Over the planning steps of each episode (the planner runs at 2 Hz; the steps in between
+hold its output, so they are left out by the ``planned`` flag the evaluation records):
+
+- *routing entropy*: the entropy of the routing probabilities R_t (Eq. 4, or the MoE gate's
+  softmax) divided by log N, averaged over all planning steps (0: one expert, 1: uniform);
+- *temporal persistence*: the mean length, in planning steps, of the runs of consecutive
+  steps that share the same top-1 expert, over all runs of all episodes;
+- *utilization entropy*: the normalised entropy (÷ log N) of how often each expert is
+  active over the evaluation set. The paper says "activation frequencies"; drivelab counts
+  every membership of the active top-K3 set (``active`` extras), or the top-1 expert when
+  a planner logs no active set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+ROUTING_KEY = "planner__routing"
+ACTIVE_KEY = "planner__active"
+PLANNED_KEY = "planned"
+
+
+def normalised_entropy(p: np.ndarray, axis: int = -1) -> np.ndarray:
+    """H(p) / log N along ``axis`` (N = that axis' length; 0 for N = 1)."""
+    p = np.asarray(p, np.float64)
+    n = p.shape[axis]
+    if n <= 1:
+        return np.zeros(np.delete(p.shape, axis % p.ndim))
+    p = p / np.clip(p.sum(axis=axis, keepdims=True), 1e-12, None)
+    h = -(p * np.log(np.clip(p, 1e-12, None))).sum(axis=axis)
+    return h / np.log(n)
+
+
+def run_lengths(top1: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of equal consecutive values: [0, 0, 3, 0] -> [2, 1, 1]."""
+    top1 = np.asarray(top1)
+    if top1.size == 0:
+        return np.zeros(0, int)
+    change = np.flatnonzero(top1[1:] != top1[:-1]) + 1
+    bounds = np.concatenate([[0], change, [top1.size]])
+    return np.diff(bounds)
+
+
+def planning_steps(arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """The routing rows [T', N] of one episode's planning steps (None: no routing logged)."""
+    if ROUTING_KEY not in arrays:
+        return None
+    routing = np.asarray(arrays[ROUTING_KEY], np.float64)
+    if PLANNED_KEY in arrays:
+        planned = np.asarray(arrays[PLANNED_KEY], bool).reshape(-1)[: len(routing)]
+        routing = routing[planned]
+    return routing
+
+
+def specialization(episodes: Iterable[Mapping[str, np.ndarray]]) -> dict[str, float] | None:
+    """Table 3's three numbers over episodes' extras; None if no episode logged routing."""
+    entropies, runs = [], []
+    usage: np.ndarray | None = None
+    steps = 0
+    for arrays in episodes:
+        routing = planning_steps(arrays)
+        if routing is None or len(routing) == 0:
+            continue
+        n = routing.shape[1]
+        usage = np.zeros(n) if usage is None else usage
+        entropies.append(normalised_entropy(routing))
+        top1 = routing.argmax(axis=1)
+        runs.append(run_lengths(top1))
+        if ACTIVE_KEY in arrays:
+            active = np.asarray(arrays[ACTIVE_KEY])
+            if PLANNED_KEY in arrays:
+                planned = np.asarray(arrays[PLANNED_KEY], bool).reshape(-1)[: len(active)]
+                active = active[planned]
+            np.add.at(usage, active.reshape(-1).astype(int), 1)
+        else:
+            np.add.at(usage, top1, 1)
+        steps += len(routing)
+    if usage is None:
+        return None
+    return {
+        "routing_entropy": float(np.concatenate(entropies).mean()),
+        "temporal_persistence": float(np.concatenate(runs).mean()),
+        "utilization_entropy": float(normalised_entropy(usage)),
+        "planning_steps": int(steps),
+        "experts": int(len(usage)),
+    }
+
+
+def specialization_from_dir(extras_dir: str | Path) -> dict[str, float] | None:
+    """:func:`specialization` over every ``<episode>.npz`` in an evaluation's extras folder."""
+    files = sorted(Path(extras_dir).glob("*.npz"))
+
+    def load():
+        for f in files:
+            with np.load(f) as z:
+                yield {k: z[k] for k in z.files}
+
+    return specialization(load())

@@ -1,0 +1,79 @@
+# TEX-Drive Table 4 (and Tables 2, 3, Fig. 4 from the same runs): the seven rows x 3 seeds,
+# each job = train + closed-loop evaluation (drivelab.pipeline), one result.json per job.
+#   make ablation SCALE=small        # = the three commands below
+#   python -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=small
+#   python -m drivelab.report sweeps/tex_table4.yaml --scale small
+# Re-runnable: finished jobs are skipped, killed ones resume from last.ckpt. On a cluster add
+# hydra/launcher=submitit_slurm (or ray); SEEDS=... in make, or seed=... here, for more seeds.
+defaults:
+  - train
+  - override hydra/launcher: joblib
+  - _self_
+
+task_name: tex_table4
+torch_threads: 1   # one thread per job: n_jobs jobs share the cores
+workers: 1         # closed-loop episodes in the job's own process
+eval:
+  references: false      # computed once per study (make ablation: references/)
+  gifs_per_scenario: 0
+
+hydra:
+  mode: MULTIRUN
+  sweep:
+    dir: ${paths.log_dir}/sweeps/tex_table4-${scale_name}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [scale]
+  launcher:
+    n_jobs: ${drivelab_cpus:}
+  sweeper:
+    params:
+      experiment: >-
+        tex_table4/none_single,tex_table4/none_moe,tex_table4/none_emoe,tex_table4/tp_single,tex_table4/ktp_single,tex_table4/tp_moe,tex_table4/ktp_emoe
+      seed: 0,1,2
+
+# Read by `python -m drivelab.report` only (the jobs ignore it).
+report:
+  runs: outputs/sweeps/tex_table4-{scale}
+  command: make ablation SCALE={scale}
+  tables:
+    table4:
+      kind: ablation
+      title: "TEX-Drive Table 4: component ablation (DS, SR %, Multi-Ability %; mean, std over seeds)"
+      out: results/tex_table4
+      label_columns: [ktp, emoe]
+      rows:
+        - {experiment: tex_table4/none_single, ktp: "✗", emoe: "✗", paper: {ds: 53.77, sr: 21.81, ma: 19.59}}
+        - {experiment: tex_table4/none_moe, ktp: "✗", emoe: MoE, paper: {ds: 55.15, sr: 26.81, ma: 21.37}}
+        - {experiment: tex_table4/none_emoe, ktp: "✗", emoe: "✓", paper: {ds: 61.72, sr: 33.18, ma: 37.14}}
+        - {experiment: tex_table4/tp_single, ktp: TP, emoe: "✗", paper: {ds: 57.86, sr: 25.00, ma: 20.83}}
+        - {experiment: tex_table4/ktp_single, ktp: "✓", emoe: "✗", paper: {ds: 62.74, sr: 34.38, ma: 40.09}}
+        - {experiment: tex_table4/tp_moe, ktp: TP, emoe: MoE, paper: {ds: 58.27, sr: 31.25, ma: 33.59}}
+        - {experiment: tex_table4/ktp_emoe, ktp: "✓", emoe: "✓", paper: {ds: 68.22, sr: 40.62, ma: 45.09}}
+    table2:
+      kind: abilities
+      title: "TEX-Drive Table 2: success rate per ability (%) and their mean"
+      out: results/tex_table2
+      label_columns: [method]
+      rows:
+        - {experiment: tex_table4/tp_moe, method: TP + MoE}
+        - {experiment: tex_table4/ktp_emoe, method: KTP + E-MoE}
+    table3:
+      kind: specialization
+      title: "TEX-Drive Table 3: expert specialisation (normalised entropies, persistence in planning steps)"
+      out: results/tex_table3
+      label_columns: [method]
+      rows:
+        - {experiment: tex_table4/tp_moe, method: TP + MoE, paper: {routing_entropy: 0.78, temporal_persistence: 1.9, utilization_entropy: 0.83}}
+        - {experiment: tex_table4/ktp_emoe, method: KTP + E-MoE, paper: {routing_entropy: 0.49, temporal_persistence: 4.8, utilization_entropy: 0.61}}
+  routing_figures:
+    out: results/tex_fig4
+    seed: 0
+    turn_rate: 0.15     # rad/s: above it a step is "turning"
+    brake_decel: 1.0    # m/s^2: decelerating faster is "braking"
+    episodes: [intersection-100000, roundabout-100000, cut_in-100000, main_road_merge-100000]
+    rows:
+      - {experiment: tex_table4/ktp_emoe, label: KTP + E-MoE}
+      - {experiment: tex_table4/tp_moe, label: TP + MoE}
