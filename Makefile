@@ -84,9 +84,10 @@ sweep-k2k3: ## TEX-Drive Fig. 3: K2 swept (K3=2) and K3 swept (K2=3), 3 seeds, C
 report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3 SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
-bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost
+bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost, TEX-Drive speed (bench.tex)
 	$(PY) -m bench
 	$(PY) -m bench.closed_loop
+	$(PY) -m bench.tex
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

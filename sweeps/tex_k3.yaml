@@ -10,6 +10,11 @@ defaults:
 task_name: tex_k2k3
 torch_threads: 1
 workers: 1
+data:
+  num_workers: 0   # windows load in the job's own process (DataLoader workers cannot start
+                   # inside joblib's loky workers; one job per core already fills the machine)
+collect:
+  in_pipeline: false     # the make target collects once before the sweep: jobs never race on it
 eval:
   references: false
   gifs_per_scenario: 0
@@ -18,11 +23,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: ${paths.log_dir}/sweeps/tex_k2k3-${scale_name}
-    subdir: ${hydra.job.override_dirname}
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [scale]
+    subdir: k2=${model.temporal.k2},k3=${model.planner.top_k}/seed=${seed}  # one folder per swept point: re-runs find their jobs
   launcher:
     n_jobs: ${drivelab_cpus:}
   sweeper:

@@ -13,6 +13,11 @@ defaults:
 task_name: tex_table4
 torch_threads: 1   # one thread per job: n_jobs jobs share the cores
 workers: 1         # closed-loop episodes in the job's own process
+data:
+  num_workers: 0   # windows load in the job's own process (DataLoader workers cannot start
+                   # inside joblib's loky workers; one job per core already fills the machine)
+collect:
+  in_pipeline: false     # the make target collects once before the sweep: jobs never race on it
 eval:
   references: false      # computed once per study (make ablation: references/)
   gifs_per_scenario: 0
@@ -21,11 +26,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: ${paths.log_dir}/sweeps/tex_table4-${scale_name}
-    subdir: ${hydra.job.override_dirname}
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [scale]
+    subdir: ${hydra:runtime.choices.experiment}/seed=${seed}  # one folder per swept point: re-runs find their jobs
   launcher:
     n_jobs: ${drivelab_cpus:}
   sweeper:

@@ -195,7 +195,7 @@ def _oracle_run(expert_state: str, steps: int, seed: int = 100007):
 
 
 def test_waypoint_oracle_keeps_its_plans_lane_change():
-    """Overtake seed 100007 (leader at 3.6 m/s): the PID starts the planned lane change
+    """Overtake seed 100007 (leader at 3.3 m/s): the PID starts the planned lane change
     before the expert's lane-change timer fires. Carrying the shadow expert's decisions
     ("plan") commits to the change and overtakes as the expert does (168 steps); an expert
     run on the real env ("real") sees the ego 0.6 m off its lane centre, counts itself as

@@ -30,6 +30,7 @@ def sweep(root: Path, rows: str, *extra: str):
     return run_cli(["-m", "drivelab.pipeline", "--config-dir", str(REPO / "sweeps"),
                     "--config-name", "tex_table4", "scale=smoke", f"paths.root_dir={root}",
                     f"experiment={rows}", "seed=0", f"eval.scenarios={SCENARIOS}",
+                    f"collect.scenarios={SCENARIOS}",
                     "eval.episodes_per_scenario=1", "logger=csv", *extra],
                    cwd=root, timeout=900)
 

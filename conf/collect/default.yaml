@@ -2,6 +2,7 @@
 scenarios: null            # null: every scenario of drivelab.sim.suite.SCENARIOS
 episodes_per_scenario: 20
 first_seed: 0              # training seeds are first_seed .. first_seed + n - 1
+in_pipeline: true         # make train collects what is missing; sweeps set false (collect once, first)
 val_fraction: 0.05         # per scenario, by episode (Bench2Drive's 950/50 mix)
 recorder:
   image_size: ${data.spec.image_size}

@@ -16,17 +16,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivelab.data.schema import WAYPOINT_STEPS, ego_goal_vectors
+from drivelab.data.schema import EGO_FIELDS, WAYPOINT_STEPS, ego_goal_vectors
 from drivelab.sim.base import world_to_ego
 
 
-def model_inputs(record: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def model_inputs(record: dict[str, np.ndarray], ego_inputs: tuple[str, ...] = EGO_FIELDS
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One recorded step -> the model's ``image [1,3,H,W]``, ``ego [1,E]``, ``goal [1,G]``.
 
     The same normalisation the training windows use (:mod:`drivelab.data.schema`).
     """
     image = torch.from_numpy(np.ascontiguousarray(record["image"])).float().div_(255.0)
-    ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"])
+    ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"], ego_inputs)
     return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
 
 
@@ -111,7 +112,7 @@ class ModelAgent:
 
     def _infer(self, t: int, record: dict[str, np.ndarray], plan: bool) -> None:
         """Encode frame t (kept if a later plan reads it) and, if ``plan``, plan from it."""
-        image, ego, goal = model_inputs(record)
+        image, ego, goal = model_inputs(record, self.spec.ego_inputs)
         tokens = self.model.encode(image, ego)
         if self.uses_history:
             oldest = t - self.stride * self.k1  # plans at steps >= t read no earlier frame

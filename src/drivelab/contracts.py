@@ -133,6 +133,12 @@ class DataSpec:
     horizon: int
     history: int  # K1: history frames per window
     stride: int = 1  # control steps between history frames
+    #: ego measurements the model sees (drivelab.data.schema.EGO_FIELDS); the others are zeroed
+    ego_inputs: tuple[str, ...] = ("speed", "heading", "steering", "acceleration",
+                                   "lateral_offset")
+
+    def __post_init__(self):
+        object.__setattr__(self, "ego_inputs", tuple(self.ego_inputs))
 
     def example_batch(self, batch_size: int = 2) -> dict[str, Tensor]:
         """A zero batch of the right shapes, for dry runs of a composed model."""

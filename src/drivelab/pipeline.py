@@ -104,7 +104,9 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     if done and done.get("config_hash") == chash and cfg.get("resume", True):
         log.info("%s already holds result.json for this config: skipping", run_dir)
         return done
-    if _uses_expert_data(cfg):
+    if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
+        log.info("collect.in_pipeline=false: using the dataset at %s as it is", cfg.data.root)
+    elif _uses_expert_data(cfg):
         from drivelab.collect import collect, print_summary
 
         print_summary(collect(cfg))

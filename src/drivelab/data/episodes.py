@@ -11,7 +11,7 @@ search, then its step t); no frame is read before ``__getitem__``. HDF5 files ar
 from the parent) and a window reads only its ``K1 + 1`` frames.
 
 Window at step ``t`` of an episode of ``T`` steps (schema in :mod:`drivelab.data.schema`):
-``image`` = frame ``t`` / 255; ``ego`` = raw ego / EGO_SCALE; ``goal`` = command one-hot +
+``image`` = frame ``t`` / 255; ``ego`` = raw ego / EGO_SCALE (``spec.ego_inputs`` only); ``goal`` = one-hot +
 goal_xy / GOAL_SCALE; ``history_*`` = frames ``t - stride*K1 ... t - stride`` (oldest first,
 zeros and ``history_mask`` False before the episode start); ``waypoints[k]`` = ego position
 at ``t + 5(k+1)`` (2 Hz) in the ego frame of ``t`` (x forward, y left), with
@@ -42,7 +42,8 @@ from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
 from drivelab.data.manifest import Manifest
-from drivelab.data.schema import EGO_DIM, EGO_SCALE, GOAL_DIM, WAYPOINT_STEPS, ego_goal_vectors
+from drivelab.data.schema import (EGO_DIM, EGO_SCALE, GOAL_DIM, WAYPOINT_STEPS, ego_goal_vectors,
+                                  ego_weights)
 from drivelab.data.shards import RECOLLECT, open_shard
 from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
@@ -207,6 +208,7 @@ class EpisodeWindows(Dataset):
         self.root = source.root
         self.bev = source.bev
         self.neighbours = source.neighbours
+        self.ego_weights = ego_weights(spec.ego_inputs)
         self.small_fields = SMALL_FIELDS + (("neighbours",) if self.neighbours else ())
         self.window_stride = source.window_stride
         self.max_open_files = source.max_open_files
@@ -328,8 +330,9 @@ class EpisodeWindows(Dataset):
         history_image = np.zeros((k, 3, h, w), dtype=np.float32)
         history_image[mask] = frames[:-1] / np.float32(255.0)
         history_ego = np.zeros((k, EGO_DIM), dtype=np.float32)
-        history_ego[mask] = small["ego"][hist_steps[mask]] / np.asarray(EGO_SCALE, np.float32)
-        ego, goal = ego_goal_vectors(small["ego"][t], small["command"][t], small["goal_xy"][t])
+        history_ego[mask] = small["ego"][hist_steps[mask]] * self.ego_weights
+        ego, goal = ego_goal_vectors(small["ego"][t], small["command"][t], small["goal_xy"][t],
+                                     spec.ego_inputs)
         future = t + WAYPOINT_STEPS * np.arange(1, spec.horizon + 1)
         waypoint_mask = future < length
         pose = small["pose"]

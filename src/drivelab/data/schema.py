@@ -53,15 +53,36 @@ EGO_SCALE = (20.0, 1.0, 1.0, 5.0, 1.0)
 GOAL_SCALE = 30.0
 
 
-def ego_goal_vectors(ego, command, goal_xy):
-    """Raw ego ``[..., 5]``, command index, goal_xy ``[2]`` -> the model's ego and goal vectors.
+def ego_weights(ego_inputs=EGO_FIELDS):
+    """``float32 [5]``: 1 / EGO_SCALE for the fields in ``ego_inputs``, 0 for the others.
 
-    ego / EGO_SCALE; goal = one-hot(command) over COMMANDS + goal_xy / GOAL_SCALE. The one
-    normalisation shared by the training windows and the closed-loop agent.
+    Zeroing a field (``data.spec.ego_inputs``) keeps the ego width but hides that measurement
+    from the model: lateral offset, lane-relative heading and steering tell a behaviour-cloned
+    model "a lane change is under way", and in closed loop it then continues its own drift
+    (the copycat / inertia problem, Wen et al. 2020, Codevilla et al. 2019).
     """
     import numpy as np
 
-    ego_v = np.asarray(ego, dtype=np.float32) / np.asarray(EGO_SCALE, dtype=np.float32)
+    unknown = [f for f in ego_inputs if f not in EGO_FIELDS]
+    if unknown:
+        from drivelab.errors import DataError
+
+        raise DataError(f"data.spec.ego_inputs names unknown fields {unknown}; choose from "
+                        f"{list(EGO_FIELDS)}.")
+    keep = np.array([f in ego_inputs for f in EGO_FIELDS], dtype=np.float32)
+    return keep / np.asarray(EGO_SCALE, dtype=np.float32)
+
+
+def ego_goal_vectors(ego, command, goal_xy, ego_inputs=EGO_FIELDS):
+    """Raw ego ``[..., 5]``, command index, goal_xy ``[2]`` -> the model's ego and goal vectors.
+
+    ego / EGO_SCALE (fields outside ``ego_inputs`` zeroed, :func:`ego_weights`); goal =
+    one-hot(command) over COMMANDS + goal_xy / GOAL_SCALE. The one normalisation shared by
+    the training windows and the closed-loop agent.
+    """
+    import numpy as np
+
+    ego_v = np.asarray(ego, dtype=np.float32) * ego_weights(ego_inputs)
     goal = np.zeros(GOAL_DIM, dtype=np.float32)
     goal[int(command)] = 1.0
     goal[len(COMMANDS):] = np.asarray(goal_xy, dtype=np.float32) / np.float32(GOAL_SCALE)
