@@ -22,7 +22,7 @@ eval:
 hydra:
   mode: MULTIRUN
   sweep:
-    dir: ${paths.log_dir}/sweeps/tex_k2k3-${scale_name}
+    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_k2k3-${scale_name}
     subdir: k2=${model.temporal.k2},k3=${model.planner.top_k}/seed=${seed}  # one folder per swept point: re-runs find their jobs
   launcher:
     n_jobs: ${drivelab_cpus:}

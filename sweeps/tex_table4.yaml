@@ -25,7 +25,7 @@ eval:
 hydra:
   mode: MULTIRUN
   sweep:
-    dir: ${paths.log_dir}/sweeps/tex_table4-${scale_name}
+    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_table4-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed=${seed}  # one folder per swept point: re-runs find their jobs
   launcher:
     n_jobs: ${drivelab_cpus:}

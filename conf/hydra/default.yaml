@@ -1,7 +1,8 @@
 run:
   dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}
 sweep:
-  dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d_%H-%M-%S}
+  # resolved before any job runs, when ${hydra:runtime.cwd} (paths.root_dir) is not set yet
+  dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/${task_name}/multiruns/${now:%Y-%m-%d_%H-%M-%S}
   subdir: ${hydra.job.num}
 job:
   chdir: false
