@@ -329,9 +329,8 @@ def test_sweep_example_composes():
 
 
 def test_sweep_example_with_plugin_config_folder(fake_site):  # noqa: F811
-    """A plugin's config folder is merged into the sweep's own hydra.searchpath override."""
-    if registry.entries(registry.CONF):
-        pytest.skip("something installed in this environment offers drivelab.conf plugins")
+    """A plugin's config folder is merged into the sweep's own hydra.searchpath override
+    (beside the config folders of the plugins installed here, e.g. drivelab-tex)."""
     fake_site(
         "dltest-sweepconf",
         "0.1",

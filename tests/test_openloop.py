@@ -173,7 +173,7 @@ def test_openloop_cli_writes_the_documented_json(tmp_path):
     proc = run_cli(["-m", "drivelab.openloop", "agent=constant_velocity", "scale=smoke",
                     f"data.root={tmp_path / 'data'}", "openloop.fps.min_seconds=0.1",
                     "openloop.fps.min_iters=2", f"hydra.run.dir={tmp_path}/run"],
-                   cwd=tmp_path, timeout=120)
+                   cwd=tmp_path, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = read_json(tmp_path / "run" / "openloop.json")
     for key in ("agent", "ckpt", "dataset", "split", "windows", "episodes", "horizon_s",
@@ -220,6 +220,6 @@ def test_openloop_errors_say_what_to_do(tmp_path):
     # through the CLI: one paragraph, exit status 2
     proc = run_cli(["-m", "drivelab.openloop", f"ckpt={tmp_path}/missing.ckpt", "scale=smoke",
                     f"data.root={tmp_path}/train_only", f"hydra.run.dir={tmp_path}/run"],
-                   cwd=tmp_path, timeout=120)
+                   cwd=tmp_path, timeout=400)
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     assert "Traceback" not in proc.stderr

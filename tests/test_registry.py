@@ -135,11 +135,12 @@ def test_unknown_name_without_close_match_has_no_hint(fake_site):  # noqa: F811
     assert "cnn_fake (dltest-nohint)" in str(info.value)
 
 
-def test_unknown_name_in_empty_group_says_none_installed(fake_site):  # noqa: F811
-    fake_site("dltest-emptygrp", "1.0", {ENC: {"dltest_emptygrp_enc": "dltest_emptygrp_mod:E"}},
-              {"dltest_emptygrp_mod.py": "E = 1\n"})
-    if registry.available(registry.CONF):
-        pytest.skip("something installed in this environment offers drivelab.conf plugins")
+def test_unknown_name_in_empty_group_says_none_installed(monkeypatch):
+    """A group no installed distribution offers (here: the scan with drivelab.conf removed)."""
+    scan = dict(registry._scan())
+    scan[registry.CONF] = {}
+    monkeypatch.setattr(registry, "_scan", lambda: scan)
+    assert registry.available(registry.CONF) == []
     with pytest.raises(UnknownPluginError, match="none are installed"):
         registry.get(registry.CONF, "anything")
 

@@ -70,13 +70,17 @@ def plot_episode(arrays: dict[str, np.ndarray], title: str, path: Path,
     selected = arrays.get("temporal__selected")
     rows = 2 if selected is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(8, 2.2 + 1.6 * rows), sharex=True,
-                             squeeze=False, gridspec_kw={"height_ratios": [3, 2][:rows]})
+                             squeeze=False, gridspec_kw={"height_ratios": [3, 2][:rows]},
+                             layout="constrained")
     ax = axes[0, 0]
-    im = ax.imshow(routing.T, aspect="auto", cmap="Blues", vmin=0, vmax=1,
+    # colours span this episode's range (the paper's "normalised" heatmap): a near-uniform
+    # router would otherwise show as one flat colour; the colour bar gives the true values
+    lo, hi = float(routing.min()), float(routing.max())
+    im = ax.imshow(routing.T, aspect="auto", cmap="Blues", vmin=lo, vmax=max(hi, lo + 1e-3),
                    extent=(-0.5, len(steps) - 0.5, routing.shape[1] - 0.5, -0.5))
     ax.set_ylabel("expert")
     ax.set_yticks(range(routing.shape[1]))
-    fig.colorbar(im, ax=ax, label="routing probability", pad=0.01)
+    fig.colorbar(im, ax=list(axes[:, 0]), label="routing probability", pad=0.01)
     for a in axes[:, 0]:
         for i, ph in enumerate(phases):
             a.axvspan(i - 0.5, i + 0.5, ymin=0, ymax=0.04, color=PHASE_COLOURS[PHASES[ph]])
@@ -93,7 +97,6 @@ def plot_episode(arrays: dict[str, np.ndarray], title: str, path: Path,
         bx.set_ylabel("KTP key frame\n(history slot)")
         bx.set_ylim(0.5, max(int(sel.max()) + 1.5, 2))
     axes[-1, 0].set_xlabel("planning step (2 Hz)")
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
