@@ -8,6 +8,8 @@ TORCH ?= torch==2.13.0
 SCALE ?= small
 SWEEP ?= example
 STUDY ?= tex_table4
+# the experiment `make train` runs (empty: drivelab's own default, the CNN + MLP model)
+EXPERIMENT ?= tex_drive
 CKPT ?=
 AGENT ?= checkpoint
 ARGS ?=
@@ -41,11 +43,11 @@ format: ## ruff format + fixes
 	$(VENV)/bin/ruff check --fix src plugins tests bench docs
 	$(VENV)/bin/ruff format src plugins tests bench docs
 
-train: ## the main job: collect expert data if absent, train, evaluate closed-loop (SCALE=, ARGS=)
-	$(PY) -m drivelab.pipeline scale=$(SCALE) $(ARGS)
+train: ## the main job: collect expert data if absent, train TEX-Drive, evaluate closed-loop (SCALE=, EXPERIMENT=, ARGS=)
+	$(PY) -m drivelab.pipeline scale=$(SCALE) $(if $(EXPERIMENT),experiment=$(EXPERIMENT),) $(ARGS)
 
 train-only: ## training alone on the data that exists (python -m drivelab.train)
-	$(PY) -m drivelab.train scale=$(SCALE) $(ARGS)
+	$(PY) -m drivelab.train scale=$(SCALE) $(if $(EXPERIMENT),experiment=$(EXPERIMENT),) $(ARGS)
 
 collect: ## expert demonstrations into data/expert-$(SCALE) (resumes; ARGS="workers=N ...")
 	$(PY) -m drivelab.collect scale=$(SCALE) $(ARGS)

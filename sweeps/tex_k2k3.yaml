@@ -27,7 +27,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_k2k3-${scale_name}
-    subdir: k2=${model.temporal.k2},k3=${model.planner.top_k}/seed=${seed}  # one folder per swept point: re-runs find their jobs
+    subdir: k2_${model.temporal.k2}-k3_${model.planner.top_k}/seed_${seed}  # one folder per swept point (no "=": paths stay valid override values)
   launcher:
     n_jobs: ${drivelab_cpus:}
   sweeper:

@@ -26,7 +26,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_table4-${scale_name}
-    subdir: ${hydra:runtime.choices.experiment}/seed=${seed}  # one folder per swept point: re-runs find their jobs
+    subdir: ${hydra:runtime.choices.experiment}/seed_${seed}  # one folder per swept point (no "=": paths stay valid override values)
   launcher:
     n_jobs: ${drivelab_cpus:}
   sweeper:

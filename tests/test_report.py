@@ -107,3 +107,19 @@ def test_specialization_metrics_follow_their_definitions():
     assert out["utilization_entropy"] == pytest.approx(normalised_entropy(usage))
     assert out["routing_entropy"] == pytest.approx(float(normalised_entropy(routing).mean()))
     assert specialization([{"temporal__selected": np.zeros((3, 2))}]) is None
+
+
+def test_result_hash_follows_evaluation_settings_but_not_bookkeeping():
+    """A finished sweep job is skipped only if training AND evaluation settings are the same."""
+    from drivelab.config import compose
+    from drivelab.pipeline import result_hash
+
+    def h(*overrides: str) -> str:
+        return result_hash(compose(["scale=smoke", "paths.root_dir=/nonexistent",
+                                    "paths.output_dir=/nonexistent/run", *overrides]))
+
+    base = h()
+    assert h("workers=1", "torch_threads=1") == base
+    assert h("eval.episodes_per_scenario=7") != base
+    assert h("controller.lat_kp=2.0") != base
+    assert h("seed=3") != base

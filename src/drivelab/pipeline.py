@@ -11,7 +11,8 @@
 
 In a sweep (``sweeps/``) every job is one pipeline run. ``eval.references=false`` skips the
 reference rows (the study computes them once); a job whose ``result.json`` matches its config
-hash is skipped, and a killed one resumes from its ``last.ckpt``, so a study is re-runnable.
+hash (training, evaluation and controller settings) is skipped, and a killed one resumes from
+its ``last.ckpt``, so a study is re-runnable.
 """
 
 from __future__ import annotations
@@ -68,6 +69,18 @@ def _swept(cfg: DictConfig) -> dict[str, Any]:
             "overrides": overrides}
 
 
+def result_hash(cfg: DictConfig) -> str:
+    """The training config hash plus the evaluation and controller settings: what a
+    ``result.json`` depends on (``config_hash`` leaves eval and controller out, because a
+    checkpoint does not depend on them)."""
+    from omegaconf import OmegaConf
+
+    extra = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("eval", "controller")
+             if k in cfg}
+    blob = json.dumps({"config": config_hash(cfg), **extra}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
     """``result.json``: what a study's report reads from one job (see the module docstring)."""
     from drivelab.eval.routing import specialization_from_dir
@@ -87,6 +100,7 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
         "train_wall_time_s": metrics.get("wall_time_s"),
         "eval_wall_time_s": report.get("wall_time_s"),
         "config_hash": chash,
+        "result_hash": result_hash(cfg),
         "git_rev": git_revision(),
     }
     write_json_atomic(run_dir / "result.json", result)
@@ -101,7 +115,7 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     chash = config_hash(cfg)
     done = read_json(run_dir / "result.json")
-    if done and done.get("config_hash") == chash and cfg.get("resume", True):
+    if done and done.get("result_hash") == result_hash(cfg) and cfg.get("resume", True):
         log.info("%s already holds result.json for this config: skipping", run_dir)
         return done
     if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
