@@ -149,6 +149,44 @@ def test_unknown_argument_suggests_the_right_one():
     assert "model.planner" in msg
 
 
+def test_arguments_passed_on_to_a_base_class_are_checked_too():
+    """A plugin extending a base plugin with ``**base`` accepts exactly both signatures."""
+    from drivelab.compose import accepted_parameters, check_arguments
+
+    class Base(torch.nn.Module):
+        def __init__(self, width: int, heads: int = 4, dropout: float = 0.0):
+            super().__init__()
+
+    class Child(Base):
+        def __init__(self, width: int, experts: int = 8, **base):
+            super().__init__(width, **base)
+
+    params, open_ended = accepted_parameters(Child)
+    assert set(params) == {"width", "experts", "heads", "dropout"} and not open_ended
+    check_arguments("planner", "child", Child, {"width": 8, "experts": 2, "heads": 2})
+    with pytest.raises(CompositionError, match=r"unknown argument 'head' \(did you mean 'heads'"):
+        check_arguments("planner", "child", Child, {"width": 8, "head": 2})
+    with pytest.raises(CompositionError, match="missing required argument 'width'"):
+        check_arguments("planner", "child", Child, {"heads": 2})
+
+    class Open(torch.nn.Module):  # **kwargs that reach nn.Module: anything goes, as before
+        def __init__(self, width: int, **kwargs):
+            super().__init__()
+
+    assert accepted_parameters(Open)[1]
+    check_arguments("planner", "open", Open, {"width": 1, "anything": 2})
+
+
+def test_tex_planner_arguments_come_from_the_shared_base():
+    """emoe/moe/single declare only their own arguments; a typo in a base one is still named."""
+    with pytest.raises(CompositionError, match=r"emoe.*unknown argument 'head' \(did you mean"):
+        build_component("planner", {"name": "emoe", "in_dim": W, "goal_dim": 5, "ego_dim": 5,
+                                    "horizon": 4, "head": 2})
+    planner = build_component("planner", {"name": "moe", "in_dim": W, "goal_dim": 5,
+                                          "ego_dim": 5, "horizon": 4, "heads": 2, "top_k": 1})
+    assert planner.top_k == 1
+
+
 def test_missing_required_argument():
     node = tiny_node()
     del node["planner"]["horizon"]

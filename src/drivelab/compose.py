@@ -38,18 +38,47 @@ def _plain(node: Any) -> dict[str, Any]:
     return dict(node)
 
 
+def _named(sig: inspect.Signature) -> dict[str, inspect.Parameter]:
+    return {p.name: p for p in sig.parameters.values()
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"}
+
+
+def _accepts_var_kw(sig: inspect.Signature) -> bool:
+    return any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+
+
+def accepted_parameters(factory: Any) -> tuple[dict[str, inspect.Parameter], bool]:
+    """The named constructor arguments of ``factory`` and whether it takes any others.
+
+    A class whose ``__init__`` passes ``**kwargs`` on to its base classes accepts the bases'
+    named arguments too: they are collected up the MRO until an ``__init__`` without
+    ``**kwargs`` (so a plugin can extend a base plugin's signature without repeating it and
+    still get "unknown argument, did you mean" errors). Raises TypeError/ValueError for
+    factories without a signature.
+    """
+    sig = inspect.signature(factory)
+    params, var_kw = _named(sig), _accepts_var_kw(sig)
+    if var_kw and inspect.isclass(factory):
+        for base in factory.__mro__[1:]:
+            init = base.__dict__.get("__init__")
+            if init is None:
+                continue
+            if base.__module__.startswith(("torch.", "builtins")):
+                break  # nn.Module(*args, **kwargs) and object: the plugin's own chain ends
+            base_sig = inspect.signature(init)
+            params = {**_named(base_sig), **params}
+            var_kw = _accepts_var_kw(base_sig)
+            if not var_kw:
+                break
+    return params, var_kw
+
+
 def check_arguments(kind: str, name: str, factory: Any, kwargs: Mapping[str, Any]) -> None:
     """Unknown or missing constructor arguments -> one error naming plugin and argument."""
     try:
-        sig = inspect.signature(factory)
+        params, accepts_var_kw = accepted_parameters(factory)
     except (TypeError, ValueError):  # builtins without a signature: let the call decide
         return
-    params = {
-        p.name: p
-        for p in sig.parameters.values()
-        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"
-    }
-    accepts_var_kw = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
     problems = []
     if not accepts_var_kw:
         for arg in kwargs:

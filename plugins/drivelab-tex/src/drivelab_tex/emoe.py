@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from drivelab_tex.decoder import aggregate, run_experts, select_experts
-from drivelab_tex.planners import TexPlannerBase, base_args, check_experts
+from drivelab_tex.planners import TexPlannerBase, check_experts
 
 MEMORY_UPDATES = ("train", "always", "never")
 MEMORY_INITS = ("orthogonal", "normal")
@@ -99,19 +99,7 @@ class ExperienceMoEPlanner(TexPlannerBase):
         memory_update: str = "train",
         memory_init: str = "orthogonal",
         proj: str = "identity",
-        dim: int | None = None,
-        film_input: str = "goal",
-        film_hidden: int = 64,
-        pool: str = "attention",
-        heads: int = 4,
-        layers: int = 1,
-        ffn_mult: int = 2,
-        dropout: float = 0.0,
-        cross_attend: str = "H",
-        head_hidden: int = 128,
-        step_scale: float = 5.0,
-        cumulative: bool = True,
-        detach_feedback: bool = False,
+        **base: Any,  # TexPlannerBase's arguments (dim, film_input, pool, heads, ...)
     ):
         check_experts(num_experts, top_k)
         if not 0.0 <= momentum <= 1.0:
@@ -121,7 +109,7 @@ class ExperienceMoEPlanner(TexPlannerBase):
                                     ("proj", proj, PROJECTIONS)):
             if value not in allowed:
                 raise ValueError(f"{arg} must be one of {allowed}, got '{value}'")
-        super().__init__(**base_args(locals()))
+        super().__init__(in_dim, goal_dim, ego_dim, horizon, **base)
         d, n = self.dim, int(num_experts)
         self.num_experts, self.top_k, self.momentum = n, int(top_k), float(momentum)
         self.memory_update, self.memory_init, self.proj = memory_update, memory_init, proj

@@ -8,7 +8,7 @@ ablation row changes exactly one mechanism.
 
 from __future__ import annotations
 
-import inspect
+from abc import abstractmethod
 from typing import Any
 
 import torch
@@ -101,23 +101,13 @@ class TexPlannerBase(Planner):
     def decoder_context(self, tokens: Tensor) -> Tensor | None:
         return tokens if self.cross_attend == "H+context" else None
 
+    @abstractmethod
     def forward_parts(self, context: Tensor, goal: Tensor, ego: Tensor) -> dict[str, Any]:
         """Every intermediate of one forward (``waypoints`` and ``extras`` among them)."""
-        raise NotImplementedError
 
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
         parts = self.forward_parts(context, goal, ego)
         return PlannerOutput(waypoints=parts["waypoints"], extras=parts["extras"])
-
-
-#: The constructor arguments every TEX-Drive planner passes to TexPlannerBase.
-BASE_ARGS = tuple(inspect.signature(TexPlannerBase.__init__).parameters)[1:]
-
-
-def base_args(scope: dict[str, Any]) -> dict[str, Any]:
-    """A subclass constructor's ``locals()`` -> the TexPlannerBase arguments (explicit
-    signatures keep drivelab's "unknown argument, did you mean" check working)."""
-    return {k: scope[k] for k in BASE_ARGS}
 
 
 class SingleDecoderPlanner(TexPlannerBase):
@@ -129,21 +119,9 @@ class SingleDecoderPlanner(TexPlannerBase):
         goal_dim: int,
         ego_dim: int,
         horizon: int,
-        dim: int | None = None,
-        film_input: str = "goal",
-        film_hidden: int = 64,
-        pool: str = "attention",
-        heads: int = 4,
-        layers: int = 1,
-        ffn_mult: int = 2,
-        dropout: float = 0.0,
-        cross_attend: str = "H",
-        head_hidden: int = 128,
-        step_scale: float = 5.0,
-        cumulative: bool = True,
-        detach_feedback: bool = False,
+        **base: Any,  # TexPlannerBase's arguments (dim, film_input, pool, heads, ...)
     ):
-        super().__init__(**base_args(locals()))
+        super().__init__(in_dim, goal_dim, ego_dim, horizon, **base)
         self.norm = nn.LayerNorm(self.dim)
         self.decoder = self.make_decoder()
 
@@ -173,22 +151,10 @@ class GatedMoEPlanner(TexPlannerBase):
         horizon: int,
         num_experts: int = 8,
         top_k: int = 2,
-        dim: int | None = None,
-        film_input: str = "goal",
-        film_hidden: int = 64,
-        pool: str = "attention",
-        heads: int = 4,
-        layers: int = 1,
-        ffn_mult: int = 2,
-        dropout: float = 0.0,
-        cross_attend: str = "H",
-        head_hidden: int = 128,
-        step_scale: float = 5.0,
-        cumulative: bool = True,
-        detach_feedback: bool = False,
+        **base: Any,  # TexPlannerBase's arguments (dim, film_input, pool, heads, ...)
     ):
         check_experts(num_experts, top_k)
-        super().__init__(**base_args(locals()))
+        super().__init__(in_dim, goal_dim, ego_dim, horizon, **base)
         self.num_experts, self.top_k = int(num_experts), int(top_k)
         self.gate = nn.Linear(self.dim, self.num_experts)
         self.norm = nn.LayerNorm(self.dim)

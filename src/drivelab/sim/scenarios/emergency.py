@@ -103,11 +103,9 @@ class HardBrakeEnv(StraightRoadScenario):
 
     def _create_vehicles(self) -> None:
         c, rng = self.config, self.np_random
-        self._ego_lane = 1
         s0 = 30.0
         speed = rng.uniform(*c["ego_speed"])
-        self._cruise_speed = speed
-        ego = self._spawn_ego(1, s0, speed)
+        ego = self._spawn_cruising_ego(1, s0, speed)
         self.leader = self._spawn(
             HardBrakingVehicle, 1, s0 + rng.uniform(*c["leader_distance"]), speed,
             brake_time=rng.uniform(*c["brake_time"]), decel=rng.uniform(*c["brake_decel"]),
@@ -148,11 +146,9 @@ class CutInEnv(StraightRoadScenario):
 
     def _create_vehicles(self) -> None:
         c, rng = self.config, self.np_random
-        self._ego_lane = 1
         s0 = 30.0
         speed = rng.uniform(*c["ego_speed"])
-        self._cruise_speed = speed
-        ego = self._spawn_ego(1, s0, speed)
+        ego = self._spawn_cruising_ego(1, s0, speed)
         s_cut = s0 + PinnedIDMVehicle.LENGTH + rng.uniform(*c["cut_gap"])
         self.cutter = self._spawn(
             CutInVehicle, 0, s_cut, speed + rng.uniform(*c["cut_speed_gain"]),

@@ -226,6 +226,12 @@ class StraightRoadScenario(TrackedScenarioMixin, HighwayEnv):
         self.vehicle = ego
         return ego
 
+    def _spawn_cruising_ego(self, lane_id: int, s: float, speed: float) -> Vehicle:
+        """The ego on ``lane_id`` at ``s``, with that lane and ``speed`` as its route lane and
+        cruise speed (what the expert and the command keep unless the scenario says otherwise)."""
+        self._ego_lane, self._cruise_speed = lane_id, speed
+        return self._spawn_ego(lane_id, s, speed)
+
     def _spawn(self, cls: type, lane_id: int, s: float, speed: float, **kwargs: Any) -> Vehicle:
         """An NPC of ``cls`` on ``lane_id`` at ``s``; IDM types keep their lane and speed."""
         lane_index = self.lane_index(lane_id)
