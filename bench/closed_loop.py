@@ -2,9 +2,11 @@
 
 Side by side in one run (shared machines are noisy: read the ratios): expert collection
 with 1 and 2 worker processes (target >= 1.8x with 2 on a 2-core machine), closed-loop
-evaluation episodes per minute, the default model's inference time (amortised over steps,
-planning every step and every ``eval.plan_every`` steps) as a fraction of the simulator's
-step time (target <= 10%), and dataset bytes per frame. ``--only agent`` runs one section.
+evaluation episodes per minute, the default model's inference time per simulator step
+(amortised over steps: planning every step, every ``eval.plan_every`` steps, and for
+``eval.batch_envs`` envs in lockstep as evaluation runs) as a fraction of the simulator's
+step time (target <= 10%), the cost of a torch call right after simulator steps against the
+same call repeated (``cold``), and dataset bytes per frame. ``--only agent`` runs one section.
 """
 
 from __future__ import annotations
@@ -23,8 +25,22 @@ import numpy as np
 SCENARIOS = ["overtake", "hard_brake", "main_road_merge", "speed_limit"]
 
 
+def _warm(barrier: Any = None) -> None:
+    """Import the collector and build each scenario once (a worker's start-up cost); the
+    barrier holds every worker here until all have arrived, so each warms exactly once."""
+    from drivelab.collect import _collect_one  # noqa: F401 - the import is the warm-up
+    from drivelab.sim.suite import make_env
+
+    for scenario in SCENARIOS:
+        make_env(scenario).close()
+    if barrier is not None:
+        barrier.wait()
+
+
 def collection_throughput(workers: int, episodes: int, root: Path) -> dict[str, float]:
-    """Frames per second of expert collection with ``workers`` processes."""
+    """Frames per second of expert collection with ``workers`` processes: steady state
+    (``frames_per_s``, timed after every process has imported drivelab and built each
+    scenario once) and with that start-up included (``frames_per_s_with_startup``)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
@@ -34,16 +50,24 @@ def collection_throughput(workers: int, episodes: int, root: Path) -> dict[str, 
     settings = {"recorder": {"image_size": 64}}
     started = time.perf_counter()
     if workers == 1:
+        _warm()
+        warm = time.perf_counter()
         records = [_collect_one(s, seed, str(root), settings) for s, seed in jobs]
     else:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            list(pool.map(_warm, [manager.Barrier(workers)] * workers))
+            warm = time.perf_counter()
             records = list(pool.map(_collect_one, *zip(*jobs, strict=True),
                                     [str(root)] * len(jobs), [settings] * len(jobs)))
-    wall = time.perf_counter() - started
+    end = time.perf_counter()
     frames = sum(r["length"] for r in records)
     size = sum(r["size"] for r in records)
-    return {"workers": workers, "episodes": episodes, "frames": frames, "wall_s": wall,
-            "frames_per_s": frames / wall, "bytes_per_frame": size / frames}
+    return {"workers": workers, "episodes": episodes, "frames": frames,
+            "wall_s": end - warm, "startup_s": warm - started,
+            "frames_per_s": frames / (end - warm),
+            "frames_per_s_with_startup": frames / (end - started),
+            "bytes_per_frame": size / frames}
 
 
 def _amortised(times: list[float], phases: list[int]) -> float:
@@ -60,17 +84,23 @@ def _clocks() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def agent_cost(steps: int = 600, segment: int = 50) -> dict[str, Any]:
-    """Agent inference (encode + plan + PID) per step with plan_every = 1 and with the
-    eval default (conf/eval/default.yaml, 5 = 2 Hz), vs the simulator step, in one run.
+def agent_cost(steps: int = 600, segment: int = 50, overrides: tuple[str, ...] = ()
+               ) -> dict[str, Any]:
+    """Agent inference (encode + plan + PID) per simulator step vs the simulator step, in one
+    run, for three settings: one env planning every step, one env planning every
+    ``eval.plan_every`` steps (conf/eval/default.yaml, 5 = 2 Hz), and ``eval.batch_envs``
+    envs in lockstep with one batched model call per step (what evaluation runs,
+    drivelab.eval.rollout).
 
     The default model (untrained: its cost does not depend on its weights) drives paired
-    ``segment``-step stretches of overtake from the same seeds, plan_every = 1 and the
-    default alternating (which one goes first too), so both see the same machine load and
-    neither warms the other's caches. Amortised cost (:func:`_amortised`) over the cycle of
-    ``lcm(plan_every, stride)`` steps from each segment start, the same estimator for the
-    simulator (all segments), in CPU time (``cpu``: the process's, all threads; robust to a
-    shared machine) and wall time (``wall``); 1 torch thread (against 2 in ``threads``).
+    ``segment``-step stretches of overtake from the same seeds in each setting, alternating
+    which goes first, so all see the same machine load and none warms the others' caches.
+    A lockstep step's agent time is shared equally by the envs in it. Amortised cost
+    (:func:`_amortised`) over the cycle of ``lcm(plan_every, stride)`` steps from each
+    segment start, the same estimator for the simulator (every env step), in CPU time
+    (``cpu``: the process's, all threads; robust to a shared machine) and wall time
+    (``wall``); 1 torch thread (against 2 in ``threads``). ``overrides``: Hydra overrides
+    for another model (``experiment=tex_drive``).
     """
     import torch
     from omegaconf import OmegaConf
@@ -83,67 +113,83 @@ def agent_cost(steps: int = 600, segment: int = 50) -> dict[str, Any]:
     from drivelab.training.imitation import ImitationModule
 
     torch.manual_seed(0)
-    cfg = compose(["scale=small", "data=synthetic"])
+    cfg = compose(["scale=small", "data=synthetic", *overrides])
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
     module = ImitationModule(model=model_cfg, spec=spec, optimizer={}).eval()
-    default = int(cfg.eval.plan_every)
-    agents = {p: ModelAgent(module, PIDController(**cfg.controller), plan_every=p)
-              for p in (1, default)}
-    env = make_env("overtake")
+    default, batch = int(cfg.eval.plan_every), int(cfg.eval.batch_envs)
+    settings = {"plan_every_1": (1, 1), f"plan_every_{default}": (default, 1),
+                f"plan_every_{default}_batch_{batch}": (default, batch)}
+    agents = {k: [ModelAgent(module, PIDController(**cfg.controller), plan_every=p)
+                  for _ in range(b)] for k, (p, b) in settings.items()}
+    envs = [make_env("overtake") for _ in range(batch)]
     recorder = StepRecorder(image_size=spec["image_size"], bev=False)
     cycle = math.lcm(default, int(spec["stride"]))
     clocks = ("wall", "cpu")
-    infer = {c: {p: [] for p in agents} for c in clocks}
+    infer = {c: {k: [] for k in settings} for c in clocks}
     sim: dict[str, list[float]] = {c: [] for c in clocks}
     record: dict[str, list[float]] = {c: [] for c in clocks}
-    planned: dict[int, list[bool]] = {p: [] for p in agents}
-    phases: dict[int, list[int]] = {p: [] for p in agents}
+    planned: dict[str, list[bool]] = {k: [] for k in settings}
+    phases: dict[str, list[int]] = {k: [] for k in settings}
     sim_phases: list[int] = []
-    order = list(agents)
+    order = list(settings)
     for seg in range(max(1, steps // segment)):
-        for p in order if seg % 2 else order[::-1]:
-            agent = agents[p]
-            env.reset(seed=seg)
-            agent.reset(env)
+        for key in order if seg % 2 else order[::-1]:
+            live = list(zip(agents[key], envs, strict=False))
+            for i, (agent, env) in enumerate(live):
+                env.reset(seed=seg * batch + i)
+                agent.reset(env)
             for t in range(segment):
-                c0 = _clocks()
-                rec = recorder.record(env, np.zeros(2, np.float32))
+                recs = []
+                for _, env in live:
+                    c0 = _clocks()
+                    recs.append(recorder.record(env, np.zeros(2, np.float32)))
+                    c1 = _clocks()
+                    for k, c in enumerate(clocks):
+                        record[c].append(c1[k] - c0[k])
                 c1 = _clocks()
-                action = agent.act(env, rec)
+                actions = ModelAgent.act_batch([a for a, _ in live], [e for _, e in live], recs)
                 c2 = _clocks()
-                _, _, term, trunc, _ = env.step(action)
-                c3 = _clocks()
                 for k, c in enumerate(clocks):
-                    record[c].append(c1[k] - c0[k])
-                    infer[c][p].append(c2[k] - c1[k])
-                    sim[c].append(c3[k] - c2[k])
-                planned[p].append(agent.planned)
-                phases[p].append(t % cycle)
-                sim_phases.append(t % cycle)
-                if term or trunc:
+                    infer[c][key].append((c2[k] - c1[k]) / len(live))
+                planned[key].append(live[0][0].planned)
+                phases[key].append(t % cycle)
+                done = []
+                for (_, env), action in zip(live, actions, strict=True):
+                    c2 = _clocks()
+                    _, _, term, trunc, _ = env.step(action)
+                    c3 = _clocks()
+                    for k, c in enumerate(clocks):
+                        sim[c].append(c3[k] - c2[k])
+                    sim_phases.append(t % cycle)
+                    done.append(term or trunc)
+                live = [x for x, d in zip(live, done, strict=True) if not d]
+                if not live:
                     break
-    env.close()
-    out: dict[str, Any] = {"steps_per_agent": {p: len(v) for p, v in phases.items()},
+    for env in envs:
+        env.close()
+    out: dict[str, Any] = {"steps_per_setting": {k: len(v) for k, v in phases.items()},
                            "segment_steps": segment, "cycle_steps": cycle,
-                           "default_plan_every": default}
+                           "default_plan_every": default, "default_batch_envs": batch}
     for c in clocks:
         m_sim = _amortised(sim[c], sim_phases)
         res: dict[str, Any] = {"sim_step_ms": 1e3 * m_sim,
                                "record_ms": 1e3 * statistics.median(record[c])}
-        for p in agents:
-            amortised = _amortised(infer[c][p], phases[p])
-            plans = [x for x, f in zip(infer[c][p], planned[p], strict=True) if f]
-            holds = [x for x, f in zip(infer[c][p], planned[p], strict=True) if not f]
-            res[f"plan_every_{p}"] = {
+        for key in settings:
+            amortised = _amortised(infer[c][key], phases[key])
+            plans = [x for x, f in zip(infer[c][key], planned[key], strict=True) if f]
+            holds = [x for x, f in zip(infer[c][key], planned[key], strict=True) if not f]
+            res[key] = {
                 "inference_ms": 1e3 * amortised, "inference_over_sim": amortised / m_sim,
                 "plan_step_ms": 1e3 * statistics.median(plans),
                 **({"other_step_ms": 1e3 * statistics.median(holds)} if holds else {})}
         out[c] = res
-    out["inference_over_sim"] = out["cpu"][f"plan_every_{default}"]["inference_over_sim"]
+    out["inference_over_sim"] = out["cpu"][order[-1]]["inference_over_sim"]
+    out["inference_over_sim_one_env"] = out["cpu"][order[1]]["inference_over_sim"]
     env = make_env("overtake")
     env.reset(seed=0)
-    out["threads"] = thread_cost(agents[1], recorder.record(env, np.zeros(2, np.float32)))
+    out["threads"] = thread_cost(agents["plan_every_1"][0],
+                                 recorder.record(env, np.zeros(2, np.float32)))
     env.close()
     return out
 
@@ -164,6 +210,63 @@ def thread_cost(agent, rec: dict[str, np.ndarray], repeats: int = 300) -> dict[s
             times[f"{n}_thread_cpu_ms"].append(c1[1] - c0[1])
     agent.torch_threads = threads
     return {k: 1e3 * statistics.median(v) for k, v in times.items()}
+
+
+def cold_cost(repeats: int = 200) -> dict[str, Any]:
+    """Why batching pays: median CPU time of a call made right after 5 simulator steps (as an
+    agent's plan call is) against the same call repeated at once, for a torch allocation, a
+    numpy op and the default model's encode + plan at batch 1 and at ``eval.batch_envs``."""
+    import torch
+    from omegaconf import OmegaConf
+
+    from drivelab.agent import model_inputs
+    from drivelab.config import compose
+    from drivelab.sim.record import StepRecorder
+    from drivelab.sim.suite import make_env
+    from drivelab.training.imitation import ImitationModule
+
+    torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    cfg = compose(["scale=small", "data=synthetic"])
+    spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
+    module = ImitationModule(model=OmegaConf.to_container(cfg.model, resolve=True),
+                             spec=spec, optimizer={}).eval()
+    model, batch = module.model, int(cfg.eval.batch_envs)
+    env, recorder = make_env("overtake"), StepRecorder(image_size=spec["image_size"], bev=False)
+    env.reset(seed=0)
+    no_action = np.zeros(2, np.float32)
+    image, ego, goal = model_inputs(recorder.record(env, no_action), module.spec.ego_inputs)
+    small = np.ones(4)
+
+    def forward(b: int) -> None:
+        tokens = model.encode(image.expand(b, -1, -1, -1), ego.expand(b, -1))
+        model.plan(tokens, tokens.new_zeros(b, 0, *tokens.shape[1:]),
+                   torch.zeros(b, 0, dtype=torch.bool), goal.expand(b, -1), ego.expand(b, -1))
+
+    calls = {"torch.empty(16, 32, 32)": lambda: torch.empty(16, 32, 32),
+             "numpy add (4 floats)": lambda: small + 1.0,
+             "encode + plan, batch 1": lambda: forward(1),
+             f"encode + plan, batch {batch}": lambda: forward(batch)}
+    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in calls}
+    with torch.inference_mode():
+        for i in range(repeats):
+            for key, call in calls.items():
+                for _ in range(5):
+                    _, _, term, trunc, _ = env.step(no_action)
+                    if term or trunc:
+                        env.reset(seed=i)
+                    recorder.record(env, no_action)
+                c0 = time.process_time()
+                call()
+                c1 = time.process_time()
+                call()
+                times[key][0].append(c1 - c0)
+                times[key][1].append(time.process_time() - c1)
+    env.close()
+    torch.set_num_threads(threads)
+    return {k: {"after_sim_ms": 1e3 * statistics.median(a),
+                "repeated_ms": 1e3 * statistics.median(b)} for k, (a, b) in times.items()}
 
 
 def eval_throughput(episodes: int, workers: int) -> dict[str, float]:
@@ -189,8 +292,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.closed_loop", description=__doc__)
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--steps", type=int, default=600, help="agent-cost control steps")
-    parser.add_argument("--only", choices=["collection", "agent", "evaluation"], nargs="+",
-                        default=["collection", "agent", "evaluation"], help="sections to run")
+    parser.add_argument("--only", choices=["collection", "agent", "cold", "evaluation"],
+                        nargs="+", default=["collection", "agent", "cold", "evaluation"],
+                        help="sections to run")
+    parser.add_argument("--overrides", nargs="*", default=[],
+                        help="Hydra overrides for the agent section's model, e.g. "
+                             "experiment=tex_drive (default: the default model)")
     parser.add_argument("--out", type=Path, default=Path("bench/closed_loop.json"))
     args = parser.parse_args()
     results: dict[str, Any] = {}
@@ -198,10 +305,16 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             one = collection_throughput(1, args.episodes, Path(tmp) / "w1")
             two = collection_throughput(2, args.episodes, Path(tmp) / "w2")
-        results["collection"] = {"1_worker": one, "2_workers": two,
-                                 "speedup_2_over_1": two["frames_per_s"] / one["frames_per_s"]}
+        results["collection"] = {
+            "1_worker": one, "2_workers": two,
+            "speedup_2_over_1": two["frames_per_s"] / one["frames_per_s"],
+            "speedup_with_startup": (two["frames_per_s_with_startup"]
+                                     / one["frames_per_s_with_startup"])}
     if "agent" in args.only:
-        results["agent"] = agent_cost(args.steps)
+        results["agent"] = agent_cost(args.steps, overrides=tuple(args.overrides))
+        results["agent"]["overrides"] = args.overrides
+    if "cold" in args.only:
+        results["cold_calls"] = cold_cost()
     if "evaluation" in args.only:
         results["evaluation"] = eval_throughput(max(1, args.episodes // len(SCENARIOS)), 2)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -347,3 +347,87 @@ def test_ego_to_world_inverts_world_to_ego():
     # heading pi/2 faces world +y: ego forward -> +y, ego left (y) -> +x, as world_to_ego reads
     np.testing.assert_allclose(ModelAgent.ego_to_world([[1.0, 0.0], [0.0, 1.0]], 0.0, np.pi / 2),
                                [[0.0, 1.0], [1.0, 0.0]], atol=1e-12)
+
+
+# --- act_batch: several agents sharing one model, one encode and one plan call per step ----
+
+
+def _lockstep_frame(agent_id: int, t: int) -> dict[str, np.ndarray]:
+    record = _frame(t + 40 * agent_id)  # different images and egos per agent
+    record["pose"] = np.array([3.0 * t + agent_id, 0.2 * agent_id, 0.01 * t], np.float32)
+    return record
+
+
+def test_act_batch_gives_each_agent_its_own_act_and_batches_the_model_calls():
+    """Three agents, one joining 3 steps late (so encode and plan sets differ per step),
+    driven through act_batch: same waypoints and actions as three agents acting alone, with
+    one encode call per step that encodes and one plan call per step that plans."""
+    from drivelab.sim.control import PIDController
+
+    k1, stride, plan_every, steps, late = 3, 2, 5, 14, 3
+    alone = [_linear_agent(k1, stride, plan_every, controller=PIDController())[0]
+             for _ in range(3)]
+    shared, model = _linear_agent(k1, stride, plan_every, controller=PIDController())
+    together = [shared] + [ModelAgent(SimpleNamespace(model=model, spec=shared.spec),
+                                      PIDController(), plan_every=plan_every) for _ in range(2)]
+    for a in together:
+        a.reset()
+    for t in range(steps):
+        ids = [i for i in range(3) if i != 2 or t >= late]
+        local = [t if i != 2 else t - late for i in ids]
+        recs = [_lockstep_frame(i, s) for i, s in zip(ids, local, strict=True)]
+        batch = [together[i] for i in ids]
+        will_plan = [a.plan_waypoints is None or a.t % plan_every == 0 for a in batch]
+        will_encode = [p or a.needed[a.t % plan_every] for a, p in zip(batch, will_plan,
+                                                                       strict=True)]
+        calls_before = (len(model.encoder.threads), model.planner.calls)
+        actions = ModelAgent.act_batch(batch, [None] * len(ids), recs)
+        for i, rec, action in zip(ids, recs, actions, strict=True):
+            expected = alone[i].act(None, rec)
+            np.testing.assert_allclose(action, expected, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(together[i].waypoints, alone[i].waypoints, atol=1e-5)
+            assert together[i].planned == alone[i].planned
+        assert len(model.encoder.threads) - calls_before[0] == int(any(will_encode))
+        assert model.planner.calls - calls_before[1] == int(any(will_plan))
+    # the late agent's history came from its own frames only
+    np.testing.assert_allclose(together[2].extras["temporal/weights"],
+                               alone[2].extras["temporal/weights"])
+
+
+def test_act_batch_needs_one_shared_model():
+    import pytest
+
+    a, _ = _linear_agent()
+    b, _ = _linear_agent()
+    with pytest.raises(ValueError, match="share one model"):
+        ModelAgent.act_batch([a, b], [None, None], [_lockstep_frame(0, 0)] * 2)
+    assert ModelAgent.act_batch([], [], []) == []
+
+
+def test_act_batch_rows_match_batch_one_for_the_default_model():
+    """The default encoder/planner treat batch rows independently: a batch of 6 envs gives
+    each env the waypoints its own batch-1 call gives (float rounding only)."""
+    from omegaconf import OmegaConf
+
+    from drivelab.config import compose
+    from drivelab.training.imitation import ImitationModule
+
+    torch.manual_seed(0)
+    cfg = compose(["scale=smoke", "data=synthetic"])
+    module = ImitationModule(model=OmegaConf.to_container(cfg.model, resolve=True),
+                             spec=OmegaConf.to_container(cfg.data.spec, resolve=True),
+                             optimizer={}).eval()
+    size = cfg.data.spec.image_size
+    rng = np.random.default_rng(0)
+    recs = [{"image": rng.integers(0, 256, (3, size, size), dtype=np.uint8),
+             "ego": rng.normal(size=5).astype(np.float32) * 5, "command": np.int8(i % 3),
+             "goal_xy": rng.normal(size=2).astype(np.float32) * 30,
+             "pose": np.zeros(3, np.float32)} for i in range(6)]
+    batched = [ModelAgent(module, FakeController(), plan_every=5) for _ in recs]
+    ModelAgent.act_batch(batched, [None] * len(recs), recs)
+    for agent, rec in zip(batched, recs, strict=True):
+        single = ModelAgent(module, FakeController(), plan_every=5)
+        single.act(None, rec)
+        np.testing.assert_allclose(agent.plan_waypoints, single.plan_waypoints, atol=1e-4)
+        assert set(agent.extras) == set(single.extras)
+    assert not np.allclose(batched[0].plan_waypoints, batched[1].plan_waypoints)

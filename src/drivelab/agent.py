@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -57,8 +58,12 @@ class ModelAgent:
     would, 4 steps after a 20 m/s plan, read 4 m/s "now" and fire the brake-ratio rule;
     re-timing keeps its 2 Hz spacing. With P = 1 the planner's waypoints go to the PID as is.
 
-    ``torch_threads`` (1; None leaves torch's setting): threads for the batch-1 encode/plan
-    calls, restored afterwards; measured on 2 cores, 1 thread is faster (bench/closed_loop.py).
+    ``torch_threads`` (1; None leaves torch's setting): threads for the encode/plan calls,
+    restored afterwards; measured on 2 cores, 1 thread is faster (bench/closed_loop.py).
+
+    Batching: :meth:`act_batch` steps several agents that share one model (one per env, the
+    lockstep evaluation of drivelab.eval.rollout) with one encode and one plan call for all;
+    :meth:`act` is that call with one agent, so both paths run the same code.
     """
 
     kind = "model"
@@ -110,23 +115,41 @@ class ModelAgent:
         mask = torch.tensor([[s in stored for s in steps]], dtype=torch.bool)
         return hist, mask
 
-    def _infer(self, t: int, record: dict[str, np.ndarray], plan: bool) -> None:
-        """Encode frame t (kept if a later plan reads it) and, if ``plan``, plan from it."""
-        image, ego, goal = model_inputs(record, self.spec.ego_inputs)
-        tokens = self.model.encode(image, ego)
-        if self.uses_history:
-            oldest = t - self.stride * self.k1  # plans at steps >= t read no earlier frame
-            while self.features and self.features[0][0] < oldest:
-                self.features.popleft()
-            self.features.append((t, tokens))
-        if plan:
-            history, mask = self._history(t, tokens)
-            out = self.model.plan(tokens, history, mask, goal, ego)
-            self.plan_waypoints = out["waypoints"][0].numpy()
-            self.extras = {f"planner/{k}": v[0].numpy() for k, v in out["planner"].items()
-                           if torch.is_tensor(v)}
-            self.extras.update({f"temporal/{k}": v[0].numpy()
-                                for k, v in out["temporal"].items() if torch.is_tensor(v)})
+    @staticmethod
+    def _infer_batch(agents: Sequence[ModelAgent], records: Sequence[dict[str, np.ndarray]]
+                     ) -> None:
+        """Encode each agent's frame ``t`` in one ``encode`` call (kept if a later plan of that
+        agent reads it) and plan, in one ``plan`` call, for the agents whose step plans."""
+        model = agents[0].model
+        inputs = [model_inputs(r, a.spec.ego_inputs) for a, r in zip(agents, records, strict=True)]
+        image, ego, goal = (x[0] if len(x) == 1 else torch.cat(x)
+                            for x in zip(*inputs, strict=True))
+        tokens = model.encode(image, ego)
+        rows = [tokens[j:j + 1] for j in range(len(agents))] if len(agents) > 1 else [tokens]
+        for a, row in zip(agents, rows, strict=True):
+            if a.uses_history:
+                oldest = a.t - a.stride * a.k1  # plans at steps >= t read no earlier frame
+                while a.features and a.features[0][0] < oldest:
+                    a.features.popleft()
+                a.features.append((a.t, row))
+        plans = [j for j, a in enumerate(agents) if a.planned]
+        if not plans:
+            return
+        if len(plans) < len(agents):
+            idx = torch.tensor(plans)
+            tokens, goal, ego = tokens[idx], goal[idx], ego[idx]
+        hist = [agents[j]._history(agents[j].t, rows[j]) for j in plans]
+        if len(hist) == 1:
+            history, mask = hist[0]
+        else:
+            history, mask = torch.cat([h for h, _ in hist]), torch.cat([m for _, m in hist])
+        out = model.plan(tokens, history, mask, goal, ego)
+        waypoints = out["waypoints"].numpy()
+        extras = {f"{part}/{k}": v.numpy() for part in ("planner", "temporal")
+                  for k, v in out[part].items() if torch.is_tensor(v)}
+        for row, j in enumerate(plans):
+            agents[j].plan_waypoints = waypoints[row]
+            agents[j].extras = {k: v[row] for k, v in extras.items()}
 
     @staticmethod
     def ego_pose(env: Any, record: dict[str, np.ndarray]) -> tuple[np.ndarray, float]:
@@ -164,21 +187,50 @@ class ModelAgent:
         return world_to_ego(weights @ self.plan_world, ego_xy, heading).astype(np.float32)
 
     def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
-        t = self.t
-        plan = self.planned = self.plan_waypoints is None or t % self.plan_every == 0
-        if plan or self.needed[t % self.plan_every]:
+        """One control step: ``[acc, steer]`` from the record (and the env's ego pose)."""
+        return self.act_batch([self], [env], [record])[0]
+
+    @staticmethod
+    def act_batch(agents: Sequence[ModelAgent], envs: Sequence[Any],
+                  records: Sequence[dict[str, np.ndarray]]) -> list[np.ndarray]:
+        """One control step of several agents that share one model, each in its own env.
+
+        The frames the agents encode this step go through one ``encode`` call and their plans
+        through one ``plan`` call, so torch's fixed cost per call, which dominates a batch-1
+        forward of a small model after a simulator step (docs/closed-loop.md "Speed"), is
+        paid once per step for all of them (evaluation drives ``eval.batch_envs`` episodes in
+        lockstep, drivelab.eval.rollout). Each agent keeps its own buffer, plan and PID; its
+        result is its own :meth:`act`'s up to float rounding, as the model treats batch rows
+        independently (GroupNorm, per-sample routing; not E-MoE's ``memory_update: always``,
+        whose momentum update averages over the batch).
+        """
+        if not agents:
+            return []
+        lead = agents[0]
+        if any(a.model is not lead.model for a in agents):
+            raise ValueError("act_batch: the agents must share one model (build them from "
+                             "the same module); act() drives agents with different models.")
+        for a in agents:
+            a.planned = a.plan_waypoints is None or a.t % a.plan_every == 0
+        busy = [j for j, a in enumerate(agents) if a.planned or a.needed[a.t % a.plan_every]]
+        if busy:
             threads = torch.get_num_threads()
-            if self.torch_threads is not None and threads != self.torch_threads:
-                torch.set_num_threads(self.torch_threads)
+            if lead.torch_threads is not None and threads != lead.torch_threads:
+                torch.set_num_threads(lead.torch_threads)
             try:
                 with torch.inference_mode():
-                    self._infer(t, record, plan)
+                    ModelAgent._infer_batch([agents[j] for j in busy], [records[j] for j in busy])
             finally:
                 if torch.get_num_threads() != threads:
                     torch.set_num_threads(threads)
+        return [a._control(env, rec) for a, env, rec in zip(agents, envs, records, strict=True)]
+
+    def _control(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
+        """The waypoints of this step (the new plan, or the held one re-timed) -> PID action."""
+        t = self.t
         if self.plan_every == 1:
             self.waypoints = self.plan_waypoints
-        elif plan:
+        elif self.planned:
             self.plan_step, self.waypoints = t, self.plan_waypoints
             ego_xy, heading = self.ego_pose(env, record)
             self.plan_world = np.concatenate(

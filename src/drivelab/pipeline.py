@@ -45,6 +45,7 @@ def _reference(kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: 
     key_src = {"kind": kind, "scenarios": scenarios, "episodes": episodes,
                "first_seed": int(cfg.eval.first_seed), "controller": settings["controller"],
                "recorder": settings["recorder"], "spec": settings["spec"],
+               "plan_every": settings["plan_every"] if kind == "constant_velocity" else None,
                "planner": settings["reference_model"]["planner"] if kind != "expert" else None}
     key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
     cache = Path(cfg.paths.data_dir) / "references" / f"{kind}-{key}.json"

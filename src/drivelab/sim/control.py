@@ -176,15 +176,16 @@ class PIDController:
         """Speed (m/s) of the first waypoint segment: |wp1 - wp0| / waypoint_dt (TransFuser
         2022 for 2 Hz waypoints); a single waypoint uses its distance from the ego."""
         if len(waypoints) >= 2:
-            return float(np.linalg.norm(waypoints[1] - waypoints[0])) / self.waypoint_dt
-        return float(np.linalg.norm(waypoints[0])) / self.waypoint_dt
+            return math.hypot(waypoints[1][0] - waypoints[0][0],
+                              waypoints[1][1] - waypoints[0][1]) / self.waypoint_dt
+        return math.hypot(waypoints[0][0], waypoints[0][1]) / self.waypoint_dt
 
     def planned_speed_now(self, waypoints: np.ndarray) -> float:
         """The plan's speed at t = 0, the reference of the brake-ratio rule (adaptation 2):
         the first two segment speeds v0 = |wp0| / dt and v1 = |wp1 - wp0| / dt are the
         speeds at 0.25 s and 0.75 s, so ``1.5 v0 - 0.5 v1`` extrapolates to now; never
         below v0, which keeps noisy plans from triggering it."""
-        v0 = float(np.linalg.norm(waypoints[0])) / self.waypoint_dt
+        v0 = math.hypot(waypoints[0][0], waypoints[0][1]) / self.waypoint_dt
         if len(waypoints) < 2:
             return v0
         return max(v0, 1.5 * v0 - 0.5 * self.desired_speed(waypoints))
@@ -200,7 +201,7 @@ class PIDController:
         ``tan(beta) = L sin(alpha) / (l_d + L cos(alpha))``. (Measuring alpha from the body
         axis instead oversteers by beta: 0.3 m of offset on a 100 m-radius curve at 20 m/s.)
         """
-        dist = float(np.hypot(aim[0], aim[1]))
+        dist = math.hypot(aim[0], aim[1])
         if dist < 1e-6:
             return 0.0
         alpha = math.atan2(float(aim[1]), float(aim[0]))
@@ -211,9 +212,10 @@ class PIDController:
 
     def __call__(self, waypoints: np.ndarray, speed: float) -> np.ndarray:
         """One control step: ``[acc, steer]`` (float32, in [-1, 1], highway-env signs)."""
-        wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
-        if not len(wp) or not np.isfinite(wp).all():
-            raise ValueError(f"waypoints must be a finite [H, 2] array, got {wp.shape}")
+        arr = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+        if not len(arr) or not np.isfinite(arr).all():
+            raise ValueError(f"waypoints must be a finite [H, 2] array, got {arr.shape}")
+        wp = arr.tolist()  # Python floats: scalar math on 4 points beats numpy calls per step
         speed = float(speed)
         v_des = self.desired_speed(wp)
         stopping = v_des < self.brake_speed
@@ -232,8 +234,7 @@ class PIDController:
         # lateral (adaptations 3-6)
         aim_d = self.aim_distance_slow if v_des < self.aim_speed_threshold \
             else self.aim_distance_fast
-        far = np.flatnonzero(np.linalg.norm(wp, axis=1) >= aim_d)
-        aim = wp[far[0]] if len(far) else wp[-1]
+        aim = next((p for p in wp if math.hypot(p[0], p[1]) >= aim_d), wp[-1])
         error = 0.0 if (speed < self.stand_speed or stopping) else self.pursuit_steer(aim)
         steer_left = self.turn_pid.step(error)
         steer = -min(1.0, max(-1.0, steer_left))  # highway-env: + steers right (adaptation 5)
