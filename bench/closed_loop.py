@@ -1,7 +1,8 @@
 """``python -m bench.closed_loop``: collection and evaluation throughput, agent cost, bytes/frame.
 
 Side by side in one run (shared machines are noisy: read the ratios): expert collection
-with 1 and 2 worker processes (target >= 1.8x with 2 on a 2-core machine), closed-loop
+with 1 and 2 worker processes (target >= 1.8x with 2 on a 2-core machine; beside it the
+speed-up the machine gives an ideal pure-Python job in the same run), closed-loop
 evaluation episodes per minute, the default model's inference time per simulator step
 (amortised over steps: planning every step, every ``eval.plan_every`` steps, and for
 ``eval.batch_envs`` envs in lockstep as evaluation runs) as a fraction of the simulator's
@@ -35,6 +36,34 @@ def _warm(barrier: Any = None) -> None:
         make_env(scenario).close()
     if barrier is not None:
         barrier.wait()
+
+
+def _spin(n: int) -> int:
+    """Pure-Python CPU work with no shared state: the ideal parallel job."""
+    total = 0
+    for i in range(n):
+        total += i * i % 7
+    return total
+
+
+def ideal_speedup(n: int = 15_000_000, repeats: int = 3) -> dict[str, float]:
+    """What the machine gives an ideal job: two :func:`_spin` jobs one after the other vs in
+    two warm worker processes (median of ``repeats``). A shared VM's two vCPUs can give
+    well under 2x (host contention, clock boost that drops with two busy cores): read the
+    collection speed-up against this ceiling, measured in the same run."""
+    import multiprocessing as mp
+
+    ratios = []
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(time.sleep, [0.2, 0.2])  # workers started
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            _spin(n)
+            _spin(n)
+            t1 = time.perf_counter()
+            pool.map(_spin, [n, n])
+            ratios.append((t1 - t0) / (time.perf_counter() - t1))
+    return {"speedup_2_over_1": statistics.median(ratios), "runs": ratios}
 
 
 def collection_throughput(workers: int, episodes: int, root: Path) -> dict[str, float]:
@@ -309,7 +338,8 @@ def main() -> None:
             "1_worker": one, "2_workers": two,
             "speedup_2_over_1": two["frames_per_s"] / one["frames_per_s"],
             "speedup_with_startup": (two["frames_per_s_with_startup"]
-                                     / one["frames_per_s_with_startup"])}
+                                     / one["frames_per_s_with_startup"]),
+            "ideal_job": ideal_speedup()}
     if "agent" in args.only:
         results["agent"] = agent_cost(args.steps, overrides=tuple(args.overrides))
         results["agent"]["overrides"] = args.overrides
