@@ -61,6 +61,7 @@ class Episode:
         self.env = make_env(scenario)
         self.agent = build_agent(kind, settings)
         self.recorder = StepRecorder(**settings.get("recorder", {}), bev=False)
+        self._no_action = np.zeros(2, np.float32)  # the recorder's action field (unused here)
         self.frames: list[np.ndarray] = []
         self.extras: list[dict[str, np.ndarray]] = []
         self.motion: list[tuple[float, ...]] = []
@@ -80,9 +81,8 @@ class Episode:
 
     def observe(self) -> dict[str, np.ndarray]:
         started = time.perf_counter()
-        no_action = np.zeros(2, np.float32)
-        record = self.recorder.record(self.env, no_action) if self.agent.needs_observation \
-            else {}
+        record = self.recorder.record(self.env, self._no_action) \
+            if self.agent.needs_observation else {}
         self.seconds += time.perf_counter() - started
         return record
 
