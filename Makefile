@@ -15,7 +15,7 @@ AGENT ?= checkpoint
 ARGS ?=
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
 
-.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop plugins sweep ablation sweep-k2k3 report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-12s %s\n", $$1, $$2}'
@@ -83,7 +83,25 @@ sweep-k2k3: ## TEX-Drive Fig. 3: K2 swept (K3=2) and K3 swept (K2=3), 3 seeds, C
 	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(ARGS); \
 	  b=$$?; $(PY) -m drivelab.report sweeps/tex_k2k3.yaml --scale $(SCALE); exit $$((a || b))
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3 SCALE=...)
+routing: ## TEX-Drive Table 3 variants (E-MoE routing temperature, balance, momentum) into the Table 4 runs, then the report
+	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(call references,tex_table4)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_table3 scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
+
+sweep-batching: ## window vs chunk batches and batch size x learning rate (TEX-Drive, 6 rows x 3 seeds), then the report
+	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_batching scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/tex_batching.yaml --scale $(SCALE); exit $$status
+
+NOISE_LEVELS ?= 0.06 0.02 0.015
+sweep-noise: ## collection noise levels (one dataset each) against windows, frames per window and DS, then the report
+	for p in $(NOISE_LEVELS); do $(PY) -m drivelab.collect scale=$(SCALE) collect.noise.start_prob=$$p \
+	  'data.root=$${paths.data_dir}/expert-$${scale_name}-noise'$$p || exit $$?; done
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_noise scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/tex_noise.yaml --scale $(SCALE); exit $$status
+
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
 bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost, TEX-Drive speed (bench.tex)

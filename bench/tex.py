@@ -15,6 +15,10 @@ a training step is timed, batch 1 unless stated:
    window forward (encode K1+1 frames + temporal + planner) as windows per second (Table 5's
    "FPS") at batch 1 and the large batch, and one training step (forward + backward, the
    composed losses; history frames encoded without gradient: ``model.history_grad: false``).
+4. ``batching``: window batches against chunk batches of KTP + E-MoE at scale small, each
+   path a real training loop on the on-disk data in its own process, alternated step by
+   step (:mod:`bench.batching`): training windows per second, frames encoded per window,
+   peak memory, and where the time goes.
 
 Configurations compared with each other are timed round-robin in one loop (the order
 reversed every round), so they share the machine's load: read the ratios.
@@ -43,6 +47,7 @@ EXPERTS = (2, 4, 8, 16)  # N swept at K3 = 2
 TOP_KS = tuple(range(1, 9))  # K3 swept at N = 8
 HISTORIES = (4, 8, 12, 20, 32)  # K1 swept for KTP (K2 = 3) and TP
 SCALE = "small"
+SECTIONS = ("emoe", "temporal", "rows", "batching")
 
 
 # ---------------------------------------------------------------------------- timing
@@ -493,10 +498,14 @@ def print_tables(results: dict[str, Any]) -> None:
         console.print(step)
         console.print(window)
         console.print(f"  ratios over {r['ratios_over']} (cpu)")
+    if "batching" in results:
+        from bench.batching import print_batching
+
+        print_batching(results["batching"], console)
 
 
 def run(sections: Sequence[str], repeats: int, heavy_repeats: int, warmup: int,
-        rows: Sequence[str], batch: int) -> dict[str, Any]:
+        rows: Sequence[str], batch: int, data: Path | None = None) -> dict[str, Any]:
     """The chosen sections with 1 torch thread (the caller's thread count restored)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -511,6 +520,13 @@ def run(sections: Sequence[str], repeats: int, heavy_repeats: int, warmup: int,
             results["temporal"] = bench_temporal(repeats, warmup, batches=(1, batch))
         if "rows" in sections:
             results["rows"] = bench_rows(repeats, heavy_repeats, warmup, rows, batch)
+        if "batching" in sections:
+            from bench.batching import bench_batching
+
+            quick = heavy_repeats < 3
+            results["batching"] = bench_batching(
+                steps=2 if quick else 2 * heavy_repeats, warmup=1 if quick else 2, data=data,
+                generated_episodes=2 if quick else 8)
     finally:
         torch.set_num_threads(threads)
     results["total_wall_s"] = time.perf_counter() - started
@@ -526,8 +542,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                              "training step get max(3, repeats // 5)")
     parser.add_argument("--quick", action="store_true",
                         help="smoke check: 5 repeats (2 for the large batch), 1 warm-up call")
-    parser.add_argument("--only", nargs="+", choices=["emoe", "temporal", "rows"],
-                        default=["emoe", "temporal", "rows"], help="sections to run")
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS),
+                        help="sections to run")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="dataset for the batching section (default data/expert-small; "
+                             "generated test data when absent)")
     parser.add_argument("--rows", nargs="+", choices=list(ROWS), default=list(ROWS),
                         help="Table 4 rows (the first is the ratios' baseline)")
     parser.add_argument("--batch", type=int, default=32,
@@ -542,7 +561,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         repeats, heavy, warmup = args.repeats, max(3, args.repeats // 5), 2
     if repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
-    results = run(args.only, repeats, heavy, warmup, args.rows, args.batch)
+    results = run(args.only, repeats, heavy, warmup, args.rows, args.batch, args.data)
     print_tables(results)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n")

@@ -17,6 +17,9 @@ defaults:
 
 task_name: train
 seed: 0
+# training length in windows seen (trainer.max_steps = windows_budget / data.batch_size, so a
+# batch-size change keeps the windows); null: trainer.max_epochs alone decides (scale files)
+windows_budget: null
 # torch intra-op threads per run (null: torch's default, all cores). Sweeps set 1 per job.
 torch_threads: null
 # pick up checkpoints/last.ckpt in the run dir, so a killed job started again resumes

@@ -47,6 +47,8 @@ report:
       param: model.temporal.k2
       column: k2
       select: {experiment: tex_drive}
+      reference: {value: 3}  # the full model's K2 = 3 (K3 = 2): paired DS differences
+      bootstrap: {resamples: 10000, seed: 0}
     k3:
       kind: curve
       title: "TEX-Drive Fig. 3, K3 swept (K2 = 3)"
@@ -56,6 +58,8 @@ report:
       column: k3
       select: {experiment: tex_drive}
       baseline: {value: 2, select: {model.temporal.k2: 3}}  # the K2 sweep's K2 = 3 jobs
+      reference: {value: 2}  # K3 = 2 (K2 = 3), the same jobs as K2 = 3 above
+      bootstrap: {resamples: 10000, seed: 0}
   figure:
     out: results/tex_k2k3
     file: curves.png

@@ -42,17 +42,21 @@ report:
   tables:
     table4:
       kind: ablation
-      title: "TEX-Drive Table 4: component ablation (DS, SR %, Multi-Ability %; mean, std over seeds)"
+      title: "TEX-Drive Table 4: component ablation (DS, SR %, Multi-Ability %; mean, std, 95% CI over seeds)"
       out: results/tex_table4
       label_columns: [ktp, emoe]
-      rows:
-        - {experiment: tex_table4/none_single, ktp: "✗", emoe: "✗", paper: {ds: 53.77, sr: 21.81, ma: 19.59}}
-        - {experiment: tex_table4/none_moe, ktp: "✗", emoe: MoE, paper: {ds: 55.15, sr: 26.81, ma: 21.37}}
-        - {experiment: tex_table4/none_emoe, ktp: "✗", emoe: "✓", paper: {ds: 61.72, sr: 33.18, ma: 37.14}}
-        - {experiment: tex_table4/tp_single, ktp: TP, emoe: "✗", paper: {ds: 57.86, sr: 25.00, ma: 20.83}}
-        - {experiment: tex_table4/ktp_single, ktp: "✓", emoe: "✗", paper: {ds: 62.74, sr: 34.38, ma: 40.09}}
-        - {experiment: tex_table4/tp_moe, ktp: TP, emoe: MoE, paper: {ds: 58.27, sr: 31.25, ma: 33.59}}
-        - {experiment: tex_table4/ktp_emoe, ktp: "✓", emoe: "✓", paper: {ds: 68.22, sr: 40.62, ma: 45.09}}
+      # paired DS differences (same training seeds, same evaluation episodes): the full model
+      # minus every other row, two-stage bootstrap CI (drivelab.stats.paired_bootstrap)
+      reference: {experiment: tex_table4/ktp_emoe}
+      bootstrap: {resamples: 10000, seed: 0}
+      rows:  # label: the row's name in the paired-difference lines under the table
+        - {experiment: tex_table4/none_single, label: "no history + single", ktp: "✗", emoe: "✗", paper: {ds: 53.77, sr: 21.81, ma: 19.59}}
+        - {experiment: tex_table4/none_moe, label: "no history + MoE", ktp: "✗", emoe: MoE, paper: {ds: 55.15, sr: 26.81, ma: 21.37}}
+        - {experiment: tex_table4/none_emoe, label: "no history + E-MoE", ktp: "✗", emoe: "✓", paper: {ds: 61.72, sr: 33.18, ma: 37.14}}
+        - {experiment: tex_table4/tp_single, label: "TP + single", ktp: TP, emoe: "✗", paper: {ds: 57.86, sr: 25.00, ma: 20.83}}
+        - {experiment: tex_table4/ktp_single, label: "KTP + single", ktp: "✓", emoe: "✗", paper: {ds: 62.74, sr: 34.38, ma: 40.09}}
+        - {experiment: tex_table4/tp_moe, label: "TP + MoE", ktp: TP, emoe: MoE, paper: {ds: 58.27, sr: 31.25, ma: 33.59}}
+        - {experiment: tex_table4/ktp_emoe, label: "KTP + E-MoE", ktp: "✓", emoe: "✓", paper: {ds: 68.22, sr: 40.62, ma: 45.09}}
     table2:
       kind: abilities
       title: "TEX-Drive Table 2: success rate per ability (%) and their mean"
@@ -69,6 +73,25 @@ report:
       rows:
         - {experiment: tex_table4/tp_moe, method: TP + MoE, paper: {routing_entropy: 0.78, temporal_persistence: 1.9, utilization_entropy: 0.83}}
         - {experiment: tex_table4/ktp_emoe, method: KTP + E-MoE, paper: {routing_entropy: 0.49, temporal_persistence: 4.8, utilization_entropy: 0.61}}
+        # variants of the full model (make routing, sweeps/tex_table3.yaml): what moves the router
+        - {experiment: tex_table3/emoe_tau05, method: "KTP + E-MoE, tau 0.5"}
+        - {experiment: tex_table3/emoe_balance, method: "KTP + E-MoE, + balance 0.01"}
+        - {experiment: tex_table3/emoe_mu001, method: "KTP + E-MoE, mu 0.01"}
+        - {experiment: tex_table3/emoe_restart, method: "KTP + E-MoE, restart 50"}
+    table3_ds:
+      kind: ablation
+      title: "TEX-Drive Table 3 variants: does the router change how the full model drives? (mean, std, 95% CI over seeds)"
+      out: results/tex_table3
+      file: variants
+      label_columns: [method]
+      reference: {experiment: tex_table4/ktp_emoe}
+      bootstrap: {resamples: 10000, seed: 0}
+      rows:
+        - {experiment: tex_table4/ktp_emoe, method: "KTP + E-MoE (the paper's mechanism)", label: "KTP + E-MoE"}
+        - {experiment: tex_table3/emoe_tau05, method: "tau 0.5", label: "tau 0.5"}
+        - {experiment: tex_table3/emoe_balance, method: "+ balance 0.01", label: "+ balance 0.01"}
+        - {experiment: tex_table3/emoe_mu001, method: "mu 0.01", label: "mu 0.01"}
+        - {experiment: tex_table3/emoe_restart, method: "restart 50", label: "restart 50"}
   routing_figures:
     out: results/tex_fig4
     seed: 0

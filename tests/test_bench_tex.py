@@ -40,7 +40,8 @@ def leaves(tree, path=()):
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench_tex") / "tex.json"
     threads = torch.get_num_threads()
-    returned = tex.main(["--quick", "--rows", *ROWS, "--batch", str(BATCH), "--out", str(out)])
+    returned = tex.main(["--quick", "--only", "emoe", "temporal", "rows", "--rows", *ROWS,
+                         "--batch", str(BATCH), "--out", str(out)])
     assert torch.get_num_threads() == threads, "bench.tex must restore torch's thread count"
     written = json.loads(out.read_text())
     assert written == json.loads(json.dumps(returned, ensure_ascii=False))
@@ -132,3 +133,21 @@ def test_unknown_row_is_rejected():
         tex.compose_row("ktp_rnn")
     with pytest.raises(SystemExit):
         tex.main(["--rows", "ktp_rnn", "--out", str(Path("/nonexistent/never.json"))])
+
+
+def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
+    """Both paths train for real on a generated TEST dataset (no dataset at --data)."""
+    out = tmp_path / "tex.json"
+    res = tex.main(["--quick", "--only", "batching", "--data", str(tmp_path / "none"),
+                    "--out", str(out)])["batching"]
+    assert "generated" in res["data"]
+    windows, chunks = res["paths"]["windows"], res["paths"]["chunks"]
+    assert windows["frames_per_window"] == 21  # K1 + 1 frames per window
+    assert 1 <= chunks["frames_per_window"] < 21  # every frame once per batch
+    assert windows["windows_per_batch"] == 32 and chunks["windows_per_batch"] > 16
+    assert chunks["windows_per_epoch"] == windows["windows_per_epoch"]  # the same windows
+    for p in (windows, chunks):
+        assert p["steps"] == 2 and p["windows_per_s_cpu"] > 0 and p["peak_rss_mb"] > 0
+        assert sum(p["cpu_share"].values()) == pytest.approx(1.0)
+    assert res["speedup"]["chunks"]["cpu"] == pytest.approx(
+        chunks["windows_per_s_cpu"] / windows["windows_per_s_cpu"])

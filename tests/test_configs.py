@@ -161,9 +161,17 @@ def test_data_option(hydra_cfg, group, option):
     assert spec.horizon == declared["horizon"] and spec.history == declared["history"]
     batch = next(iter(dm.train_dataloader()))
     b = cfg.data.batch_size
-    assert batch["image"].shape == (b, spec.image_channels, *spec.image_size)
-    assert batch["history_image"].shape == (b, spec.history, spec.image_channels,
-                                            *spec.image_size)
+    if dm.batching == "chunks":  # windows cut from chunks of frames (drivelab.data.chunks)
+        chunk = batch["chunk"]
+        assert chunk["image"].shape[2:] == (spec.image_channels, *spec.image_size)
+        assert chunk["mask"].shape == chunk["image"].shape[:2]
+        b = len(batch["window_index"])
+        assert 0 < b <= cfg.data.batch_size + 64 and batch["history_index"].shape == (
+            b, spec.history)
+    else:
+        assert batch["image"].shape == (b, spec.image_channels, *spec.image_size)
+        assert batch["history_image"].shape == (b, spec.history, spec.image_channels,
+                                                *spec.image_size)
     assert batch["waypoints"].shape == (b, spec.horizon, 2)
     assert batch["goal"].shape == (b, spec.goal_dim) and batch["ego"].shape == (b, spec.ego_dim)
 
@@ -275,7 +283,9 @@ def test_experiments_take_effect(hydra_cfg):
 def test_scale_composes(scale):
     cfg = compose([f"scale={scale}"])
     assert cfg.scale_name == scale
-    assert cfg.data.source.train_windows > 0 and cfg.data.source.val_windows > 0
+    assert windows_seen(cfg) > 0
+    if cfg.data.source.train_windows is not None:  # small: every window of the dataset
+        assert cfg.data.source.train_windows > 0 and cfg.data.source.val_windows > 0
     # the scale changes sizes only: the plugins are the defaults
     base = compose([])
     for kind in ("encoder", "temporal", "planner"):
@@ -284,13 +294,21 @@ def test_scale_composes(scale):
     assert cfg.model.encoder.out_dim == cfg.model.planner.in_dim == cfg.model.width
 
 
+def windows_seen(cfg: DictConfig) -> int:
+    """Training windows a run of ``cfg`` sees: windows_budget, else epochs x windows."""
+    if cfg.get("windows_budget") is not None:
+        assert cfg.trainer.max_steps * cfg.data.batch_size >= cfg.windows_budget
+        return int(cfg.windows_budget)
+    return int(cfg.trainer.max_epochs * cfg.data.source.train_windows)
+
+
 def test_scale_sizes_grow():
     assert {"smoke", "small", "paper"} <= set(options("scale"))
-    sizes = {s: compose([f"scale={s}"]).data.source for s in ("smoke", "small", "paper")}
-    train = [sizes[s].train_windows for s in ("smoke", "small", "paper")]
-    val = [sizes[s].val_windows for s in ("smoke", "small", "paper")]
-    assert train[0] < train[1] < train[2], train
-    assert val[0] < val[1] < val[2], val
+    cfgs = {s: compose([f"scale={s}"]) for s in ("smoke", "small", "paper")}
+    seen = [windows_seen(cfgs[s]) for s in ("smoke", "small", "paper")]
+    assert seen[0] < seen[1] < seen[2], seen
+    episodes = [cfgs[s].eval.episodes_per_scenario for s in ("smoke", "small", "paper")]
+    assert episodes[0] < episodes[1] < episodes[2], episodes
 
 
 def test_scale_overrides_experiment_sizes():

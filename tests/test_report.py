@@ -17,17 +17,29 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _job(runs: Path, name: str, experiment: str, seed: int, ds: float, sr: float, ma: float,
-         overrides: dict | None = None, spec: dict | None = None) -> None:
+         overrides: dict | None = None, spec: dict | None = None,
+         episodes: list[float] | None = None, n_episodes: int | None = None) -> None:
+    """A finished job's result.json; ``episodes``: per-episode DS (scenario, eval seed from
+    the index), the first ``round(sr * n)`` of them successes."""
     job = runs / name
     job.mkdir(parents=True)
     (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
-    per_ability = {a: {"success_rate": sr} for a in
+    n = len(episodes) if episodes is not None else n_episodes
+    per_ability = {a: {"success_rate": sr, "episodes": n} for a in
                    ("merging", "overtaking", "emergency_brake", "give_way", "traffic_sign")}
-    (job / "result.json").write_text(json.dumps({
+    result = {
         "experiment": experiment, "seed": seed,
         "overrides": {"experiment": experiment, "seed": str(seed), **(overrides or {})},
-        "overall": {"driving_score": ds, "success_rate": sr, "multi_ability": ma},
-        "per_ability": per_ability, "specialization": spec}))
+        "overall": {"driving_score": ds, "success_rate": sr, "multi_ability": ma,
+                    "episodes": n},
+        "per_ability": per_ability, "specialization": spec}
+    if episodes is not None:
+        wins = round(sr * len(episodes))
+        result["episodes"] = [{"scenario": ("cut_in", "intersection")[i % 2],
+                               "seed": 100000 + i // 2, "driving_score": float(d),
+                               "success": i < wins, "route_completion": 1.0, "crashed": False}
+                              for i, d in enumerate(episodes)]
+    (job / "result.json").write_text(json.dumps(result))
 
 
 def test_table4_rows_in_paper_order_mean_std_and_failed_jobs_noted(tmp_path, capsys):
@@ -123,3 +135,150 @@ def test_result_hash_follows_evaluation_settings_but_not_bookkeeping():
     assert h("eval.episodes_per_scenario=7") != base
     assert h("controller.lat_kp=2.0") != base
     assert h("seed=3") != base
+
+
+NEW_TABLE4_COLUMNS = [
+    "ds_ci_low", "ds_ci_high", "sr_ci_low", "sr_ci_high", "ma_ci_low", "ma_ci_high",
+    "sr_wilson_low", "sr_wilson_high", "n_episodes", "ds_diff_mean", "ds_diff_ci_low",
+    "ds_diff_ci_high", "ds_diff_seed_ci_low", "ds_diff_seed_ci_high", "ds_diff_n_pairs",
+    "ds_diff_n_seeds", "ds_diff_significant"]
+T975_2 = 4.302653  # Student t, 0.975 quantile, df = 2 (= 0.95 / sqrt(2 * 0.975 * 0.025))
+ALT = np.array([1.0, -1.0] * 5)  # zero-mean episode pattern over 10 episodes
+
+
+def test_table4_confidence_intervals_and_paired_differences(tmp_path):
+    runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
+    full = {k: 60.0 + 5 * k + 2 * ALT for k in range(3)}  # per-seed mean DS 60, 65, 70
+    for k, eps in full.items():
+        _job(runs, f"full{k}", "tex_table4/ktp_emoe", k, float(eps.mean()), 0.5, 0.4,
+             episodes=list(eps))
+    for k, off in enumerate([-1.0, 0.0, 1.0]):  # full - TP + MoE: 10 + off per seed
+        eps = full[k] - (10 + off + ALT)
+        eps = eps[:8] if k == 2 else eps  # one evaluation episode pair missing on seed 2
+        _job(runs, f"tpmoe{k}", "tex_table4/tp_moe", k, float(eps.mean()), 0.5, 0.4,
+             episodes=list(eps))
+    for k, off in enumerate([-0.5, 0.5]):  # no history + single: no difference
+        eps = full[k] - (off + 5 * ALT)
+        _job(runs, f"single{k}", "tex_table4/none_single", k, float(eps.mean()), 0.3, 0.3,
+             episodes=list(eps))
+    _job(runs, "ktps0", "tex_table4/ktp_single", 0, 57.0, 0.4, 0.4,
+         episodes=list(full[0] - (3 + 4 * ALT)))
+    _job(runs, "tps5", "tex_table4/tp_single", 5, 50.0, 0.4, 0.4,  # no training seed shared
+         episodes=list(full[0] - 5))
+    written = report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
+    df = pd.read_csv(written["table4"])
+    old = ["ktp", "emoe", "ds_mean", "ds_std", "sr_mean", "sr_std", "ma_mean", "ma_std",
+           "n_seeds", "paper_ds", "paper_sr", "paper_ma"]
+    assert list(df.columns) == old + NEW_TABLE4_COLUMNS
+    by = {e: df.iloc[i] for i, e in enumerate(
+        ["none_single", "none_moe", "none_emoe", "tp_single", "ktp_single", "tp_moe",
+         "ktp_emoe"])}
+    ref = by["ktp_emoe"]
+    half = T975_2 * 5.0 / np.sqrt(3)  # DS 60, 65, 70: std 5
+    assert (ref["ds_mean"], ref["ds_std"]) == pytest.approx((65.0, 5.0))
+    assert (ref["ds_ci_low"], ref["ds_ci_high"]) == pytest.approx((65 - half, 65 + half),
+                                                                  abs=1e-3)
+    assert (ref["sr_ci_low"], ref["sr_ci_high"]) == (50.0, 50.0)  # same SR on every seed
+    # 15 of 30 pooled episodes: Wilson [0.3315, 0.6685]
+    assert (ref["sr_wilson_low"], ref["sr_wilson_high"]) == pytest.approx((33.15, 66.85),
+                                                                          abs=0.01)
+    assert ref["n_episodes"] == 30
+    assert ref[NEW_TABLE4_COLUMNS[9:]].isna().all()  # the reference row: blank
+    tp = by["tp_moe"]
+    assert tp["ds_diff_mean"] == pytest.approx(10.0)
+    assert tp["ds_diff_ci_low"] < 10.0 < tp["ds_diff_ci_high"] and tp["ds_diff_ci_low"] > 0
+    assert bool(tp["ds_diff_significant"]) is True
+    assert tp["ds_diff_n_pairs"] == 28 and tp["ds_diff_n_seeds"] == 3
+    seed_half = T975_2 * 1.0 / np.sqrt(3)  # per-seed mean differences 9, 10, 11
+    assert (tp["ds_diff_seed_ci_low"], tp["ds_diff_seed_ci_high"]) == pytest.approx(
+        (10 - seed_half, 10 + seed_half), abs=1e-3)
+    assert (tp["sr_wilson_low"], tp["sr_wilson_high"]) == pytest.approx((32.63, 67.37),
+                                                                        abs=0.01)  # 14/28
+    single = by["none_single"]
+    assert single["ds_diff_mean"] == pytest.approx(0.0, abs=1e-9)
+    assert single["ds_diff_ci_low"] < 0 < single["ds_diff_ci_high"]
+    assert bool(single["ds_diff_significant"]) is False and single["ds_diff_n_pairs"] == 20
+    one = by["ktp_single"]  # one seed: no t interval, the bootstrap over episodes only
+    assert one["n_seeds"] == 1 and np.isnan(one["ds_ci_low"]) and np.isnan(one["ds_ci_high"])
+    assert np.isnan(one["ds_diff_seed_ci_low"]) and one["ds_diff_n_pairs"] == 10
+    assert one["ds_diff_mean"] == pytest.approx(3.0)
+    assert by["tp_single"]["ds_diff_n_pairs"] == 0 and np.isnan(by["tp_single"]["ds_diff_mean"])
+    assert by["none_moe"]["n_seeds"] == 0 and np.isnan(by["none_moe"]["ds_ci_low"])
+    md = written["table4"].with_suffix(".md").read_text()
+    assert f"| 65.0 ± 5.0 [{65 - half:.1f}, {65 + half:.1f}] |" in md
+    assert "| [33.2, 66.8] |" in md  # SR's Wilson interval beside it
+    lines = md.splitlines()
+    sig = [ln for ln in lines if ln.startswith("- KTP + E-MoE − ")]
+    assert len(sig) == 2 and sig[0].startswith("- KTP + E-MoE − KTP + single: +3.0 DS [")
+    assert sig[1].startswith("- KTP + E-MoE − TP + MoE: +10.0 DS [")
+    assert "28 pairs, 3 seeds" in sig[1]
+    not_sig = next(ln for ln in lines if ln.startswith("- Not significant"))
+    assert "KTP + E-MoE vs no history + single (+0.0 DS [" in not_sig
+    assert "TP + MoE" not in not_sig
+    unpaired = next(ln for ln in lines if ln.startswith("- Not compared"))
+    assert "TP + single" in unpaired and "no history + MoE" in unpaired
+    t2 = pd.read_csv(written["table2"])  # per ability: t interval and pooled Wilson
+    assert {"merging_ci_low", "merging_wilson_high", "mean_ci_low"} <= set(t2.columns)
+    assert t2.iloc[1]["merging_wilson_low"] == pytest.approx(33.15, abs=0.01)
+    again = report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
+    assert pd.read_csv(again["table4"]).equals(df)  # the bootstrap is seeded
+    assert again["table4"].with_suffix(".md").read_text() == md
+
+
+def test_k2k3_curves_pair_against_the_full_models_point(tmp_path):
+    runs = tmp_path / "outputs/sweeps/tex_k2k3-smoke"
+    for k2, ds in ((1, 50.0), (3, 60.0), (5, 59.0)):
+        _job(runs, f"k2_{k2}", "tex_drive", 0, ds, 0.5, 0.5, {"model.temporal.k2": str(k2)},
+             episodes=list(ds + (5.0 if k2 == 5 else 1.0) * ALT))
+    for k3, ds in ((1, 58.0), (4, 40.0)):
+        _job(runs, f"k3_{k3}", "tex_drive", 0, ds, 0.5, 0.5, {"model.planner.top_k": str(k3)},
+             episodes=list(ds + 0 * ALT))
+    written = report(ROOT / "sweeps/tex_k2k3.yaml", "smoke", root=tmp_path)
+    k2 = pd.read_csv(written["k2"]).set_index("k2")
+    k3 = pd.read_csv(written["k3"]).set_index("k3")
+    assert np.isnan(k2.loc[3, "ds_diff_mean"]) and np.isnan(k3.loc[2, "ds_diff_mean"])
+    assert k2.loc[1, "ds_diff_mean"] == pytest.approx(10.0)
+    assert bool(k2.loc[1, "ds_diff_significant"]) is True
+    assert k3.loc[4, "ds_diff_mean"] == pytest.approx(20.0)
+    assert k3.loc[1, "ds_diff_n_pairs"] == 10 and k3.loc[1, "ds_diff_n_seeds"] == 1
+    assert k2[["ds_ci_low", "ds_diff_seed_ci_low"]].isna().all().all()  # one seed each
+    md = written["k2"].with_suffix(".md").read_text()
+    assert "- k2 = 3 − k2 = 1: +10.0 DS [" in md
+    assert "Not significant" in md and "k2 = 3 vs k2 = 5 (+1.0 DS [" in md
+
+
+def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_path):
+    from drivelab.eval.metrics import aggregate, episode_driving_score
+    from drivelab.report import episode_records
+
+    def summary(i: int, **kw) -> dict:
+        return {"scenario": "cut_in", "ability": "emergency_brake", "seed": 100000 + i,
+                "route_completion": 1.0, "success": True, "crashed": False,
+                "hit_static": False, "off_road_steps": 0, "red_light": 0, "speeding_steps": 0,
+                "timed_out": False, "steps": 100, "reward": 1.0, "wall_time": 0.1, **kw}
+
+    summaries = [summary(0), summary(1, route_completion=0.5, success=False, crashed=True),
+                 summary(2, success=False, timed_out=True, route_completion=0.8),
+                 summary(3, off_road_steps=25, red_light=1)]
+    records = episode_records(summaries)
+    assert [r["driving_score"] for r in records] == pytest.approx(
+        [episode_driving_score(s) for s in summaries], abs=1e-4)
+    assert records[1]["driving_score"] == pytest.approx(100 * 0.5 * 0.6)
+    agg = aggregate(summaries)["overall"]
+    assert np.mean([r["driving_score"] for r in records]) == pytest.approx(
+        agg["driving_score"], abs=1e-4)
+    assert np.mean([r["crashed"] for r in records]) == agg["crash_rate"]
+    assert np.mean([r["success"] for r in records]) == agg["success_rate"]
+    assert records[0] == {"scenario": "cut_in", "seed": 100000, "driving_score": 100.0,
+                          "success": True, "route_completion": 1.0, "crashed": False}
+    # a job from before result.json carried `episodes`: its eval.json's summaries pair it
+    runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
+    _job(runs, "old", "tex_table4/ktp_emoe", 0, agg["driving_score"], 0.5, 0.4, n_episodes=4)
+    (runs / "old" / "eval.json").write_text(json.dumps({"episodes": summaries}))
+    _job(runs, "new", "tex_table4/tp_moe", 0, 40.0, 0.5, 0.4)
+    result = json.loads((runs / "new" / "result.json").read_text())
+    result["episodes"] = [{**r, "driving_score": r["driving_score"] - 7.0} for r in records]
+    (runs / "new" / "result.json").write_text(json.dumps(result))
+    df = pd.read_csv(report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)["table4"])
+    assert df.iloc[5]["ds_diff_n_pairs"] == 4
+    assert df.iloc[5]["ds_diff_mean"] == pytest.approx(7.0)

@@ -496,3 +496,16 @@ def test_manifest_accepts_worker_dicts_and_summarises(tmp_path: Path):
     summary = manifest.summary()
     assert summary["episodes"] == 2 and summary["frames"] == 40
     assert summary["per_scenario"]["test"]["success_rate"] == 0.5
+
+
+def test_resumed_collection_with_other_noise_is_refused(tmp_path: Path):
+    """A dataset is one collection setting: other collect.noise would mix two datasets."""
+    noise = {"episode_fraction": 1.0, "start_prob": 0.06}
+    Manifest.load_or_create(tmp_path, image_size=IMAGE, bev_size=BEV, horizon=HORIZON,
+                            collection={"noise": noise}).save()
+    same = Manifest.load_or_create(tmp_path, image_size=IMAGE, bev_size=BEV, horizon=HORIZON,
+                                   collection={"noise": dict(noise)})
+    assert same.collection["noise"] == noise
+    with pytest.raises(DataError, match="collect.noise"):
+        Manifest.load_or_create(tmp_path, image_size=IMAGE, bev_size=BEV, horizon=HORIZON,
+                                collection={"noise": {**noise, "start_prob": 0.02}})

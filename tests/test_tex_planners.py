@@ -127,6 +127,65 @@ def test_routing_is_softmax_of_scaled_memory_similarity():
     torch.testing.assert_close(weights.sum(-1), torch.ones(6))
 
 
+@pytest.mark.parametrize("tau", [0.25, 2.0])
+def test_routing_temperature_divides_the_scores(tau):
+    """R = softmax(s / tau); tau = 1 is Eq. 4 as written (the test above)."""
+    plain, sharp = emoe().eval(), emoe(temperature=tau).eval()
+    ctx, goal, ego = inputs(6)
+    with torch.no_grad():
+        a = plain.forward_parts(ctx, goal, ego)
+        b = sharp.forward_parts(ctx, goal, ego)
+    s = (a["z"] @ plain.w_q.weight.T) @ (plain.memory @ plain.w_k.weight.T).T / math.sqrt(D)
+    torch.testing.assert_close(b["extras"]["routing"], (s / tau).softmax(dim=-1))
+    h = lambda r: -(r * r.log()).sum(-1)  # noqa: E731 - entropy per sample
+    ha, hb = h(a["extras"]["routing"]), h(b["extras"]["routing"])
+    assert (hb < ha).all() if tau < 1 else (hb > ha).all()
+    with pytest.raises(ValueError, match="temperature"):
+        emoe(temperature=0.0)
+
+
+def test_training_stats_report_memory_diversity_and_rows_never_moved():
+    planner = emoe(num_experts=4, top_k=1).train()
+    stats = planner.training_stats()
+    assert stats["memory_never_updated"] == 4  # nothing moved yet
+    torch.testing.assert_close(stats["memory_cos_mean"], torch.tensor(0.0), atol=1e-5,
+                               rtol=0)  # orthogonal rows
+    torch.testing.assert_close(stats["memory_norm_min"], torch.tensor(math.sqrt(D)))
+    ctx, goal, ego = inputs(1)
+    top1 = planner.forward_parts(ctx, goal, ego)["extras"]["active"][0, 0].item()
+    assert planner.updates.tolist() == [int(i == top1) for i in range(4)]
+    assert planner.training_stats()["memory_never_updated"] == 3
+    with torch.no_grad():  # two equal rows: the largest cosine is 1
+        planner.memory[1] = planner.memory[0] * 2.0
+    stats = planner.training_stats()
+    torch.testing.assert_close(stats["memory_cos_max"], torch.tensor(1.0))
+    assert "updates" not in planner.state_dict()  # diagnostics only, checkpoints unchanged
+
+
+def test_restart_reseeds_a_memory_nobody_chose_for_r_updates():
+    planner = emoe(num_experts=4, top_k=1, restart=3).train()
+    ctx, goal, ego = inputs(5)
+    start = planner.memory.clone()
+    winners = set()
+    for _ in range(3):  # the same batch: the same winners, the other rows idle
+        parts = planner.forward_parts(ctx, goal, ego)
+        winners |= set(parts["extras"]["active"][:, 0].tolist())
+    losers = [i for i in range(4) if i not in winners]
+    assert losers, "every row won: the test needs an idle row"
+    targets = planner.f_proj(parts["z"].detach())
+    for i in losers:  # re-seeded with some sample's f_proj(Z~) on the third update
+        assert any(torch.allclose(planner.memory[i], t) for t in targets), i
+        assert not torch.equal(planner.memory[i], start[i])
+    assert (planner.idle[losers] == 0).all()
+    off = emoe(num_experts=4, top_k=1).train()
+    start = off.memory.clone()  # the same seed as above: the same initial memories
+    for _ in range(3):
+        off.forward_parts(ctx, goal, ego)
+    won = set(off.updates.nonzero().flatten().tolist())
+    for i in set(range(4)) - won:  # the paper: a row nobody chose never moves
+        assert torch.equal(off.memory[i], start[i])
+
+
 def test_moe_gate_routing():
     planner = moe().eval()
     ctx, goal, ego = inputs(4)

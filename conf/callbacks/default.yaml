@@ -1,11 +1,21 @@
-checkpoint:
+checkpoint:  # best.ckpt: the lowest val/loss so far (what drivelab.pipeline evaluates)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: best
   monitor: val/loss
   mode: min
   save_top_k: 1
-  save_last: true
+  save_last: false
+  auto_insert_metric_name: false
+last:  # last.ckpt: the latest state at every epoch end (a killed run resumes from it). Not
+       # save_last of the best checkpoint: that copy is only written when val/loss improves
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  save_on_train_epoch_end: true
+  enable_version_counter: false
   auto_insert_metric_name: false
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor

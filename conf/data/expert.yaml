@@ -1,8 +1,16 @@
 # Expert driving collected from the highway-env scenario suite (`make collect`), served as
 # training windows from one HDF5 shard per episode (drivelab.data.episodes).
 _target_: drivelab.data.DrivingDataModule
-batch_size: 32
+batch_size: 64   # windows per batch (both batchings; the lr follows: model.optimizer.lr_scaling)
 num_workers: 2   # HDF5 reads in worker processes (one file handle set per worker)
+# chunks: contiguous pieces of episodes, every frame encoded once, the windows inside them
+# (drivelab.data.chunks; the same windows and labels); windows: each window with its own
+# K1 + 1 frames
+batching: chunks
+chunks:
+  length: null   # windows per chunk at most (null: min(64, data.batch_size)); a chunk is one
+                 # phase t mod step of one episode, cut at this length
+  step: null     # control steps between a chunk's frames (null: data.spec.stride)
 seed: ${seed}
 # one dataset per scale (they differ in image size); `data.root=DIR` to use another
 root: ${paths.data_dir}/expert-${scale_name}

@@ -2,6 +2,7 @@
 _target_: drivelab.data.DrivingDataModule
 batch_size: 32
 num_workers: 0
+batching: windows   # synthetic windows are independent (no episodes to cut chunks from)
 seed: ${seed}
 # widths the model YAMLs interpolate; checked against what the source yields
 spec:

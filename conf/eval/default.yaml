@@ -3,12 +3,25 @@ scenarios: null            # null: the whole suite
 episodes_per_scenario: 5
 first_seed: 100000         # never overlaps the training seeds
 gifs_per_scenario: 1
-references: true           # make train's reference rows (expert, oracle, constant velocity); sweeps: false
+references: [expert, constant_velocity]  # make train's reference rows; + oracle (the waypoint
+                           # oracle: the PID's ceiling, ~11x a simulator step per step, measured in
+                           # docs/closed-loop.md), true = all three; sweeps: false
 plan_every: 5              # control steps between planner calls: 5 = TEX-Drive's 2 Hz
                            # (1: plan every 10 Hz step); held in between (drivelab.agent)
 batch_envs: 8              # episodes one worker drives in lockstep; a model agent encodes and
                            # plans for all of them in one call (drivelab.eval.rollout);
                            # 1: one episode at a time. Same episodes up to float rounding.
+env_overrides: {}          # evaluation only (collection never reads it): highway-env config
+                           # keys of a scenario's default_config(), by scenario short name, e.g.
+                           #   python -m drivelab.evaluate agent=expert \
+                           #     eval.env_overrides.cut_in.cut_gap=[2.0,6.0] \
+                           #     eval.env_overrides.traffic_light.vehicles_count=10
+                           # (keys: src/drivelab/sim/scenarios/*.py default_config; a range
+                           # [lo, hi] stays a list of 2; drivelab's commands pass this plain
+                           # form to Hydra as ++eval.env_overrides..., drivelab.cli). An unknown scenario
+                           # or key exits 2 naming the valid ones; eval.json records the
+                           # overrides (env_overrides). highway-env keys a scenario inherits
+                           # but does not read (vehicles_density) change nothing.
 reference_planner:         # the constant-velocity reference row
   name: constant_velocity
   in_dim: ${model.width}

@@ -11,6 +11,10 @@ losses:
   - name: waypoint_l1
     weight: 1.0
 optimizer:
-  lr: 1.0e-3
+  lr: 1.0e-3             # at reference_batch windows per batch
+  lr_scaling: sqrt       # none | sqrt | linear: lr * (batch_size / reference_batch) ** (0 | 1/2 | 1)
+  reference_batch: 32
+  batch_size: ${data.batch_size}
   weight_decay: 1.0e-4
   schedule: cosine  # cosine | constant
+  fused: true       # one fused AdamW kernel (CPU and CUDA); false: torch's default (foreach)

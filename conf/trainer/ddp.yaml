@@ -5,3 +5,6 @@ defaults:
 accelerator: auto
 devices: auto
 strategy: ddp
+# drivelab's DataModule splits the data across processes itself (window and chunk batches,
+# the same number of batches on every rank), so Lightning must not swap its samplers
+use_distributed_sampler: false

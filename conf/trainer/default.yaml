@@ -2,6 +2,7 @@ _target_: lightning.Trainer
 accelerator: auto
 devices: 1
 max_epochs: 10
+max_steps: ${drivelab_steps:${windows_budget},${data.batch_size}}  # -1 without windows_budget
 deterministic: warn   # repeatable CPU runs; warns (not fails) for CUDA ops without one
 gradient_clip_val: 1.0
 log_every_n_steps: 10

@@ -3,6 +3,7 @@ for turning a :class:`DrivelabError` into one paragraph and exit status 2."""
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -12,6 +13,15 @@ from omegaconf import DictConfig
 
 from drivelab.config import CONF_DIR, with_plugin_searchpath
 from drivelab.errors import DrivelabError
+
+_ENV_OVERRIDE_ARG = re.compile(r"eval\.env_overrides[.=]")
+
+
+def plain_env_overrides(args: list[str]) -> list[str]:
+    """``eval.env_overrides.<scenario>.<key>=<value>`` as Hydra's ``++`` (add or override):
+    Hydra closes every config node, even the empty ``eval.env_overrides: {}``, to new keys
+    without ``+``. Other arguments, and ones with ``+``/``++``/``~`` already, are kept."""
+    return [f"++{a}" if _ENV_OVERRIDE_ARG.match(a) else a for a in args]
 
 
 def report_and_exit(exc: DrivelabError) -> None:
@@ -42,7 +52,8 @@ def hydra_entry(task: Callable[[DictConfig], Any], config_name: str = "train",
 
     def main() -> None:
         try:
-            sys.argv[1:] = with_plugin_searchpath([*overrides, *sys.argv[1:]])
+            args = plain_env_overrides(sys.argv[1:])
+            sys.argv[1:] = with_plugin_searchpath([*overrides, *args])
         except DrivelabError as exc:
             report_and_exit(exc)
         _hydra_main()

@@ -91,10 +91,28 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def steps_for(windows: int | None, batch_size: int, parts: int = 1) -> int:
+    """Optimiser steps that show ``windows`` training windows in batches of ``batch_size``,
+    divided into ``parts`` (rounded up: ``parts=4`` gives a validation interval that lands on
+    the last step when it divides the steps); -1 (Lightning: no limit) when ``windows`` is
+    null."""
+    if windows is None:
+        return -1
+    windows, batch_size, parts = int(windows), int(batch_size), int(parts)
+    if windows < 1 or batch_size < 1 or parts < 1:
+        from drivelab.errors import CompositionError
+
+        raise CompositionError(f"windows_budget={windows} and data.batch_size={batch_size} "
+                               f"must be >= 1 (or windows_budget: null).")
+    return -(-windows // (batch_size * parts))
+
+
 def register_resolvers() -> None:
     """Register drivelab's resolvers once per process (idempotent)."""
     if not OmegaConf.has_resolver("drivelab_cpus"):
         OmegaConf.register_new_resolver("drivelab_cpus", cpu_count)
+    if not OmegaConf.has_resolver("drivelab_steps"):
+        OmegaConf.register_new_resolver("drivelab_steps", steps_for)
 
 
 register_resolvers()

@@ -8,6 +8,12 @@ batch in one forward pass; episodes stay independent). The run dir (``hydra.run.
 per-episode summaries), ``extras/<episode>.npz`` with every step's planner extras (routing
 probabilities, selected frames, waypoints) and a few episodes as ``gifs/<episode>.gif``.
 Evaluation seeds start at ``eval.first_seed`` so they never overlap the training seeds.
+
+``eval.env_overrides.<scenario>.<key>=<value>`` changes a key of that scenario's highway-env
+``default_config()`` for this evaluation only (harder traffic for a checkpoint trained on the
+default suite; drivelab's commands turn the plain form into Hydra's ``++``,
+:func:`drivelab.cli.plain_env_overrides`). Overrides are validated before any episode runs
+and recorded in ``eval.json`` (``env_overrides``).
 """
 
 from __future__ import annotations
@@ -38,9 +44,18 @@ def evaluate(kind: str, settings: dict[str, Any], scenarios: list[str], episodes
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from drivelab.eval.metrics import aggregate
+    from drivelab.sim.suite import check_env_overrides, probe_env_overrides
 
     if kind not in AGENTS:
         raise DrivelabError(f"agent={kind} is unknown; choose one of {', '.join(AGENTS)}.")
+    overrides = check_env_overrides(settings.get("env_overrides"))
+    unused = sorted(set(overrides) - set(scenarios))
+    if unused:
+        log.warning("eval.env_overrides for %s: not among the scenarios evaluated (%s)",
+                    ", ".join(unused), ", ".join(scenarios))
+    overrides = {s: o for s, o in overrides.items() if s in scenarios}
+    probe_env_overrides(overrides, first_seed)  # a bad value fails here, not in a worker
+    settings = {**settings, "env_overrides": overrides}
     jobs = [(s, first_seed + i, i < gifs_per_scenario) for s in scenarios
             for i in range(episodes)]
     batches = lockstep_batches(jobs, int(settings.get("batch_envs", 1)), workers)
@@ -79,6 +94,7 @@ def evaluate(kind: str, settings: dict[str, Any], scenarios: list[str], episodes
     report["agent_cpu_over_sim"] = (round(sum(e.get("agent_cpu_s", 0.0) for e in summaries)
                                           / sim_cpu, 4) if sim_cpu > 0 else None)
     report["batch_envs"] = int(settings.get("batch_envs", 1))
+    report["env_overrides"] = overrides  # what the scenarios ran with, beside their defaults
     report.update(agent=kind, label=label or kind, episodes=summaries,
                   wall_time_s=round(time.perf_counter() - started, 2),
                   episodes_per_minute=round(60 * len(summaries)
@@ -88,6 +104,8 @@ def evaluate(kind: str, settings: dict[str, Any], scenarios: list[str], episodes
 
 def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
     """Plain-dict settings a worker needs (picklable: no OmegaConf objects)."""
+    from drivelab.sim.suite import check_env_overrides
+
     spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
     model = OmegaConf.to_container(cfg.model, resolve=True)
     assert isinstance(model, dict) and isinstance(spec, dict)
@@ -101,6 +119,8 @@ def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
         "ckpt": ckpt,
         "plan_every": int(cfg.eval.plan_every),
         "batch_envs": int(cfg.eval.get("batch_envs", 1)),
+        # {scenario: {highway-env key: value}}, validated; evaluation only (not collection)
+        "env_overrides": check_env_overrides(cfg.eval.get("env_overrides")),
     }
 
 
@@ -112,7 +132,10 @@ def print_report(reports: list[dict[str, Any]]) -> None:
 
     from drivelab.sim.base import ABILITIES
 
-    table = Table(title="closed-loop evaluation")
+    changed = next((r["env_overrides"] for r in reports if r.get("env_overrides")), None)
+    table = Table(title="closed-loop evaluation" + (
+        " (env overrides: " + ", ".join(f"{s}.{k}={v}" for s, o in changed.items()
+                                        for k, v in o.items()) + ")" if changed else ""))
     for col in ("agent", "DS", "SR", "RC", "crash", "overtime", *ABILITIES, "multi-ability",
                 "agent/sim CPU"):
         table.add_column(col, justify="left" if col == "agent" else "right")
@@ -132,6 +155,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     kind = str(cfg.agent)
     ckpt = cfg.get("ckpt")
+    settings = eval_settings(cfg, ckpt)  # validates eval.env_overrides first
     if kind == "checkpoint":
         if not ckpt:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
@@ -144,7 +168,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
         scenarios = list(SCENARIOS)
     episodes = int(cfg.get("episodes") or cfg.eval.episodes_per_scenario)
-    report = evaluate(kind, eval_settings(cfg, ckpt), scenarios, episodes,
+    report = evaluate(kind, settings, scenarios, episodes,
                       int(cfg.eval.first_seed), int(cfg.workers), run_dir,
                       int(cfg.eval.gifs_per_scenario))
     report["ckpt"] = ckpt

@@ -60,6 +60,43 @@ class DrivingModel(nn.Module):
         tokens = self.encode(frames, egos).unflatten(0, (b, k + 1))
         return tokens[:, 0], tokens[:, 1:]
 
+    def encode_chunks(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor, int]:
+        """A chunk batch (:mod:`drivelab.data.chunks`): every frame a window reads is encoded
+        once, then each window takes its current tokens and its K1 history tokens from them.
+
+        Returns ``current [W,N,d]``, ``history [W,K1,N,d]`` (zeros where ``history_mask`` is
+        False, as the closed-loop buffer holds before the episode start) and the number of
+        frames encoded. ``history_grad`` keeps its meaning: with False the frames are encoded
+        with gradient only where they are some window's current frame and history tokens
+        carry none, so loss and gradients equal the window path's on the same windows.
+        """
+        chunk = batch["chunk"]
+        image, ego = chunk["image"].flatten(0, 1), chunk["ego"].flatten(0, 1)
+        w_index = batch["window_index"]
+        if not self.temporal.uses_history:
+            current = self.encode(image[w_index], ego[w_index])
+            return current, current.new_zeros(len(w_index), 0, *current.shape[1:]), \
+                int(len(w_index))
+        h_index, h_mask = batch["history_index"], batch["history_mask"]
+        needed = torch.unique(torch.cat([w_index, h_index[h_mask]]))
+        grad_set = torch.unique(w_index)
+        if self.history_grad:
+            tokens = self.encode(image[needed], ego[needed])
+            table = tokens.new_zeros(image.shape[0], *tokens.shape[1:])
+            table = table.index_copy(0, needed, tokens)
+            current = table[w_index]
+        else:
+            rest = needed[~torch.isin(needed, grad_set)]
+            live = self.encode(image[grad_set], ego[grad_set])
+            table = live.new_zeros(image.shape[0], *live.shape[1:])
+            with torch.no_grad():
+                if len(rest):
+                    table[rest] = self.encode(image[rest], ego[rest])
+                table[grad_set] = live.detach()
+            current = live[torch.searchsorted(grad_set, w_index)]
+        history = table[h_index] * h_mask[:, :, None, None].to(table.dtype)
+        return current, history, int(len(needed))
+
     def plan(
         self, current: Tensor, history: Tensor, history_mask: Tensor, goal: Tensor, ego: Tensor
     ) -> dict[str, Any]:
@@ -73,12 +110,20 @@ class DrivingModel(nn.Module):
             "temporal": t_out.info,
         }
 
-    def forward(self, batch: Mapping[str, Tensor]) -> dict[str, Any]:
-        current, history = self.encode_window(batch)
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
+        """A window batch or a chunk batch (``"chunk"`` in it): the same outputs per window;
+        ``outputs["frames_encoded"]`` counts the frames the encoder ran on."""
+        if "chunk" in batch:
+            current, history, frames = self.encode_chunks(batch)
+        else:
+            current, history = self.encode_window(batch)
+            frames = current.shape[0] * (1 + history.shape[1])
         mask = batch["history_mask"]
         if history.shape[1] == 0:
             mask = mask[:, :0]
-        return self.plan(current, history, mask, batch["goal"], batch["ego"])
+        out = self.plan(current, history, mask, batch["goal"], batch["ego"])
+        out["frames_encoded"] = frames
+        return out
 
 
 class LossSet(nn.Module):

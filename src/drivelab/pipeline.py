@@ -9,6 +9,9 @@
 5. write ``result.json``: the one file a study's report step reads (experiment, seed, the
    swept values, closed-loop metrics, Table 3's specialisation metrics, validation metrics).
 
+``eval.references`` lists the reference rows (default expert and constant velocity; the
+waypoint oracle, the controller's ceiling, is the most expensive, ~11x a simulator step per
+step: ``eval.references=[expert,oracle,constant_velocity]`` or ``true`` adds it).
 In a sweep (``sweeps/``) every job is one pipeline run. ``eval.references=false`` skips the
 reference rows (the study computes them once); a job whose ``result.json`` matches its config
 hash (training, evaluation and controller settings) is skipped, and a killed one resumes from
@@ -47,6 +50,9 @@ def _reference(kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: 
                "recorder": settings["recorder"], "spec": settings["spec"],
                "plan_every": settings["plan_every"] if kind == "constant_velocity" else None,
                "planner": settings["reference_model"]["planner"] if kind != "expert" else None}
+    overrides = {s: o for s, o in (settings.get("env_overrides") or {}).items() if s in scenarios}
+    if overrides:  # only then: the default-traffic rows keep the cache keys they had
+        key_src["env_overrides"] = overrides
     key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
     cache = Path(cfg.paths.data_dir) / "references" / f"{kind}-{key}.json"
     cached = read_json(cache)
@@ -57,6 +63,23 @@ def _reference(kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: 
                          int(cfg.workers), None, gifs_per_scenario=0, label=kind)
     write_json_atomic(cache, report)
     return report
+
+
+def reference_rows(value: Any) -> list[str]:
+    """``eval.references``: a list of reference agents, ``true`` (all of REFERENCES) or
+    ``false`` / empty (none)."""
+    from drivelab.errors import CompositionError
+
+    if value is True:
+        return list(REFERENCES)
+    if value in (False, None):
+        return []
+    names = [str(v) for v in value]
+    unknown = [n for n in names if n not in REFERENCES]
+    if unknown:
+        raise CompositionError(f"eval.references names unknown agents {unknown}; choose from "
+                               f"{list(REFERENCES)} (or true / false).")
+    return names
 
 
 def _swept(cfg: DictConfig) -> dict[str, Any]:
@@ -83,8 +106,12 @@ def result_hash(cfg: DictConfig) -> str:
 
 
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
-    """``result.json``: what a study's report reads from one job (see the module docstring)."""
+    """``result.json``: what a study's report reads from one job (see the module docstring),
+    and ``episodes``: one compact record per evaluated episode (scenario, evaluation seed,
+    driving_score, success, route_completion, crashed; :func:`drivelab.report.episode_records`,
+    scored by :mod:`drivelab.eval.metrics`), which the report pairs across rows."""
     from drivelab.eval.routing import specialization_from_dir
+    from drivelab.report import episode_records
 
     metrics = read_json(run_dir / "metrics.json") or {}
     result = {
@@ -96,9 +123,14 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
         "overall": report["overall"],
         "per_ability": report["per_ability"],
         "per_scenario": report["per_scenario"],
+        "episodes": (episode_records(report["episodes"])
+                     if isinstance(report.get("episodes"), list) else []),
         "specialization": specialization_from_dir(run_dir / "eval" / "extras"),
         "val": {k: v for k, v in metrics.items() if k.startswith("val/")},
         "train_wall_time_s": metrics.get("wall_time_s"),
+        "train": {k: metrics.get(k) for k in ("batching", "epochs", "steps",
+                                              "train_windows_per_epoch", "train_windows_seen",
+                                              "train_windows_per_s")},
         "eval_wall_time_s": report.get("wall_time_s"),
         "config_hash": chash,
         "result_hash": result_hash(cfg),
@@ -119,6 +151,11 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     if done and done.get("result_hash") == result_hash(cfg) and cfg.get("resume", True):
         log.info("%s already holds result.json for this config: skipping", run_dir)
         return done
+    from drivelab.sim.suite import check_env_overrides, probe_env_overrides
+
+    # a bad evaluation override fails now, not after collection and training
+    probe_env_overrides(check_env_overrides(cfg.eval.get("env_overrides")),
+                        int(cfg.eval.first_seed))
     if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
         log.info("collect.in_pipeline=false: using the dataset at %s as it is", cfg.data.root)
     elif _uses_expert_data(cfg):
@@ -138,8 +175,8 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     model = ev.evaluate("checkpoint", settings, scenarios, episodes, int(cfg.eval.first_seed),
                         int(cfg.workers), run_dir / "eval", int(cfg.eval.gifs_per_scenario),
                         label=f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})")
-    refs = ({k: _reference(k, cfg, settings, scenarios, episodes) for k in REFERENCES}
-            if cfg.eval.get("references", True) else {})
+    refs = {k: _reference(k, cfg, settings, scenarios, episodes)
+            for k in reference_rows(cfg.eval.get("references", True))}
     report = {**model, "ckpt": str(ckpt),
               "references": {k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
                              for k, r in refs.items()}}

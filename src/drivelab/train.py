@@ -117,11 +117,20 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             import wandb
 
             wandb.finish()
+    train_set = dm._datasets.get("train")
+    per_epoch = int(getattr(train_set, "num_windows", None) or len(train_set or ()))
+    wall = time.perf_counter() - started
     return {
         **metrics,
         "seed": int(cfg.seed),
         "epochs": int(trainer.current_epoch),
-        "wall_time_s": round(time.perf_counter() - started, 3),
+        "batching": dm.batching,
+        "train_windows_per_epoch": per_epoch,
+        "train_windows_seen": int(lit.windows_seen),
+        "steps": int(trainer.global_step),
+        "wall_time_s": round(wall, 3),
+        # the whole run's windows per second (setup and validation included)
+        "train_windows_per_s": round(lit.windows_seen / max(wall, 1e-9), 2),
         "resumed": ckpt_path is not None,
         "data": dm.describe(),
     }

@@ -2,7 +2,12 @@
 
 A *source* is any object with ``spec`` (a :class:`drivelab.contracts.DataSpec`),
 ``dataset(split) -> torch Dataset`` of window dicts (schema in :mod:`drivelab.data.schema`)
-and ``describe() -> str``. Hydra instantiates the source from ``data.source``.
+and ``describe() -> str``; a source of episodes also has ``chunks(split, length, step)``
+(:mod:`drivelab.data.chunks`). Hydra instantiates the source from ``data.source``.
+
+``batching``: ``windows`` (one window per item, its K1 + 1 frames each) or ``chunks`` (contiguous
+pieces of episodes, every frame once, the windows inside them; ``data.chunks``). Either way
+``batch_size`` counts windows and an epoch shows every window of the split once.
 """
 
 from __future__ import annotations
@@ -14,6 +19,9 @@ import torch
 from torch.utils.data import DataLoader
 
 from drivelab.contracts import DataSpec
+from drivelab.errors import DataError
+
+BATCHINGS = ("windows", "chunks")
 
 
 class DrivingDataModule(L.LightningDataModule):
@@ -27,9 +35,12 @@ class DrivingDataModule(L.LightningDataModule):
         seed: int = 0,
         spec: Any = None,
         root: Any = None,
+        batching: str = "windows",
+        chunks: Any = None,
     ):
         """``spec``: the widths declared in ``data.spec`` (what model YAMLs interpolate);
-        ``root``: where on-disk data lives (read by the collector; the source interpolates it).
+        ``root``: where on-disk data lives (read by the collector; the source interpolates it);
+        ``batching``: windows | chunks; ``chunks``: ``{length, step}`` for chunk batches.
         """
         super().__init__()
         self.source = source
@@ -37,14 +48,24 @@ class DrivingDataModule(L.LightningDataModule):
         self.num_workers = int(num_workers)
         self.seed = int(seed)
         self._datasets: dict[str, Any] = {}
+        if batching not in BATCHINGS:
+            raise DataError(f"data.batching={batching!r} is unknown; use one of {BATCHINGS}.")
+        self.batching = batching
+        self.chunks = dict(chunks or {})
+        unknown = set(self.chunks) - {"length", "step"}
+        if unknown:
+            raise DataError(f"data.chunks has unknown keys {sorted(unknown)}; it takes length "
+                            f"(windows per chunk) and step (control steps between frames).")
+        if batching == "chunks" and not callable(getattr(source, "chunks", None)):
+            raise DataError(
+                f"data.batching=chunks needs a source of episodes, but {self.describe()} yields "
+                f"independent windows: set data.batching=windows for it.")
         if spec is not None:
             self._check_declared(spec)
 
     def _check_declared(self, declared: Any) -> None:
         """``data.spec`` (what the model YAML interpolates) must equal what the source yields."""
         from dataclasses import asdict
-
-        from drivelab.errors import DataError
 
         actual = asdict(self.source.spec)
         for key, value in dict(declared).items():
@@ -64,25 +85,54 @@ class DrivingDataModule(L.LightningDataModule):
         return self.source.spec
 
     def describe(self) -> str:
-        return self.source.describe()
+        text = self.source.describe()
+        if self.batching == "chunks" and "train" in self._datasets:
+            text += f"; chunk batches: {self._datasets['train'].describe()}"
+        return text
 
     def setup(self, stage: str | None = None) -> None:
         for split in ("train", "val"):
             if split not in self._datasets:
-                self._datasets[split] = self.source.dataset(split)
+                self._datasets[split] = (self.source.chunks(split, **self.chunk_args())
+                                         if self.batching == "chunks"
+                                         else self.source.dataset(split))
+
+    def chunk_args(self) -> dict[str, Any]:
+        """``data.chunks`` with its defaults: length null = min(64, batch_size) windows."""
+        length = self.chunks.get("length") or min(64, self.batch_size)
+        return {"length": int(length), "step": self.chunks.get("step")}
+
+    def _ranks(self) -> tuple[int, int]:
+        """(rank, world size) of this process under a distributed trainer, else (0, 1).
+
+        The data is split across processes here (conf/trainer/ddp.yaml turns Lightning's own
+        sampler replacement off), so both batchings give every rank the same batch count."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is None or int(getattr(trainer, "world_size", 1)) <= 1:
+            return 0, 1
+        return int(trainer.global_rank), int(trainer.world_size)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         self.setup()
+        rank, world = self._ranks()
+        dataset = self._datasets[split]
+        common = dict(num_workers=self.num_workers, persistent_workers=self.num_workers > 0)
+        if self.batching == "chunks":
+            from drivelab.data.chunks import ChunkBatchSampler, ChunkOrder, collate_chunks
+
+            order = ChunkOrder(len(dataset), shuffle=shuffle, seed=self.seed)
+            sampler = ChunkBatchSampler(order, dataset.window_counts, self.batch_size,
+                                        rank=rank, world_size=world)
+            return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate_chunks, **common)
+        if world > 1:
+            from torch.utils.data.distributed import DistributedSampler
+
+            ddp = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=shuffle,
+                                     seed=self.seed)
+            return DataLoader(dataset, batch_size=self.batch_size, sampler=ddp, **common)
         generator = torch.Generator().manual_seed(self.seed)
-        return DataLoader(
-            self._datasets[split],
-            batch_size=self.batch_size,
-            shuffle=shuffle,
-            num_workers=self.num_workers,
-            generator=generator,
-            persistent_workers=self.num_workers > 0,
-            drop_last=False,
-        )
+        return DataLoader(dataset, batch_size=self.batch_size, shuffle=shuffle,
+                          generator=generator, drop_last=False, **common)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

@@ -50,7 +50,7 @@ from drivelab.sim.base import world_to_ego
 from drivelab.sim.record import DEFAULT_WIDTH
 
 #: per-step arrays a window needs besides frames; loaded whole when an episode is opened
-SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose")
+SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose", "perturbed")
 VERIFY_MODES = ("none", "size", "sha256")
 
 
@@ -69,7 +69,9 @@ class EpisodeSource:
     ``bev``: add the BEV (privileged input for teachers and auxiliary losses).
     ``neighbours``: add the logged neighbours at the waypoint times (module docstring; for
     the open-loop collision rate, off by default so training windows are unchanged).
-    ``max_open_files``: HDF5 handles kept open per process (an LRU, ~0.4 MB each). Measured
+    ``max_open_files``: HDF5 handles kept open per process (an LRU, ~0.4 MB each; 256 holds
+    every episode at scale small: chunk batches read whole episode phases, in random order,
+    and reopening a shard costs more than reading its frames). Measured
     on 2 CPU cores: a window from an open episode ~0.8 ms, ~3.5 ms if it must open one.
     ``skip_perturbed``: leave out steps whose label horizon (the actions of steps t ..
     t + 5H - 1) includes collection noise (:mod:`drivelab.sim.noise`), so every label is the
@@ -88,7 +90,7 @@ class EpisodeSource:
         window_stride: int = 1,
         full_horizon: bool = True,
         bev: bool = False,
-        max_open_files: int = 64,
+        max_open_files: int = 256,
         neighbours: bool = False,
         skip_perturbed: bool = True,
     ):
@@ -187,6 +189,13 @@ class EpisodeSource:
             )
         return windows
 
+    def chunks(self, split: str, length: int = 64, step: int | None = None):
+        """The windows of ``split`` as chunks of consecutive frames (``data.batching=chunks``,
+        :class:`drivelab.data.chunks.EpisodeChunks`): the same windows, labels and checks."""
+        from drivelab.data.chunks import EpisodeChunks
+
+        return EpisodeChunks(self.dataset(split), length=length, step=step)
+
     def describe(self) -> str:
         episodes = sum(len(r) for r in self._records.values())
         scenarios = sorted({r.scenario for rs in self._records.values() for r in rs})
@@ -197,6 +206,19 @@ class EpisodeSource:
             f"val windows from {episodes} episodes (scenarios {', '.join(scenarios) or 'none'})"
             f"{failed}"
         )
+
+
+def waypoint_labels(pose: np.ndarray, t: int, horizon: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps ``t + 5(k+1)``, waypoints ``[H,2]`` there in the ego frame of ``t`` and their
+    mask (False past the episode's end), from an episode's ``pose [T,3]``: the one label rule
+    of window and chunk batches."""
+    future = t + WAYPOINT_STEPS * np.arange(1, horizon + 1)
+    waypoint_mask = future < len(pose)
+    waypoints = np.zeros((horizon, 2), dtype=np.float32)
+    waypoints[waypoint_mask] = world_to_ego(pose[future[waypoint_mask], :2], pose[t, :2],
+                                            float(pose[t, 2]))
+    return future, waypoints, waypoint_mask
 
 
 class EpisodeWindows(Dataset):
@@ -244,6 +266,12 @@ class EpisodeWindows(Dataset):
         flat = int(self.picks[index]) if self.picks is not None else index
         episode = int(np.searchsorted(self.offsets, flat, side="right")) - 1
         return episode, int(self.window_steps[flat])
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(episode number, step t) of every window, in index order: what chunks are cut from."""
+        flat = self.picks if self.picks is not None else np.arange(int(self.offsets[-1]))
+        episode = np.searchsorted(self.offsets, flat, side="right") - 1
+        return episode.astype(np.int64), self.window_steps[flat].astype(np.int64)
 
     def _clean(self, episode: int, steps: np.ndarray, horizon: int) -> np.ndarray:
         """``steps`` whose actions t .. t + horizon - 1 were all the expert's own."""
@@ -322,7 +350,6 @@ class EpisodeWindows(Dataset):
         path = self.paths[episode]
         spec = self.spec
         k, h, w = spec.history, *spec.image_size
-        length = small["ego"].shape[0]
         hist_steps = t - spec.stride * np.arange(k, 0, -1)  # oldest first
         mask = hist_steps >= 0
         real = [int(s) for s in hist_steps[mask]]
@@ -333,12 +360,7 @@ class EpisodeWindows(Dataset):
         history_ego[mask] = small["ego"][hist_steps[mask]] * self.ego_weights
         ego, goal = ego_goal_vectors(small["ego"][t], small["command"][t], small["goal_xy"][t],
                                      spec.ego_inputs)
-        future = t + WAYPOINT_STEPS * np.arange(1, spec.horizon + 1)
-        waypoint_mask = future < length
-        pose = small["pose"]
-        waypoints = np.zeros((spec.horizon, 2), dtype=np.float32)
-        waypoints[waypoint_mask] = world_to_ego(pose[future[waypoint_mask], :2], pose[t, :2],
-                                                float(pose[t, 2]))
+        future, waypoints, waypoint_mask = waypoint_labels(small["pose"], t, spec.horizon)
         window = {
             "image": torch.from_numpy(frames[-1]).float().div_(255.0),
             "ego": torch.from_numpy(ego),

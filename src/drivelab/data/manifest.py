@@ -183,6 +183,15 @@ class Manifest:
                     f"collection asks for {key}={getattr(fresh, key)}: use another data "
                     f"directory rather than mixing the two in one dataset."
                 )
+        old_noise = (manifest.collection or {}).get("noise")
+        new_noise = (fields.get("collection") or {}).get("noise")
+        if old_noise is not None and new_noise is not None and old_noise != new_noise:
+            raise DataError(
+                f"{manifest.path} was collected with collect.noise={old_noise}, this collection "
+                f"asks for collect.noise={new_noise} (conf/collect/default.yaml): collect into "
+                f"another data directory (data.root=...), or move this one aside, rather than "
+                f"mixing the two in one dataset."
+            )
         return manifest
 
     def to_dict(self) -> dict[str, Any]:

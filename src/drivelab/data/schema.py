@@ -1,4 +1,5 @@
-"""The training window every data source yields (K1 = history frames, H = horizon).
+"""The training window every data source yields (K1 = history frames, H = horizon), and the
+chunk batches of consecutive frames (the sequence interface, below WINDOW_FIELDS).
 
 Images are float32 in [0, 1]; waypoints are in the ego frame (x forward, y left, metres),
 sampled at 2 Hz as in TEX-Drive Sec. 4.1. ``history_*`` is ordered oldest first; the last
@@ -17,6 +18,44 @@ WINDOW_FIELDS: dict[str, tuple[str, str]] = {
     "history_ego": ("[K1,E]", "float32"),
     "history_mask": ("[K1] True where the frame is real, False where padded", "bool"),
     "waypoints": ("[H,2] future ego positions in the current ego frame", "float32"),
+}
+
+#: The sequence interface (``data.batching=chunks``, :mod:`drivelab.data.chunks`): a batch is C
+#: contiguous pieces ("chunks") of episodes, frame j of chunk c at step ``first + j*step`` of
+#: its episode (``data.chunks.step``: the history stride by default, so every history frame
+#: of a window is a frame of its chunk; 1 for consecutive 10 Hz steps, e.g. world models),
+#: padded to the longest chunk L. Every frame is encoded once, however many windows read it.
+#: ``batch["chunk"]``: field -> (shape, dtype).
+CHUNK_FIELDS: dict[str, tuple[str, str]] = {
+    "image": ("[C,L,C_img,H,W] frames / 255, zeros where padded", "float32"),
+    "ego": ("[C,L,E] the model's ego vector per frame (as WINDOW_FIELDS' ego)", "float32"),
+    "goal": ("[C,L,G] the model's goal vector per frame", "float32"),
+    "action": ("[C,L,2] expert action at the frame's step (step=1: the actions between "
+               "consecutive frames)", "float32"),
+    "pose": ("[C,L,3] ego world x, y, heading", "float32"),
+    "perturbed": ("[C,L] collection noise on the executed action at that step", "bool"),
+    "step": ("[C,L] step t of the frame in its episode, -1 where padded", "int64"),
+    "mask": ("[C,L] True where the frame is real, False where padded", "bool"),
+    "first": ("[C,L] True at step 0 of an episode (recurrent state resets here)", "bool"),
+    "episode": ("[C] episode number in the split", "int64"),
+    "bev": ("[C,L,6,Hb,Wb] BEV / 255, only with data.source.bev", "float32"),
+    "neighbours": ("[C,L,M,7] raw neighbour log (STEP_FIELDS), only with "
+                   "data.source.neighbours", "float32"),
+}
+#: The windows of a chunk batch (W of them, top-level keys, what losses read): a window's
+#: current frame and its K1 history frames are frames of its chunk, found by flat index
+#: ``c * L + j`` into the chunk fields; history padding (before the episode start) exactly as
+#: WINDOW_FIELDS, with zero features instead of encoded zero images.
+CHUNK_WINDOW_FIELDS: dict[str, tuple[str, str]] = {
+    "window_index": ("[W] flat frame index of the window's current frame", "int64"),
+    "history_index": ("[W,K1] flat frame indices of its history (oldest first), 0 where "
+                      "padded", "int64"),
+    "history_mask": ("[W,K1] True where the history frame is real", "bool"),
+    "ego": ("[W,E]", "float32"),
+    "goal": ("[W,G]", "float32"),
+    "waypoints": ("[W,H,2]", "float32"),
+    "waypoint_mask": ("[W,H]", "bool"),
+    "action": ("[W,2]", "float32"),
 }
 
 SIM_HZ = 10  # simulation and control steps per second

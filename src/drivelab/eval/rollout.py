@@ -58,7 +58,9 @@ class Episode:
 
         self.kind, self.scenario, self.seed, self.gif = kind, scenario, int(seed), bool(gif)
         self.name = f"{scenario}-{self.seed:06d}"
-        self.env = make_env(scenario)
+        # eval.env_overrides for this scenario (validated by drivelab.evaluate): highway-env
+        # config keys over the scenario's default_config()
+        self.env = make_env(scenario, config=(settings.get("env_overrides") or {}).get(scenario))
         self.agent = build_agent(kind, settings)
         self.recorder = StepRecorder(**settings.get("recorder", {}), bev=False)
         self._no_action = np.zeros(2, np.float32)  # the recorder's action field (unused here)

@@ -11,6 +11,9 @@ hold its output, so they are left out by the ``planned`` flag the evaluation rec
   active over the evaluation set. The paper says "activation frequencies"; drivelab counts
   every membership of the active top-K3 set (``active`` extras), or the top-1 expert when
   a planner logs no active set.
+- *top-1 experts* (drivelab's addition, not in the paper): how many of the N experts are
+  the top-1 at >= 1% of the planning steps; an entropy near 1 with two top-1 experts is a
+  flat but collapsed router, not a uniform one.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ def specialization(episodes: Iterable[Mapping[str, np.ndarray]]) -> dict[str, fl
     """Table 3's three numbers over episodes' extras; None if no episode logged routing."""
     entropies, runs = [], []
     usage: np.ndarray | None = None
+    top1_usage: np.ndarray | None = None
     steps = 0
     for arrays in episodes:
         routing = planning_steps(arrays)
@@ -71,6 +75,8 @@ def specialization(episodes: Iterable[Mapping[str, np.ndarray]]) -> dict[str, fl
         entropies.append(normalised_entropy(routing))
         top1 = routing.argmax(axis=1)
         runs.append(run_lengths(top1))
+        top1_usage = np.zeros(n) if top1_usage is None else top1_usage
+        np.add.at(top1_usage, top1, 1)
         if ACTIVE_KEY in arrays:
             active = np.asarray(arrays[ACTIVE_KEY])
             if PLANNED_KEY in arrays:
@@ -86,6 +92,7 @@ def specialization(episodes: Iterable[Mapping[str, np.ndarray]]) -> dict[str, fl
         "routing_entropy": float(np.concatenate(entropies).mean()),
         "temporal_persistence": float(np.concatenate(runs).mean()),
         "utilization_entropy": float(normalised_entropy(usage)),
+        "top1_experts": int((top1_usage >= 0.01 * top1_usage.sum()).sum()),
         "planning_steps": int(steps),
         "experts": int(len(usage)),
     }

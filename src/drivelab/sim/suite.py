@@ -7,9 +7,14 @@ listed here with its ability and the kind of expert that drives it.
 
 from __future__ import annotations
 
+import copy
+import difflib
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
-from drivelab.sim.base import ABILITIES
+from drivelab.errors import DrivelabError
+from drivelab.sim.base import ABILITIES, BASE_CONFIG
 
 
 @dataclass(frozen=True)
@@ -67,8 +72,6 @@ def make_env(name: str, config: dict | None = None, render: bool = True):
     import gymnasium as gym
 
     if name not in SCENARIOS:
-        import difflib
-
         close = difflib.get_close_matches(name, list(SCENARIOS), n=3)
         raise ValueError(
             f"Unknown scenario '{name}'."
@@ -79,8 +82,128 @@ def make_env(name: str, config: dict | None = None, render: bool = True):
     _quiet_sdl()
     kwargs = {"render_mode": "rgb_array"} if render else {}
     if config:
-        kwargs["config"] = dict(config)
+        kwargs["config"] = copy.deepcopy(dict(config))  # envs never share mutable values
     return gym.make(SCENARIOS[name].env_id, **kwargs)
+
+
+#: highway-env config keys drivelab's scenario contract fixes (:data:`drivelab.sim.base.
+#: BASE_CONFIG`: 10 Hz ContinuousAction, the offscreen camera the recorder and the model
+#: see, off-road handling the metrics rely on); ``eval.env_overrides`` cannot change them
+FIXED_KEYS = frozenset(BASE_CONFIG)
+
+
+def default_config(name: str) -> dict[str, Any]:
+    """The scenario's highway-env ``default_config()`` (a fresh dict; no env is built)."""
+    import importlib
+
+    module, _, cls = SCENARIOS[name].entry_point.partition(":")
+    return getattr(importlib.import_module(module), cls).default_config()
+
+
+def _same_form(default: Any, value: Any) -> bool:
+    """``value`` has the form of ``default``: a number for a number, a bool for a bool, a
+    string for a string, a list of as many such items for a list; anything where the
+    default is None (a "choose by seed" or "off" default). What the scenario then makes of
+    the value is :func:`probe_env_overrides`' check."""
+    if default is None:
+        return True
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, (int, float)):
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, (list, tuple)):
+        return (isinstance(value, (list, tuple)) and len(value) == len(default)
+                and all(_same_form(d, v) for d, v in zip(default, value, strict=True)))
+    return isinstance(value, type(default))
+
+
+def _form(default: Any) -> str:
+    if isinstance(default, (list, tuple)):
+        return f"a list of {len(default)} like it"
+    return {bool: "true or false", int: "a number", float: "a number",
+            str: "a string"}.get(type(default), f"a {type(default).__name__}")
+
+
+def check_env_overrides(overrides: Mapping[str, Any] | None,
+                        where: str = "eval.env_overrides") -> dict[str, dict[str, Any]]:
+    """Validate per-scenario highway-env config overrides ``{scenario: {key: value}}``.
+
+    Scenario names must be in :data:`SCENARIOS`, keys in that scenario's
+    ``default_config()`` (not :data:`FIXED_KEYS`), values of the default's form. Returns a
+    plain ``{scenario: {key: value}}`` without empty entries; a :class:`DrivelabError`
+    naming the scenario, its valid keys and the closest matches otherwise.
+    """
+    from omegaconf import OmegaConf
+
+    if overrides is None:
+        return {}
+    if OmegaConf.is_config(overrides):
+        overrides = OmegaConf.to_container(overrides, resolve=True)  # type: ignore[assignment]
+    if not isinstance(overrides, Mapping):
+        raise DrivelabError(f"{where} must map scenario names to highway-env config keys "
+                            f"(e.g. {where}.cut_in.cut_gap=[2.0,6.0]), got {overrides!r}.")
+    out: dict[str, dict[str, Any]] = {}
+    for name, keys in overrides.items():
+        name = str(name)
+        if name not in SCENARIOS:
+            close = difflib.get_close_matches(name, list(SCENARIOS), n=3)
+            raise DrivelabError(
+                f"{where}.{name}: '{name}' is not a scenario of the suite."
+                + (f" Did you mean: {', '.join(close)}?" if close else "")
+                + f" Scenarios: {', '.join(SCENARIOS)}.")
+        defaults = default_config(name)
+        valid = sorted(k for k in defaults if k not in FIXED_KEYS)
+        listing = f"Valid keys of {name} (its default_config()): {', '.join(valid)}."
+        if keys is None:
+            continue
+        if not isinstance(keys, Mapping):
+            raise DrivelabError(f"{where}.{name} must map config keys to values "
+                                f"(e.g. {where}.{name}.{valid[0]}=...), got {keys!r}. {listing}")
+        for key, value in keys.items():
+            key = str(key)
+            if key in FIXED_KEYS:
+                raise DrivelabError(
+                    f"{where}.{name}.{key}: '{key}' is fixed by drivelab's scenario contract "
+                    f"(drivelab.sim.base.BASE_CONFIG: 10 Hz ContinuousAction, the rendered "
+                    f"camera the model sees) and cannot be overridden for {name}. {listing}")
+            if key not in defaults:
+                close = difflib.get_close_matches(key, valid, n=3)
+                raise DrivelabError(
+                    f"{where}.{name}.{key}: scenario {name} has no config key '{key}'."
+                    + (f" Did you mean: {', '.join(close)}?" if close else "")
+                    + f" {listing}")
+            if not _same_form(defaults[key], value):
+                raise DrivelabError(
+                    f"{where}.{name}.{key}={value!r}: {name}'s default for '{key}' is "
+                    f"{defaults[key]!r}; give {_form(defaults[key])}.")
+            out.setdefault(name, {})[key] = copy.deepcopy(value)
+    return out
+
+
+def probe_env_overrides(overrides: Mapping[str, Mapping[str, Any]], seed: int,
+                        where: str = "eval.env_overrides") -> None:
+    """Build, reset (``seed``) and step once each overridden scenario, so that a value the
+    scenario cannot use (a choice it does not know, a fractional count) is a
+    :class:`DrivelabError` naming it before any episode runs, not a crash in a worker."""
+    import numpy as np
+
+    for name, keys in overrides.items():
+        if not keys:
+            continue
+        env = None
+        try:
+            env = make_env(name, config=keys, render=False)
+            env.reset(seed=int(seed))
+            env.step(np.zeros(env.action_space.shape, np.float32))
+        except Exception as exc:  # noqa: BLE001 - any failure is the override's
+            given = ", ".join(f"{where}.{name}.{k}={v!r}" for k, v in keys.items())
+            raise DrivelabError(
+                f"{name} does not start with {given}: {type(exc).__name__}: {exc}. Its "
+                f"defaults: {', '.join(f'{k}={default_config(name)[k]!r}' for k in keys)}."
+            ) from exc
+        finally:
+            if env is not None:
+                env.close()
 
 
 def _quiet_sdl() -> None:

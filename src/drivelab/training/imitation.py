@@ -16,6 +16,23 @@ from drivelab.contracts import DataSpec
 from drivelab.model import build_model
 from drivelab.training.metrics import trajectory_metrics
 
+LR_SCALINGS = ("none", "sqrt", "linear")
+
+
+def scaled_lr(lr: float, rule: str, batch_size: int | None, reference: int | None) -> float:
+    """``lr`` is the learning rate at ``reference`` windows per batch; at ``batch_size`` it
+    becomes lr * (batch_size / reference) ** p, p = 0 (none), 1/2 (sqrt: the rule the
+    batching study supports, docs/results.md) or 1 (linear)."""
+    if rule not in LR_SCALINGS:
+        from drivelab.errors import CompositionError
+
+        raise CompositionError(f"model.optimizer.lr_scaling={rule!r} is unknown; use one of "
+                               f"{LR_SCALINGS}.")
+    if rule == "none" or batch_size is None or reference is None:
+        return lr
+    power = 0.5 if rule == "sqrt" else 1.0
+    return lr * (int(batch_size) / int(reference)) ** power
+
 
 class ImitationModule(L.LightningModule):
     """Behaviour cloning of expert waypoints with the YAML's list of weighted losses."""
@@ -28,6 +45,7 @@ class ImitationModule(L.LightningModule):
         self.spec = DataSpec(**{**spec, "image_size": size})
         self.model, self.losses = build_model(model, self.spec)
         self.optimizer_cfg = dict(optimizer)
+        self.windows_seen = 0  # training windows so far (checkpointed: a resumed run counts on)
 
     @classmethod
     def from_config(cls, model_cfg: dict, spec: DataSpec, optimizer: dict) -> ImitationModule:
@@ -39,9 +57,13 @@ class ImitationModule(L.LightningModule):
     def _step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
         outputs = self.model(batch)
         total, terms = self.losses(batch, outputs)
-        bs = batch["image"].shape[0]
+        bs = batch["waypoints"].shape[0]  # windows (window and chunk batches alike)
         self.log(f"{stage}/loss", total, prog_bar=True, batch_size=bs, on_epoch=True,
                  on_step=stage == "train")
+        # frames the encoder ran on per window: K1 + 1 for window batches of history models,
+        # about 1 + the data's non-window frames for chunk batches (drivelab.data.chunks)
+        self.log(f"{stage}/frames_per_window", outputs["frames_encoded"] / bs, batch_size=bs,
+                 on_epoch=True, on_step=False)
         for name, value in terms.items():
             self.log(f"{stage}/{name}", value, batch_size=bs, on_epoch=True, on_step=False)
         if outputs.get("waypoints") is not None:
@@ -51,18 +73,38 @@ class ImitationModule(L.LightningModule):
                          prog_bar=stage == "val" and name == "ade")
         return total
 
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["windows_seen"] = int(self.windows_seen)
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.windows_seen = int(checkpoint.get("windows_seen", 0))
+
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        return self._step(batch, "train")
+        self.windows_seen += int(batch["waypoints"].shape[0])
+        loss = self._step(batch, "train")
+        # a component's own diagnostics (e.g. E-MoE's memory diversity), every logged step
+        for kind in ("encoder", "temporal", "planner"):
+            stats = getattr(getattr(self.model, kind), "training_stats", None)
+            if callable(stats):
+                for name, value in stats().items():
+                    self.log(f"{kind}/{name}", value, on_step=True, on_epoch=False)
+        return loss
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         self._step(batch, "val")
 
     def configure_optimizers(self):
         cfg = dict(self.optimizer_cfg)
-        lr = float(cfg.pop("lr", 1e-3))
+        lr = scaled_lr(float(cfg.pop("lr", 1e-3)), cfg.pop("lr_scaling", "none"),
+                       cfg.pop("batch_size", None), cfg.pop("reference_batch", None))
         weight_decay = float(cfg.pop("weight_decay", 0.0))
         schedule = cfg.pop("schedule", "cosine")
-        opt = torch.optim.AdamW(self.parameters(), lr=lr, weight_decay=weight_decay)
+        # fused AdamW (one kernel over all parameters): 3.5 against 10.5 ms per step for
+        # TEX-Drive's 0.55 M parameters on one CPU thread; the same update up to rounding
+        fused = bool(cfg.pop("fused", True)) and all(
+            p.device.type in ("cpu", "cuda") for p in self.parameters())
+        opt = torch.optim.AdamW(self.parameters(), lr=lr, weight_decay=weight_decay,
+                                fused=fused or None)
         if schedule in (None, "none", "constant"):
             return opt
         if schedule != "cosine":

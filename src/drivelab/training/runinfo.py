@@ -20,7 +20,8 @@ from omegaconf import DictConfig, OmegaConf
 #: top-level keys that do not change the trained weights (where files go, how the run is
 #: logged, how many processes, how it is evaluated afterwards)
 NON_RESULT_KEYS = ("paths", "logger", "callbacks", "hydra", "task_name", "torch_threads",
-                   "resume", "workers", "eval", "controller", "agent", "ckpt", "episodes")
+                   "resume", "workers", "eval", "controller", "agent", "ckpt", "episodes",
+                   "report")  # a sweep file's report: section is read by drivelab.report only
 
 
 def config_hash(cfg: DictConfig) -> str:

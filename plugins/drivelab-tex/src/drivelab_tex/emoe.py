@@ -82,6 +82,16 @@ class ExperienceMoEPlanner(TexPlannerBase):
       ``normal`` (i.i.d. N(0, 1)).
     - ``momentum`` (mu) 0.05: a time constant of ~20 updates, so memories track the features
       while the encoder trains (MoCo-style 0.001 would hardly move them in a CPU-sized run).
+    - ``temperature`` (tau, 1.0 = Eq. 4 as written): R_t = softmax(s_t / tau). The paper has no
+      temperature; tau < 1 sharpens routing from the start (docs/results.md, Table 3 variants).
+    - ``restart`` (0 = off, the paper): Eq. 5 moves only winners toward the data, so a memory
+      that is nobody's top-1 never moves and keeps losing (the dead codes of online k-means /
+      VQ). With ``restart = R``, a row that was no sample's top-1 for R consecutive updates is
+      re-seeded with f_proj(Z~) of a random sample of the batch (VQ codebook restarts).
+
+    :meth:`training_stats` reports the memories' diversity (mean and largest pairwise cosine of
+    the rows, their norms, rows never moved by Eq. 5 since construction), logged during
+    training: EMA prototypes moved by near-uniform routing drift toward the same features.
 
     Extras: ``routing`` R [B,N] (full softmax), ``active`` [B,K3] (best first: active[:, 0]
     is the top-1 expert), ``weights`` [B,K3], ``alpha`` [B,K3] (Eq. 6's gate).
@@ -99,11 +109,17 @@ class ExperienceMoEPlanner(TexPlannerBase):
         memory_update: str = "train",
         memory_init: str = "orthogonal",
         proj: str = "identity",
+        temperature: float = 1.0,
+        restart: int = 0,
         **base: Any,  # TexPlannerBase's arguments (dim, film_input, pool, heads, ...)
     ):
         check_experts(num_experts, top_k)
         if not 0.0 <= momentum <= 1.0:
             raise ValueError(f"momentum (mu) must lie in [0, 1], got {momentum}")
+        if not temperature > 0.0:
+            raise ValueError(f"temperature (tau) must be > 0, got {temperature}")
+        if int(restart) < 0:
+            raise ValueError(f"restart must be >= 0 updates (0: off), got {restart}")
         for arg, value, allowed in (("memory_update", memory_update, MEMORY_UPDATES),
                                     ("memory_init", memory_init, MEMORY_INITS),
                                     ("proj", proj, PROJECTIONS)):
@@ -113,9 +129,14 @@ class ExperienceMoEPlanner(TexPlannerBase):
         d, n = self.dim, int(num_experts)
         self.num_experts, self.top_k, self.momentum = n, int(top_k), float(momentum)
         self.memory_update, self.memory_init, self.proj = memory_update, memory_init, proj
+        self.temperature, self.restart = float(temperature), int(restart)
         self.w_q = nn.Linear(d, d, bias=False)  # W_q
         self.w_k = nn.Linear(d, d, bias=False)  # W_k
         self.register_buffer("memory", self._initial_memory(n, d))  # M [N, d_m]
+        # Eq. 5 updates per row since construction (diagnostics only: not in checkpoints)
+        self.register_buffer("updates", torch.zeros(n, dtype=torch.long), persistent=False)
+        # consecutive Eq. 5 updates each row was nobody's top-1 (restart; not checkpointed)
+        self.register_buffer("idle", torch.zeros(n, dtype=torch.long), persistent=False)
         if proj == "random":
             self.register_buffer("proj_weight", nn.init.orthogonal_(torch.empty(d, d)))
         self.fusion = GatedFusion(d)
@@ -150,13 +171,35 @@ class ExperienceMoEPlanner(TexPlannerBase):
         mean = sums / counts.clamp(min=1.0)
         moved = self.memory.lerp(mean, self.momentum)  # M + mu (mean - M)
         self.memory.copy_(torch.where(counts > 0, moved, self.memory))
+        won = counts.squeeze(-1) > 0
+        self.updates += won.long()
+        self.idle.copy_(torch.where(won, torch.zeros_like(self.idle), self.idle + 1))
+        if self.restart:
+            dead = torch.nonzero(self.idle >= self.restart).flatten()
+            if len(dead):
+                pick = torch.randint(len(target), (len(dead),), device=target.device)
+                self.memory[dead] = target[pick]
+                self.idle[dead] = 0
+
+    @torch.no_grad()
+    def training_stats(self) -> dict[str, Tensor]:
+        """Diversity of the memories M: mean / largest pairwise cosine of the rows, their
+        smallest / largest norm, and the rows Eq. 5 never moved (never anyone's top-1)."""
+        m = self.memory.float()
+        unit = m / m.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        cos = unit @ unit.T
+        off = cos[~torch.eye(len(m), dtype=torch.bool, device=m.device)]
+        norms = m.norm(dim=-1)
+        return {"memory_cos_mean": off.mean(), "memory_cos_max": off.max(),
+                "memory_norm_min": norms.min(), "memory_norm_max": norms.max(),
+                "memory_never_updated": (self.updates == 0).sum().float()}
 
     def forward_parts(self, context: Tensor, goal: Tensor, ego: Tensor) -> dict[str, Any]:
         tokens, z = self.modulate(context, goal, ego)  # Eq. 3 + pooling
         update = self.updates_memory()
         # the graph must keep the memories it read; Eq. 5 then edits the buffer in place
         memory = self.memory.clone() if update else self.memory
-        routing = self.scores(z, memory).softmax(dim=-1)  # R_t, Eq. 4
+        routing = (self.scores(z, memory) / self.temperature).softmax(dim=-1)  # R_t, Eq. 4
         active, weights = select_experts(routing, self.top_k)  # Top-K3
         h, alpha = self.fusion(z, memory[active])  # Eq. 6, [B,K3,d]
         candidates = run_experts(self.experts, h, active, self.decoder_context(tokens))  # Eq. 7

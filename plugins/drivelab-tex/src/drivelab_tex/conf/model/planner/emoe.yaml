@@ -8,6 +8,8 @@ momentum: 0.05         # mu of Eq. 5
 memory_update: train   # train | always (also in eval/closed loop: episode-order dependent) | never
 memory_init: orthogonal  # orthogonal (rows of norm sqrt(d_m)) | normal
 proj: identity         # f_proj of Eq. 5, fixed: identity | random (orthogonal)
+temperature: 1.0       # tau: R_t = softmax(s_t / tau); 1.0 = Eq. 4 as written (the paper has none)
+restart: 0             # re-seed a memory nobody chose top-1 for this many updates (0: off, the paper)
 in_dim: ${model.width}
 goal_dim: ${data.spec.goal_dim}
 ego_dim: ${data.spec.ego_dim}
