@@ -41,13 +41,13 @@ report:
   tables:
     batching:
       kind: ablation
-      title: "Window vs chunk batches, TEX-Drive (KTP + E-MoE), equal windows seen: closed loop, validation ADE (m), training time (min)"
+      title: "Window vs chunk batches, TEX-Drive (KTP + E-MoE), equal windows seen: closed loop, validation ADE (cm), training time (min)"
       out: results/tex_batching
       label_columns: [batching, batch, chunk_length]
       reference: {experiment: tex_batching/chunks_b64}
       bootstrap: {resamples: 10000, seed: 0}
       metrics:
-        - {column: val_ade, path: val.val/ade}
+        - {column: val_ade_cm, path: val.val/ade, scale: 100}  # validation ADE in cm
         - {column: frames_per_window, path: val.val/frames_per_window}
         - {column: train_min, path: train_wall_time_s, scale: 0.016666667}
         - {column: windows_per_s, path: train.train_windows_per_s}

@@ -47,7 +47,7 @@ report:
       reference: {select: {collect.noise.start_prob: "0.02"}}
       bootstrap: {resamples: 10000, seed: 0}
       metrics:
-        - {column: val_ade, path: val.val/ade}
+        - {column: val_ade_cm, path: val.val/ade, scale: 100}  # validation ADE in cm
         - {column: frames_per_window, path: val.val/frames_per_window}
         - {column: train_windows_per_epoch, path: train.train_windows_per_epoch}
         - {column: train_min, path: train_wall_time_s, scale: 0.016666667}

@@ -175,7 +175,8 @@ def test_chunk_batch_holds_the_windows_of_window_batching(root):
     ref = default_collate([windows[i] for i in order])
     for key in ("ego", "goal", "waypoints", "waypoint_mask", "action", "history_mask"):
         assert torch.equal(batch[key], ref[key]), key
-    frames = batch["chunk"]["image"].flatten(0, 1)
+    assert batch["chunk"]["image"].dtype == torch.uint8  # stored frames, a quarter the memory
+    frames = batch["chunk"]["image"].flatten(0, 1).float() / 255.0
     assert torch.equal(frames[batch["window_index"]], ref["image"])
     mask = batch["history_mask"]
     assert not mask.all() and mask.any()  # padding at episode starts is exercised

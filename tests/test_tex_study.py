@@ -57,7 +57,9 @@ def test_table4_jobs_write_results_and_the_report_reads_them(root):
     assert table["n_seeds"].tolist() == [0, 0, 0, 0, 0, 1, 1]  # rows in the paper's order
     assert not table.iloc[-1][["ds_mean", "sr_mean", "ma_mean"]].isna().any()
     t3 = pd.read_csv(root / "results" / "tex_table3" / "table.csv")
-    assert t3["n_seeds"].tolist() == [1, 1]
+    assert t3["n_seeds"].tolist() == [1, 1, 0, 0, 0, 0]  # + the E-MoE variants (make routing)
+    variants = pd.read_csv(root / "results" / "tex_table3" / "variants.csv")
+    assert variants["n_seeds"].tolist() == [1, 0, 0, 0, 0]
     assert (root / "results" / "tex_table2" / "table.md").is_file()
     figs = list((root / "results" / "tex_fig4").glob("*.png"))
     assert len(figs) == 4  # 2 rows x the cut_in and intersection episodes of the list

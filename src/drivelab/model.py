@@ -72,26 +72,31 @@ class DrivingModel(nn.Module):
         """
         chunk = batch["chunk"]
         image, ego = chunk["image"].flatten(0, 1), chunk["ego"].flatten(0, 1)
+
+        def frames(index: Tensor) -> Tensor:  # chunk frames are stored uint8 (CHUNK_FIELDS)
+            picked = image[index]
+            return picked.float().div_(255.0) if picked.dtype == torch.uint8 else picked
+
         w_index = batch["window_index"]
         if not self.temporal.uses_history:
-            current = self.encode(image[w_index], ego[w_index])
+            current = self.encode(frames(w_index), ego[w_index])
             return current, current.new_zeros(len(w_index), 0, *current.shape[1:]), \
                 int(len(w_index))
         h_index, h_mask = batch["history_index"], batch["history_mask"]
         needed = torch.unique(torch.cat([w_index, h_index[h_mask]]))
         grad_set = torch.unique(w_index)
         if self.history_grad:
-            tokens = self.encode(image[needed], ego[needed])
+            tokens = self.encode(frames(needed), ego[needed])
             table = tokens.new_zeros(image.shape[0], *tokens.shape[1:])
             table = table.index_copy(0, needed, tokens)
             current = table[w_index]
         else:
             rest = needed[~torch.isin(needed, grad_set)]
-            live = self.encode(image[grad_set], ego[grad_set])
+            live = self.encode(frames(grad_set), ego[grad_set])
             table = live.new_zeros(image.shape[0], *live.shape[1:])
             with torch.no_grad():
                 if len(rest):
-                    table[rest] = self.encode(image[rest], ego[rest])
+                    table[rest] = self.encode(frames(rest), ego[rest])
                 table[grad_set] = live.detach()
             current = live[torch.searchsorted(grad_set, w_index)]
         history = table[h_index] * h_mask[:, :, None, None].to(table.dtype)

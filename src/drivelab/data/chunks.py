@@ -183,9 +183,11 @@ def collate_chunks(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         # (zero-filling whole frame tensors was a third of the loader's time)
         return torch.empty(c, big, *items[0][name].shape[1:], dtype=dtype)
 
-    frames = {"image": padded("image", torch.float32)}
+    # frames stay uint8 (a quarter of the memory; the consumer divides the frames it reads by
+    # 255, drivelab.model.DrivingModel.encode_chunks), as replay buffers store images
+    frames = {"image": padded("image", torch.uint8)}
     if "bev" in items[0]:
-        frames["bev"] = padded("bev", torch.float32)
+        frames["bev"] = padded("bev", torch.uint8)
     arrays = {name: padded(name, torch.bool if name == "perturbed" else torch.float32)
               for name in (*STEP_ARRAYS, *(("neighbours",) if "neighbours" in items[0] else ()))}
     window_index, history_index = [], []
@@ -194,8 +196,8 @@ def collate_chunks(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         chunk["mask"][i, :n] = True
         chunk["step"][i, :n] = torch.from_numpy(it["step"])
         for name, dst in frames.items():
-            dst[i, :n].copy_(torch.from_numpy(it[name])).div_(255.0)
-            dst[i, n:] = 0.0
+            dst[i, :n] = torch.from_numpy(it[name])
+            dst[i, n:] = 0
         for name, dst in arrays.items():
             dst[i, :n] = torch.from_numpy(np.ascontiguousarray(it[name]))
             dst[i, n:] = 0

@@ -27,7 +27,8 @@ WINDOW_FIELDS: dict[str, tuple[str, str]] = {
 #: padded to the longest chunk L. Every frame is encoded once, however many windows read it.
 #: ``batch["chunk"]``: field -> (shape, dtype).
 CHUNK_FIELDS: dict[str, tuple[str, str]] = {
-    "image": ("[C,L,C_img,H,W] frames / 255, zeros where padded", "float32"),
+    "image": ("[C,L,C_img,H,W] frames as stored (0-255; divide by 255 for WINDOW_FIELDS' "
+              "scale, as drivelab.model does), zeros where padded", "uint8"),
     "ego": ("[C,L,E] the model's ego vector per frame (as WINDOW_FIELDS' ego)", "float32"),
     "goal": ("[C,L,G] the model's goal vector per frame", "float32"),
     "action": ("[C,L,2] expert action at the frame's step (step=1: the actions between "
@@ -38,7 +39,7 @@ CHUNK_FIELDS: dict[str, tuple[str, str]] = {
     "mask": ("[C,L] True where the frame is real, False where padded", "bool"),
     "first": ("[C,L] True at step 0 of an episode (recurrent state resets here)", "bool"),
     "episode": ("[C] episode number in the split", "int64"),
-    "bev": ("[C,L,6,Hb,Wb] BEV / 255, only with data.source.bev", "float32"),
+    "bev": ("[C,L,6,Hb,Wb] BEV as stored (0-255), only with data.source.bev", "uint8"),
     "neighbours": ("[C,L,M,7] raw neighbour log (STEP_FIELDS), only with "
                    "data.source.neighbours", "float32"),
 }

@@ -54,24 +54,47 @@ class ImitationModule(L.LightningModule):
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, Any]:
         return self.model(batch)
 
-    def _step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+    def _step(self, batch: dict[str, torch.Tensor], stage: str, batch_idx: int = 0
+              ) -> torch.Tensor:
+        """Loss and logs. Validation logs every metric as an epoch mean over its windows. In
+        training the loss and its terms are logged every step (epoch means), the trajectory
+        metrics, frames per window and the components' diagnostics only every
+        ``trainer.log_every_n_steps`` steps as samples: each ``self.log`` call costs Lightning
+        ~0.5 ms of Python on a CPU (it re-walks the metric's state), a few % of a step."""
         outputs = self.model(batch)
         total, terms = self.losses(batch, outputs)
         bs = batch["waypoints"].shape[0]  # windows (window and chunk batches alike)
+        train = stage == "train"
         self.log(f"{stage}/loss", total, prog_bar=True, batch_size=bs, on_epoch=True,
-                 on_step=stage == "train")
-        # frames the encoder ran on per window: K1 + 1 for window batches of history models,
-        # about 1 + the data's non-window frames for chunk batches (drivelab.data.chunks)
-        self.log(f"{stage}/frames_per_window", outputs["frames_encoded"] / bs, batch_size=bs,
-                 on_epoch=True, on_step=False)
+                 on_step=train)
         for name, value in terms.items():
             self.log(f"{stage}/{name}", value, batch_size=bs, on_epoch=True, on_step=False)
+        if train and not self._logs_this_step(batch_idx):
+            return total
+        sampled = dict(batch_size=bs, on_epoch=not train, on_step=train)
+        # frames the encoder ran on per window: K1 + 1 for window batches of history models,
+        # about 1 + the data's non-window frames for chunk batches (drivelab.data.chunks)
+        self.log(f"{stage}/frames_per_window", outputs["frames_encoded"] / bs, **sampled)
         if outputs.get("waypoints") is not None:
             for name, value in trajectory_metrics(outputs["waypoints"].detach(),
                                                   batch["waypoints"]).items():
-                self.log(f"{stage}/{name}", value, batch_size=bs, on_epoch=True, on_step=False,
-                         prog_bar=stage == "val" and name == "ade")
+                self.log(f"{stage}/{name}", value, prog_bar=not train and name == "ade",
+                         **sampled)
+        if train:  # a component's own diagnostics (e.g. E-MoE's memory diversity)
+            for kind in ("encoder", "temporal", "planner"):
+                stats = getattr(getattr(self.model, kind), "training_stats", None)
+                if callable(stats):
+                    for name, value in stats().items():
+                        self.log(f"{kind}/{name}", value, on_step=True, on_epoch=False)
         return total
+
+    def _logs_this_step(self, batch_idx: int) -> bool:
+        """Whether Lightning writes this training step's on_step values (every
+        ``log_every_n_steps``; its own test, so the samples are not dropped)."""
+        connector = getattr(self._trainer, "_logger_connector", None)
+        if connector is None:  # outside a Trainer
+            return True
+        return bool(connector.should_update_logs)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["windows_seen"] = int(self.windows_seen)
@@ -81,14 +104,7 @@ class ImitationModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         self.windows_seen += int(batch["waypoints"].shape[0])
-        loss = self._step(batch, "train")
-        # a component's own diagnostics (e.g. E-MoE's memory diversity), every logged step
-        for kind in ("encoder", "temporal", "planner"):
-            stats = getattr(getattr(self.model, kind), "training_stats", None)
-            if callable(stats):
-                for name, value in stats().items():
-                    self.log(f"{kind}/{name}", value, on_step=True, on_epoch=False)
-        return loss
+        return self._step(batch, "train", batch_idx)
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         self._step(batch, "val")
