@@ -76,11 +76,14 @@ ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then t
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
 
+# Fig. 3 is 27 jobs (9 points x 3 seeds): at Table 4's budget (76800 windows) they would need
+# about 100 min on 2 cores, so at small each point trains half of it (ARGS=windows_budget=... wins)
+K2K3_ARGS_small := windows_budget=38400
 sweep-k2k3: ## TEX-Drive Fig. 3: K2 swept (K3=2) and K3 swept (K2=3), 3 seeds, CSVs + curves.png
 	$(PY) -m drivelab.collect scale=$(SCALE)
 	$(call references,tex_k2k3)
-	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k2k3 scale=$(SCALE) $(ARGS); \
-	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(ARGS); \
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k2k3 scale=$(SCALE) $(K2K3_ARGS_$(SCALE)) $(ARGS); \
+	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(K2K3_ARGS_$(SCALE)) $(ARGS); \
 	  b=$$?; $(PY) -m drivelab.report sweeps/tex_k2k3.yaml --scale $(SCALE); exit $$((a || b))
 
 routing: ## TEX-Drive Table 3 variants (E-MoE routing temperature, balance, momentum) into the Table 4 runs, then the report

@@ -44,7 +44,7 @@ report:
       title: "Collection noise (start_prob per step): closed loop and training data (KTP + E-MoE; mean ± std [95% CI] over seeds)"
       out: results/tex_noise
       label_columns: [start_prob]
-      reference: {select: {collect.noise.start_prob: "0.02"}}
+      reference: {select: {collect.noise.start_prob: "0.06"}}  # the default collection noise
       bootstrap: {resamples: 10000, seed: 0}
       metrics:
         - {column: val_ade_cm, path: val.val/ade, scale: 100}  # validation ADE in cm

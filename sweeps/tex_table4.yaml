@@ -57,6 +57,17 @@ report:
         - {experiment: tex_table4/ktp_single, label: "KTP + single", ktp: "✓", emoe: "✗", paper: {ds: 62.74, sr: 34.38, ma: 40.09}}
         - {experiment: tex_table4/tp_moe, label: "TP + MoE", ktp: TP, emoe: MoE, paper: {ds: 58.27, sr: 31.25, ma: 33.59}}
         - {experiment: tex_table4/ktp_emoe, label: "KTP + E-MoE", ktp: "✓", emoe: "✓", paper: {ds: 68.22, sr: 40.62, ma: 45.09}}
+      # one component against another with the rest fixed, paired the same way (the paper's
+      # claims: history > none, KTP > TP, E-MoE > MoE > single decoder)
+      contrasts:
+        - {label: "TP − no history (single decoder)", a: {experiment: tex_table4/tp_single}, b: {experiment: tex_table4/none_single}}
+        - {label: "KTP − no history (single decoder)", a: {experiment: tex_table4/ktp_single}, b: {experiment: tex_table4/none_single}}
+        - {label: "KTP − TP (single decoder)", a: {experiment: tex_table4/ktp_single}, b: {experiment: tex_table4/tp_single}}
+        - {label: "MoE − single (no history)", a: {experiment: tex_table4/none_moe}, b: {experiment: tex_table4/none_single}}
+        - {label: "E-MoE − single (no history)", a: {experiment: tex_table4/none_emoe}, b: {experiment: tex_table4/none_single}}
+        - {label: "E-MoE − MoE (no history)", a: {experiment: tex_table4/none_emoe}, b: {experiment: tex_table4/none_moe}}
+        - {label: "MoE − single (TP)", a: {experiment: tex_table4/tp_moe}, b: {experiment: tex_table4/tp_single}}
+
     table2:
       kind: abilities
       title: "TEX-Drive Table 2: success rate per ability (%) and their mean"

@@ -282,3 +282,39 @@ def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_pat
     df = pd.read_csv(report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)["table4"])
     assert df.iloc[5]["ds_diff_n_pairs"] == 4
     assert df.iloc[5]["ds_diff_mean"] == pytest.approx(7.0)
+
+
+def test_table4_contrasts_pair_one_component_against_another(tmp_path):
+    runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
+    base = {k: 50.0 + 3 * k + 2 * ALT for k in range(3)}
+    for k, eps in base.items():  # KTP - TP (single decoder): 4 + 0.5 ALT on every seed
+        _job(runs, f"tp{k}", "tex_table4/tp_single", k, float(eps.mean()), 0.4, 0.4,
+             episodes=list(eps))
+        ktp = eps + 4 + 0.5 * ALT
+        _job(runs, f"ktp{k}", "tex_table4/ktp_single", k, float(ktp.mean()), 0.4, 0.4,
+             episodes=list(ktp))
+        moe = eps + 3 * ALT  # MoE - single (TP): mean 0, not significant
+        _job(runs, f"moe{k}", "tex_table4/tp_moe", k, float(moe.mean()), 0.4, 0.4,
+             episodes=list(moe))
+    written = report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
+    df = pd.read_csv(written["table4_contrasts"]).set_index("contrast")
+    ktp_tp = df.loc["KTP − TP (single decoder)"]
+    assert ktp_tp["ds_diff_mean"] == pytest.approx(4.0)
+    assert 0 < ktp_tp["ds_diff_ci_low"] < 4.0 < ktp_tp["ds_diff_ci_high"]
+    assert bool(ktp_tp["ds_diff_significant"]) is True and ktp_tp["ds_diff_n_pairs"] == 30
+    moe = df.loc["MoE − single (TP)"]
+    assert moe["ds_diff_mean"] == pytest.approx(0.0, abs=1e-9)
+    assert bool(moe["ds_diff_significant"]) is False
+    assert np.isnan(df.loc["TP − no history (single decoder)"]["ds_diff_mean"])  # no jobs
+    lines = written["table4"].with_suffix(".md").read_text().splitlines()
+    line = next(ln for ln in lines if ln.startswith("- KTP − TP (single decoder): "))
+    assert line.startswith("- KTP − TP (single decoder): +4.0 DS [") and "] * (30 pairs" in line
+    assert any(ln.startswith("- TP − no history (single decoder): not compared")
+               for ln in lines)
+
+
+def test_a_contrast_without_both_sides_is_an_error(tmp_path):
+    from drivelab.report import contrasts
+
+    with pytest.raises(DrivelabError, match="needs `a` and `b`"):
+        contrasts([], {"contrasts": [{"a": {"experiment": "x"}}]})

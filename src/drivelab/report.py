@@ -36,6 +36,10 @@ reproducible), ``ds_diff_seed_ci_low/high`` (Student-t over the per-seed mean di
 ``ds_diff_n_pairs``, ``ds_diff_n_seeds`` and ``ds_diff_significant`` (the bootstrap interval
 excludes 0); blank on the reference row. The Markdown shows ``mean ± std [CI]`` cells and,
 under the table, one line per significant difference and the list of the ones that are not.
+An ablation table's ``contrasts:`` (a list of ``{label, a: <selection>, b: <selection>}``)
+adds the same paired comparison between two other rows, ``DS_a - DS_b`` (one component
+against another with the rest fixed, e.g. KTP against TP), under the table and in
+``<file>_contrasts.csv``.
 """
 
 from __future__ import annotations
@@ -305,7 +309,44 @@ def ablation_table(results: list[dict], spec: dict) -> pd.DataFrame:
     _add_paired(spec, groups, ref_index, ref_runs, extras)
     df = _frame(rows, extras)
     _paired_attrs(df, spec, labels, ref_label, ref_index, bool(ref_runs))
+    df.attrs["contrasts"] = contrasts(results, spec)
     return df
+
+
+def contrasts(results: list[dict], spec: dict) -> list[dict[str, Any]]:
+    """``spec['contrasts']``: ``DS_a - DS_b`` of two selections, paired as the reference
+    column (:func:`paired_ds`); one record per contrast, in order."""
+    out = []
+    for i, c in enumerate(spec.get("contrasts") or ()):
+        if not isinstance(c, dict) or not {"a", "b"} <= set(c):
+            raise DrivelabError(f"report contrast {i} needs `a` and `b` (row selections, e.g. "
+                                f"{{experiment: tex_table4/ktp_single}}), got {c!r}.")
+        a, b = _select(results, c["a"]), _select(results, c["b"])
+        label = str(c.get("label") or f"{_label(c['a'], spec)} − {_label(c['b'], spec)}")
+        res = paired_ds(a, b, spec.get("bootstrap"))
+        out.append({"contrast": label, "n_seeds_a": len(a), "n_seeds_b": len(b),
+                    **_paired_columns(res)})
+    return out
+
+
+def _contrast_lines(df: pd.DataFrame) -> list[str]:
+    records = df.attrs.get("contrasts") or []
+    if not records:
+        return []
+    lines = ["", "Contrasts (a − b: DS differences paired the same way; * = the bootstrap 95% "
+                 "CI excludes 0):", ""]
+    for r in records:
+        if _missing(r["ds_diff_mean"]):
+            lines.append(f"- {r['contrast']}: not compared (no training seed and evaluation "
+                         f"episode in common; seeds {r['n_seeds_a']} and {r['n_seeds_b']}).")
+            continue
+        star = " *" if r["ds_diff_significant"] is True else ""
+        seed_ci = _interval(r["ds_diff_seed_ci_low"], r["ds_diff_seed_ci_high"], 1)
+        lines.append(f"- {r['contrast']}: {_num(r['ds_diff_mean'], 1, sign=True)} DS "
+                     f"{_interval(r['ds_diff_ci_low'], r['ds_diff_ci_high'], 1)}{star} "
+                     f"({r['ds_diff_n_pairs']} pairs, {r['ds_diff_n_seeds']} seeds; per-seed t "
+                     f"{seed_ci or '– (one seed)'})")
+    return lines
 
 
 def abilities_table(results: list[dict], spec: dict) -> pd.DataFrame:
@@ -536,6 +577,7 @@ def to_markdown(df: pd.DataFrame, title: str, notes: Sequence[str], command: str
     for row in df.to_dict("records"):
         lines.append("| " + " | ".join(cell(row) for _, cell in view) + " |")
     lines += _paired_lines(df)
+    lines += _contrast_lines(df)
     if refs:
         lines += ["", "Reference rows (same evaluation seeds, one run each):", "",
                   "| agent | DS | SR % | Multi-Ability % | crash % | episodes |",
@@ -622,6 +664,10 @@ def report(study: Path, scale: str, runs: Path | None = None, out: Path | None =
         digits = 2 if tspec["kind"] == "specialization" else 1
         md.write_text(to_markdown(df, title, notes, command, with_refs, digits))
         written[name] = csv
+        if df.attrs.get("contrasts"):
+            extra = csv.with_name(f"{csv.stem}_contrasts.csv")
+            pd.DataFrame(df.attrs["contrasts"]).to_csv(extra, index=False, float_format="%.4f")
+            written[f"{name}_contrasts"] = extra
     if "figure" in spec:
         fspec = spec["figure"]
         folder = _folder(fspec["out"], out, root)

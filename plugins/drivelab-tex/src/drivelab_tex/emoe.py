@@ -91,7 +91,8 @@ class ExperienceMoEPlanner(TexPlannerBase):
 
     :meth:`training_stats` reports the memories' diversity (mean and largest pairwise cosine of
     the rows, their norms, rows never moved by Eq. 5 since construction), logged during
-    training: EMA prototypes moved by near-uniform routing drift toward the same features.
+    training, to see whether EMA prototypes drift toward the same features (at scale small they
+    do not: mean cosine 0.02-0.05 after 1,200 steps; docs/results.md, section 4).
 
     Extras: ``routing`` R [B,N] (full softmax), ``active`` [B,K3] (best first: active[:, 0]
     is the top-1 expert), ``weights`` [B,K3], ``alpha`` [B,K3] (Eq. 6's gate).
