@@ -5,6 +5,8 @@
 #   python -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=small
 #   python -m drivelab.report sweeps/tex_k2k3.yaml --scale small
 # The K2 = 3, K3 = 2 point is run once (here) and appears in both curves.
+# At SCALE=small the make target trains each point on half of Table 4's windows budget
+# (windows_budget=38400, K2K3_ARGS_small in the Makefile): 27 jobs at the full budget take ~100 min.
 defaults:
   - train
   - override hydra/launcher: joblib
