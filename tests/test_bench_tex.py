@@ -143,7 +143,8 @@ def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
     assert "generated" in res["data"]
     windows, chunks = res["paths"]["windows"], res["paths"]["chunks"]
     assert windows["frames_per_window"] == 21  # K1 + 1 frames per window
-    assert 1 <= chunks["frames_per_window"] < 21  # every frame once per batch
+    # every frame once per batch: far below the window path's K1 + 1 per window
+    assert 1 <= chunks["frames_per_window"] < windows["frames_per_window"] / 2
     assert windows["windows_per_batch"] == 32 and chunks["windows_per_batch"] > 16
     assert chunks["windows_per_epoch"] == windows["windows_per_epoch"]  # the same windows
     for p in (windows, chunks):

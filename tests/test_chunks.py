@@ -98,8 +98,9 @@ def test_every_window_is_in_exactly_one_chunk_and_history_is_inside_it():
     reach = HISTORY * STRIDE
     chunks = plan_chunks(episode, steps, length=7, frame_step=5, reach=reach)
     seen = Counter()
+    sizes: dict[tuple[int, int], list[int]] = {}
     for e, first, frames, ts in chunks:
-        assert 1 <= len(ts) <= 7
+        sizes.setdefault((int(e), int(ts[0]) % 5), []).append(len(ts))
         assert (ts % 5 == first % 5).all()  # one phase per chunk
         assert first == max(int(ts[0]) - reach, int(ts[0]) % 5)
         assert first + 5 * (frames - 1) == ts[-1]  # frames end at the last window
@@ -109,6 +110,9 @@ def test_every_window_is_in_exactly_one_chunk_and_history_is_inside_it():
                 if t - STRIDE * k >= 0:
                     assert first <= t - STRIDE * k
     assert seen == Counter({(int(e), int(t)): 1 for e, t in zip(episode, steps, strict=True)})
+    groups = Counter((int(e), int(t) % 5) for e, t in zip(episode, steps, strict=True))
+    for key, n in groups.items():  # each phase group in full chunks of 7, the rest last
+        assert sizes[key] == [7] * (n // 7) + ([n % 7] if n % 7 else []), key
 
 
 def test_a_phase_sequence_from_the_episode_start_needs_no_prefix():

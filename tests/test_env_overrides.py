@@ -65,7 +65,9 @@ def test_override_reaches_the_env_and_changes_the_scene(default_settings):
     assert o["config"]["cut_speed_gain"] == [6.0, 6.0]
     assert 4.0 - 1e-6 <= d["gap"] <= 12.0 + 1e-6
     assert o["gap"] == pytest.approx(30.0, abs=1e-6)  # the NPC is placed where it says
-    assert 1.0 <= d["gain"] <= 3.0 and o["gain"] == pytest.approx(6.0, abs=1e-6)  # NPC speed
+    lo, hi = d["config"]["cut_speed_gain"]  # the default range, drawn from per episode
+    assert lo <= d["gain"] <= hi and d["gain"] != pytest.approx(6.0)
+    assert o["gain"] == pytest.approx(6.0, abs=1e-6)  # NPC speed
     assert d["light_config"]["vehicles_count"] == 6 and o["light_config"]["vehicles_count"] == 0
     assert d["light_vehicles"] > 1 and o["light_vehicles"] == 1  # the ego alone
     # the other scenarios keep their defaults

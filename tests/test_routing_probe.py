@@ -24,7 +24,7 @@ def test_probe_reports_the_scores_softmax_sees(root):  # noqa: F811
     assert all(math.isclose(v, math.sqrt(32), rel_tol=1e-3) for v in res["memory_norms"])
     assert abs(res["memory_cos_mean"]) < 1e-5
     assert math.isclose(sum(res["top1_share"]), 1.0, abs_tol=1e-3)  # rounded to 4 digits
-    assert 1 <= res["top1_experts"] <= 4
+    assert res["top1_experts"] == sum(share > 0 for share in res["top1_share"])
     h = res["entropy_at_tau"]
     assert 0 <= h["0.1"] < h["0.5"] < h["1.0"] <= 1  # a lower tau sharpens the same scores
 

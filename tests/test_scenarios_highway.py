@@ -1,7 +1,7 @@
 """drivelab's highway scenarios (merging, overtaking, emergency braking) and their experts.
 
 Covers the env contract (ids, status keys, determinism, truncation), the highway-env pitfalls
-from shared/notes/highway-env.md (merge's reward under ContinuousAction, merge's missing time
+of highway-env (merge's reward under ContinuousAction, merge's missing time
 limit, see_behind, NPC-NPC collisions, success from achieved not commanded positions), and
 that the expert succeeds where a zero action fails.
 """

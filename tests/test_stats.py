@@ -110,6 +110,10 @@ def test_paired_bootstrap_resamples_training_seeds_too():
     # one seed: only the episodes vary; no interval over seeds
     one = paired_bootstrap({0: np.array([1.0, 2.0, 3.0, 4.0])})
     assert one["n_seeds"] == 1 and math.isnan(one["seed_ci_low"])
-    assert 1.0 <= one["ci_low"] < 2.5 < one["ci_high"] <= 4.0
+    rng = np.random.default_rng(0)  # the same two stages by hand: seeds, then episodes
+    rng.integers(0, 1, size=(10_000, 1))
+    means = np.array([1.0, 2.0, 3.0, 4.0])[rng.integers(0, 4, size=(10_000, 4))].mean(axis=1)
+    expected = tuple(np.quantile(means, [0.025, 0.975]))
+    assert (one["ci_low"], one["ci_high"]) == pytest.approx(expected)
     empty = paired_bootstrap({0: [], 1: []})
     assert empty["n_pairs"] == 0 and math.isnan(empty["mean"]) and empty["significant"] is None

@@ -2,7 +2,7 @@
 
 Plugins (encoders, temporal modules, planners, losses) are found through entry points
 (`drivelab.registry`), composed from Hydra YAML (`drivelab.compose`) and trained with
-Lightning (`drivelab.training`). See shared/DESIGN.md for the data flow.
+Lightning (`drivelab.training`). The data flow is in README.md ("Configs").
 """
 
 __version__ = "0.1.0"

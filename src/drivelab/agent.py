@@ -1,6 +1,6 @@
 """Closed-loop agents: a trained model behind a FIFO feature buffer and PID, plus references.
 
-:class:`ModelAgent` (shared/DESIGN.md "Closed loop") encodes each frame a plan reads once,
+:class:`ModelAgent` (README.md "Closed loop") encodes each frame a plan reads once,
 keeps those features (the TEX-Drive historical feature buffer: K1 frames, one every
 ``stride`` steps), plans ego-frame waypoints every ``plan_every`` steps, holds them in the
 world frame in between and turns them into highway-env ContinuousAction with the PID.

@@ -1,4 +1,4 @@
-"""Contracts between components (shared/DESIGN.md "Contracts"): shapes and declared widths.
+"""Contracts between components (README.md "Plugins"): shapes and declared widths.
 
 B batch, K history frames, N tokens, d width, H horizon, E ego width, G goal width.
 Every component declares the widths it consumes and produces as plain int attributes,

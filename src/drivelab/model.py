@@ -1,6 +1,6 @@
 """The composed driving model: encoder per frame -> temporal over history -> planner.
 
-This is the one forward pass every imitation experiment shares (shared/DESIGN.md "Data flow");
+This is the one forward pass every imitation experiment shares (README.md "Configs");
 the closed-loop Agent calls :meth:`DrivingModel.encode` once per frame and
 :meth:`DrivingModel.plan` on its own FIFO buffer of past features.
 """

@@ -1,6 +1,6 @@
 """Plugin registry over Python entry points: list from metadata, import only on use.
 
-Groups (shared/DESIGN.md "Plugins"): ``drivelab.encoders``, ``drivelab.temporal``,
+Groups (README.md "Plugins"): ``drivelab.encoders``, ``drivelab.temporal``,
 ``drivelab.planners``, ``drivelab.losses`` and ``drivelab.conf`` (a plugin's own Hydra
 config folder). Any pip-installed distribution that declares an entry point in one of
 these groups is a plugin; drivelab itself imports none of them until asked.

@@ -19,7 +19,7 @@ ego heading points **up** (row 0 is farthest ahead) and the ego's left is the im
 The ego centre sits 48 m below the top edge, so the raster covers 48 m ahead, 16 m behind and
 +-32 m to the sides. 48 m is about 2 s at highway speed, the planning horizon (4 waypoints at
 2 Hz, TEX-Drive Sec. 4.1); 16 m behind keeps a tailgater or a merging car in view. The probe
-in shared/notes/highway-env.md Sec. 2 used 128 x 128 at 0.5 m/px for the same extent
+of highway-env rendering speed used 128 x 128 at 0.5 m/px for the same extent
 (1.7-4.3 ms/frame); at 1 m/px a car is 5 x 2 px, enough for the 64-px CNNs drivelab trains,
 and ``size=128, resolution=0.5`` gives the finer raster.
 

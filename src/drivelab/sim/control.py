@@ -4,8 +4,8 @@ TEX-Drive (Sec. 4.1) drives its 2 Hz, 4-step waypoints with "the well-tuned PID 
 proposed in TransFuser": longitudinal K_P 5.0, K_I 0.5, K_D 1.0; lateral K_P 0.75, K_I 0.75,
 K_D 0.3; a control buffer of 40; throttle <= 0.75, "braking" 0.4, brake ratio 1.1. The
 controller they come from (``autonomousvision/transfuser`` ``team_code_transfuser/model.py``
-``control_pid``, and ``carla_garage`` ``team_code/transfuser_utils.py`` ``PIDController``;
-summarised in shared/notes/reference-implementations.md Sec. 7) works like this:
+``control_pid``, and ``carla_garage`` ``team_code/transfuser_utils.py`` ``PIDController``)
+works like this:
 
 * a PID keeps a window of the last ``n`` errors (pre-filled with zeros); I is the window
   **mean**, D the last difference, output ``kp*e + ki*I + kd*D``;

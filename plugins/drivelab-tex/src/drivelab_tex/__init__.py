@@ -1,1 +1,1 @@
-"""TEX-Drive components as drivelab plugins (shared/papers/tex-drive.txt, Sections 3.2-3.3)."""
+"""TEX-Drive components as drivelab plugins (TEX-Drive, docs/papers.md; Sections 3.2-3.3)."""

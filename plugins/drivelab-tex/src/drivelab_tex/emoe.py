@@ -1,4 +1,4 @@
-"""E-MoE, TEX-Drive's experience-driven MoE planner (shared/papers/tex-drive.txt Sec. 3.3).
+"""E-MoE, TEX-Drive's experience-driven MoE planner (TEX-Drive Sec. 3.3).
 
 goal FiLM (Eq. 3) -> Z~_t -> experience router against the expert memories M (Eq. 4) ->
 top-K3 active experts -> per-expert scalar-gated fusion (Eq. 6) -> per-expert autoregressive

@@ -1,6 +1,6 @@
 """TEX-Drive's planner baselines (Table 4): one decoder (E-MoE "✗") and a conventional MoE.
 
-Both share E-MoE's pipeline (shared/papers/tex-drive.txt Sec. 3.3) minus the experience
+Both share E-MoE's pipeline (TEX-Drive Sec. 3.3) minus the experience
 memory: goal FiLM (Eq. 3) on the context tokens, pooling to Z~_t, H = LN(Z~_t) (Eq. 6 with
 alpha = 0), the autoregressive trajectory decoder (Eq. 7), the refining trajectory head. So an
 ablation row changes exactly one mechanism.

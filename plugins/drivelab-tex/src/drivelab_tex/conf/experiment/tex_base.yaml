@@ -1,5 +1,5 @@
 # @package _global_
-# What every TEX-Drive experiment shares (shared/papers/tex-drive.txt Sec. 4.1): the perception
+# What every TEX-Drive experiment shares (TEX-Drive Sec. 4.1): the perception
 # encoder, K1 = 20 history frames sampled every 5 control steps, 4 waypoints at 2 Hz planned
 # at 2 Hz. The rows of Table 4 (experiment/tex_table4/*) pick the temporal module and planner.
 defaults:
