@@ -341,9 +341,8 @@ def _contrast_lines(df: pd.DataFrame) -> list[str]:
                          f"episode in common; seeds {r['n_seeds_a']} and {r['n_seeds_b']}).")
             continue
         star = " *" if r["ds_diff_significant"] is True else ""
-        seed_ci = _interval(r["ds_diff_seed_ci_low"], r["ds_diff_seed_ci_high"], 1)
-        lines.append(f"- {r['contrast']}: {_num(r['ds_diff_mean'], 1, sign=True)} DS "
-                     f"{_interval(r['ds_diff_ci_low'], r['ds_diff_ci_high'], 1)}{star} "
+        text, seed_ci = _diff_text(r)
+        lines.append(f"- {r['contrast']}: {text}{star} "
                      f"({r['ds_diff_n_pairs']} pairs, {r['ds_diff_n_seeds']} seeds; per-seed t "
                      f"{seed_ci or '– (one seed)'})")
     return lines
@@ -499,6 +498,13 @@ def _md_columns(df: pd.DataFrame, digits: int) -> list[tuple[str, Any]]:
     return view
 
 
+def _diff_text(r: dict[str, Any]) -> tuple[str, str]:
+    """``"+3.4 DS [1.4, 5.6]"`` (bootstrap CI) and the per-seed t interval of a paired record."""
+    text = (f"{_num(r['ds_diff_mean'], 1, sign=True)} DS "
+            f"{_interval(r['ds_diff_ci_low'], r['ds_diff_ci_high'], 1)}")
+    return text, _interval(r["ds_diff_seed_ci_low"], r["ds_diff_seed_ci_high"], 1)
+
+
 def _paired_lines(df: pd.DataFrame) -> list[str]:
     """Under an ablation / curve table: each significant difference, then the others."""
     info = df.attrs.get("paired")
@@ -520,9 +526,7 @@ def _paired_lines(df: pd.DataFrame) -> list[str]:
         if _missing(r["ds_diff_mean"]):
             unpaired.append(label)
             continue
-        seed_ci = _interval(r["ds_diff_seed_ci_low"], r["ds_diff_seed_ci_high"], 1)
-        text = (f"{_num(r['ds_diff_mean'], 1, sign=True)} DS "
-                f"{_interval(r['ds_diff_ci_low'], r['ds_diff_ci_high'], 1)}")
+        text, seed_ci = _diff_text(r)
         if r["ds_diff_significant"] is True:
             seeds = int(r["ds_diff_n_seeds"])
             significant.append(f"- {ref} − {label}: {text} ({r['ds_diff_n_pairs']} pairs, "

@@ -54,8 +54,7 @@ class ImitationModule(L.LightningModule):
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, Any]:
         return self.model(batch)
 
-    def _step(self, batch: dict[str, torch.Tensor], stage: str, batch_idx: int = 0
-              ) -> torch.Tensor:
+    def _step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
         """Loss and logs. Validation logs every metric as an epoch mean over its windows. In
         training the loss and its terms are logged every step (epoch means), the trajectory
         metrics, frames per window and the components' diagnostics only every
@@ -69,7 +68,7 @@ class ImitationModule(L.LightningModule):
                  on_step=train)
         for name, value in terms.items():
             self.log(f"{stage}/{name}", value, batch_size=bs, on_epoch=True, on_step=False)
-        if train and not self._logs_this_step(batch_idx):
+        if train and not self._logs_this_step():
             return total
         sampled = dict(batch_size=bs, on_epoch=not train, on_step=train)
         # frames the encoder ran on per window: K1 + 1 for window batches of history models,
@@ -88,7 +87,7 @@ class ImitationModule(L.LightningModule):
                         self.log(f"{kind}/{name}", value, on_step=True, on_epoch=False)
         return total
 
-    def _logs_this_step(self, batch_idx: int) -> bool:
+    def _logs_this_step(self) -> bool:
         """Whether Lightning writes this training step's on_step values (every
         ``log_every_n_steps``; its own test, so the samples are not dropped)."""
         connector = getattr(self._trainer, "_logger_connector", None)
@@ -104,7 +103,7 @@ class ImitationModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         self.windows_seen += int(batch["waypoints"].shape[0])
-        return self._step(batch, "train", batch_idx)
+        return self._step(batch, "train")
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         self._step(batch, "val")
