@@ -15,7 +15,7 @@ AGENT ?= checkpoint
 ARGS ?=
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
 
-.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-12s %s\n", $$1, $$2}'
@@ -55,8 +55,11 @@ collect: ## expert demonstrations into data/expert-$(SCALE) (resumes; ARGS="work
 evaluate: ## closed-loop suite: make evaluate CKPT=path/to.ckpt (or AGENT=expert|oracle|constant_velocity)
 	$(PY) -m drivelab.evaluate agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
 
-openloop: ## open-loop L2/ADE/FDE/collision/FPS on the val split: make openloop CKPT=path (or AGENT=constant_velocity)
+openloop: ## open-loop L2/ADE/FDE/collision/trust-region score/FPS on the val split: make openloop CKPT=path (or AGENT=constant_velocity)
 	$(PY) -m drivelab.openloop agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
+
+raters: ## rater reference trajectories for openloop's trust-region score into data/expert-$(SCALE)/raters (cached; ARGS="workers=N force=true ...")
+	$(PY) -m drivelab.raters scale=$(SCALE) $(ARGS)
 
 plugins: ## table of installed plugins (group, name, distribution, version, doc)
 	$(PY) -m drivelab.plugins
@@ -104,13 +107,42 @@ sweep-noise: ## collection noise levels (one dataset each) against windows, fram
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_noise scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/tex_noise.yaml --scale $(SCALE); exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise SCALE=...)
+# Open X-AV (plugin drivelab-oxav; docs/results-oxav.md). Table 2 trains on the expert data;
+# Tables 3-4 on the four sources of conf/data/mixture.yaml (collected once, each its own dataset).
+OXAV_TARGET = '$${paths.data_dir}/oxav-target-$${scale_name}'
+oxav-vocab: ## DiffusionLTF's trajectory vocabulary from the training split (EXPERIMENT=oxav/diffusion_ltf or oxav/mixture)
+	$(PY) -m drivelab_oxav.vocab experiment=$(or $(EXPERIMENT),oxav/diffusion_ltf) scale=$(SCALE) $(ARGS)
+
+oxav-table2: ## Open X-AV Table 2: LTF, DiffusionLTF, ensembling N=1,2,5,10 (one checkpoint); FDE, trust-region score, DS, SR; 3 seeds
+	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(PY) -m drivelab.raters scale=$(SCALE)
+	$(PY) -m drivelab_oxav.vocab experiment=oxav/diffusion_ltf scale=$(SCALE)
+	$(call references,oxav_table2)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name oxav_table2 scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/oxav_table2.yaml --scale $(SCALE); exit $$status
+
+define oxav_mixture
+	$(PY) -m drivelab.data.mixture collect scale=$(SCALE)
+	$(PY) -m drivelab.raters scale=$(SCALE) data.root=$(OXAV_TARGET)
+	$(PY) -m drivelab_oxav.vocab experiment=oxav/mixture scale=$(SCALE)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name $(1) scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/$(1).yaml --scale $(SCALE); exit $$status
+endef
+
+oxav-table3: ## Open X-AV Table 3: every subset of the auxiliary sources in pre-training, post-training on the target; 3 post seeds
+	$(call oxav_mixture,oxav_table3)
+
+oxav-table4: ## Open X-AV Table 4: which auxiliary sources continue in post-training (pre-trained on all); 3 post seeds
+	$(call oxav_mixture,oxav_table4)
+
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4 SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
-bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost, TEX-Drive speed (bench.tex)
+bench: ## benchmarks in bench/: model + data medians, collection/eval throughput, agent cost, TEX-Drive speed (bench.tex), DiffusionLTF (bench.oxav)
 	$(PY) -m bench
 	$(PY) -m bench.closed_loop
 	$(PY) -m bench.tex
+	$(PY) -m bench.oxav
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

@@ -1,7 +1,8 @@
 # python -m drivelab.openloop ckpt=PATH | agent=constant_velocity [data.root=DIR]: open-loop
-#   metrics (L2 per horizon step, Avg. L2, ADE, FDE, collision rate, FPS) on the val split.
+#   metrics (L2 per horizon step, Avg. L2, ADE, FDE, collision rate, trust-region score, FPS)
+#   on the val split.
 defaults:
-  - train
+  - raters   # the training config + the rater settings (for trust_region.compute_references)
   - _self_
 
 task_name: openloop
@@ -19,3 +20,19 @@ openloop:
     warmup: 3
     min_iters: 10     # at least this many timed calls ...
     min_seconds: 1.0  # ... and at least this long
+  # Trust-region score against rater references (drivelab.eval.trust_region,
+  # docs/openloop-score.md): a prediction inside both trust regions of a reference, at the
+  # middle (1 s) and the end (2 s) of the horizon, scores its quality (0-10); outside,
+  # quality * decay ** (normalised distance - 1), at least `floor`.
+  trust_region:
+    references: null          # null: <data.root>/raters/references.npz (python -m drivelab.raters)
+    compute_references: false # true: build missing or stale references first (raters.* settings)
+    lateral: [0.5, 1.0]       # m, across the reference's direction of travel, at 1 s and 2 s
+    longitudinal: [2.0, 4.0]  # m, along it, at 1 s and 2 s
+    speed_scale:              # thresholds x scale_low at <= speed_low m/s, linear up to
+      speed_low: 1.4          #   x scale_high at >= speed_high m/s (WOD-E2E's RFS)
+      speed_high: 11.0
+      scale_low: 0.5
+      scale_high: 1.0
+    decay: 0.1                # score multiplier per threshold width outside
+    floor: 4.0                # the lowest score

@@ -46,7 +46,8 @@ GROUPS = (
     "controller",
 )
 #: YAML files under conf/ that are not an option of one of GROUPS.
-NOT_IN_A_GROUP = {"train.yaml", "evaluate.yaml", "openloop.yaml", "hydra/default.yaml"}
+NOT_IN_A_GROUP = {"train.yaml", "evaluate.yaml", "openloop.yaml", "raters.yaml",
+                  "hydra/default.yaml"}
 
 
 def options(group: str) -> list[str]:
@@ -144,12 +145,16 @@ def test_yaml_loads(path: Path):
 @pytest.mark.parametrize("group,option", _params("data"))
 def test_data_option(hydra_cfg, group, option):
     cfg = hydra_cfg(f"{group}={option}")
-    if "root" in cfg.data:  # on-disk data: write a small TEST dataset where the config looks
+    if cfg.data.get("root"):  # on-disk data: write a small TEST dataset where the config looks
         from test_shards import ids_in, write_test_dataset
 
         episodes = [("test_straight", s, True, "straight", 60) for s in ids_in("train", 3)]
         episodes += [("test_straight", s, True, "straight", 60) for s in ids_in("val", 1)]
         write_test_dataset(Path(cfg.data.root), episodes, image=cfg.data.spec.image_size)
+    elif "sources" in cfg.data.source:  # several datasets (data=mixture): one per source
+        from test_mixture import write_config_sources
+
+        write_config_sources(cfg)
     dm = instantiate(cfg.data)
     assert isinstance(dm, L.LightningDataModule)
     spec = dm.spec

@@ -7,6 +7,12 @@ val_fraction: 0.05         # per scenario, by episode (Bench2Drive's 950/50 mix)
 recorder:
   image_size: ${data.spec.image_size}
   neighbours: 8
+# camera (optional, not a key here so that the default config hash stays what it was): another
+# sensor for this dataset, recorded in its manifest, never seen by evaluation --
+#   +collect.camera.scaling=3.5                  render zoom, px/m (null: base 2.5)
+#   '+collect.camera.colour_gain=[0.8,1.0,1.25]'  per-channel gain on the stored RGB
+#   '+collect.camera.colour_offset=[0,0,10]'      per-channel offset (uint8, clipped)
+# (drivelab.sim.record.camera_settings; conf/data/mixture.yaml sets one per source)
 # Recovery data (drivelab.sim.noise): in a fraction of the episodes the executed action is
 # perturbed for a few steps now and then; the stored action stays the expert's, and training
 # uses only steps whose 2 s label horizon is noise-free. episode_fraction: 0 turns it off.

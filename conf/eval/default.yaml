@@ -22,6 +22,15 @@ env_overrides: {}          # evaluation only (collection never reads it): highwa
                            # or key exits 2 naming the valid ones; eval.json records the
                            # overrides (env_overrides). highway-env keys a scenario inherits
                            # but does not read (vehicles_density) change nothing.
+closed_loop: true          # make train / sweeps: drive the suite after training
+openloop: false            # also score the val split open-loop (drivelab.openloop: FDE, the
+                           # trust-region score), into result.json's `openloop`
+variants: {}               # name -> planner_overrides: the same checkpoint scored once more per
+                           # entry, into result.json variants.<name> (sweeps/oxav_table2.yaml)
+planner_overrides: {}      # inference-time arguments of a checkpoint's planner (its set_inference),
+                           # e.g. the diffusion planner's eval.planner_overrides.proposals=10
+                           # eval.planner_overrides.ltf_blend=0.5 (Open X-AV Table 2: one
+                           # checkpoint, several ensembling rows); an unknown key exits 2
 reference_planner:         # the constant-velocity reference row
   name: constant_velocity
   in_dim: ${model.width}

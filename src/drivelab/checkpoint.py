@@ -38,8 +38,12 @@ def verify_checkpoint(path: str | Path) -> None:
     load_checkpoint(path)
 
 
-def load_model(path: str | Path):
-    """Rebuild the :class:`drivelab.training.imitation.ImitationModule` saved in ``path``."""
+def load_model(path: str | Path, planner_overrides: dict[str, Any] | None = None):
+    """Rebuild the :class:`drivelab.training.imitation.ImitationModule` saved in ``path``.
+
+    ``planner_overrides`` (``eval.planner_overrides``): inference-time arguments of the
+    planner, passed to its ``set_inference(**kwargs)`` (e.g. the diffusion planner's number
+    of proposals), so one checkpoint serves several evaluation rows."""
     from drivelab.training.imitation import ImitationModule
 
     ckpt = load_checkpoint(path)
@@ -50,4 +54,18 @@ def load_model(path: str | Path):
     module = ImitationModule(model=hp["model"], spec=hp["spec"], optimizer=hp["optimizer"])
     module.load_state_dict(ckpt["state_dict"])
     module.eval()
+    if planner_overrides:
+        from drivelab.errors import CompositionError
+
+        planner = module.model.planner
+        setter = getattr(planner, "set_inference", None)
+        if not callable(setter):
+            raise CompositionError(
+                f"eval.planner_overrides={dict(planner_overrides)} but planner "
+                f"'{hp['model']['planner'].get('name')}' has no inference-time arguments "
+                f"(no set_inference method): drop eval.planner_overrides.")
+        try:
+            setter(**dict(planner_overrides))
+        except TypeError as exc:
+            raise CompositionError(f"eval.planner_overrides: {exc}") from exc
     return module

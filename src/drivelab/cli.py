@@ -14,11 +14,12 @@ from omegaconf import DictConfig
 from drivelab.config import CONF_DIR, with_plugin_searchpath
 from drivelab.errors import DrivelabError
 
-_ENV_OVERRIDE_ARG = re.compile(r"eval\.env_overrides[.=]")
+_ENV_OVERRIDE_ARG = re.compile(r"eval\.(env|planner)_overrides[.=]")
 
 
 def plain_env_overrides(args: list[str]) -> list[str]:
-    """``eval.env_overrides.<scenario>.<key>=<value>`` as Hydra's ``++`` (add or override):
+    """``eval.env_overrides.<scenario>.<key>=<value>`` (and ``eval.planner_overrides.<key>``)
+    as Hydra's ``++`` (add or override):
     Hydra closes every config node, even the empty ``eval.env_overrides: {}``, to new keys
     without ``+``. Other arguments, and ones with ``+``/``++``/``~`` already, are kept."""
     return [f"++{a}" if _ENV_OVERRIDE_ARG.match(a) else a for a in args]

@@ -6,6 +6,15 @@ episode plus ``manifest.json`` under ``data.root``. Shards are written atomicall
 workers; only the main process writes the manifest, after every finished episode, so a
 killed collection started again resumes with no duplicated or missing episode, and a
 shard that is truncated or corrupt is detected, named and collected again.
+
+``collect.camera`` (absent or null: the default camera) gives a dataset its own sensor, the
+camera gap of Open X-AV's mixed datasets: ``scaling`` (render zoom, px/m; null = base 2.5)
+goes to the scenario env's config, ``colour_gain`` / ``colour_offset`` (``[r, g, b]``) to the
+recorder (:func:`drivelab.sim.record.camera_settings`); the manifest's ``collection.camera``
+records it and a resumed collection must ask for the same one. It is not a key of
+conf/collect/default.yaml (adding one would change every run's config hash), so set it with
+``+collect.camera.scaling=3.5 '+collect.camera.colour_gain=[0.8,1.0,1.25]'``; the mixture
+collector (:mod:`drivelab.data.mixture`) sets it per source. Evaluation never reads it.
 """
 
 from __future__ import annotations
@@ -55,14 +64,18 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
     from drivelab.sim.suite import SCENARIOS, make_env
 
     started = time.perf_counter()
-    env = make_env(scenario)
+    camera = settings.get("camera") or {}  # collect.camera, normalised (camera_settings)
+    scaling = camera.get("scaling")
+    env = make_env(scenario, config={"scaling": float(scaling)} if scaling is not None else None)
     noise = ActionNoise(**(settings.get("noise") or {}))
     noise.reset(scenario, seed)
     try:
         env.reset(seed=seed)
         expert = make_expert(env)
         expert.reset(env)
-        recorder = StepRecorder(**settings.get("recorder", {}))
+        recorder = StepRecorder(**settings.get("recorder", {}),
+                                colour_gain=camera.get("colour_gain"),
+                                colour_offset=camera.get("colour_offset"))
         steps: list[dict[str, np.ndarray]] = []
         info: dict[str, Any] = {}
         total_reward = 0.0
@@ -108,20 +121,31 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
     """Collect every planned episode that is not yet on disk (verified); return a summary."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    from drivelab.data.manifest import Manifest
+    from drivelab.data.manifest import MANIFEST_NAME, Manifest
+    from drivelab.errors import DataError
 
     c = OmegaConf.to_container(cfg.collect, resolve=True)
     assert isinstance(c, dict)
     root = Path(cfg.data.root)
     planned = planned_episodes(c)
-    manifest = Manifest.load_or_create(root, **_dataset_meta(cfg, c))
+    meta = _dataset_meta(cfg, c)
+    resumed = (root / MANIFEST_NAME).is_file()
+    manifest = Manifest.load_or_create(root, **meta)
+    camera = meta["collection"].get("camera")
+    if resumed and (manifest.collection or {}).get("camera") != camera:
+        raise DataError(
+            f"{manifest.path} was collected with collect.camera="
+            f"{(manifest.collection or {}).get('camera')} (null: the default camera), this "
+            f"collection asks for collect.camera={camera}: collect into another data "
+            f"directory (data.root=...) rather than mixing two cameras in one dataset.")
     todo = manifest.missing([episode_id(s, seed) for s, seed in planned], deep=True)
     todo_set = set(todo)
     jobs = [(s, seed) for s, seed in planned if episode_id(s, seed) in todo_set]
     workers = max(1, int(cfg.get("workers") or 1))
     log.info("%d episodes planned, %d on disk, %d to collect with %d workers into %s",
              len(planned), len(planned) - len(jobs), len(jobs), workers, root)
-    settings = {"recorder": c.get("recorder", {}), "noise": c.get("noise") or {}}
+    settings = {"recorder": c.get("recorder", {}), "noise": c.get("noise") or {},
+                "camera": camera}
     failures: list[str] = []
     started = time.perf_counter()
     with Progress("[progress.description]{task.description}", BarColumn(),
@@ -160,13 +184,17 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
 
 def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     """Dataset-level manifest fields; a resumed collection must match them."""
-    from drivelab.sim.record import StepRecorder
+    from drivelab.sim.record import StepRecorder, camera_settings
 
     recorder = StepRecorder(**c.get("recorder", {}))
+    collection = {"scenarios": c.get("scenarios"), "recorder": c.get("recorder"),
+                  "noise": c.get("noise")}
+    camera = camera_settings(c.get("camera"))
+    if camera is not None:  # the default camera leaves the manifest as it always was
+        collection["camera"] = camera
     return {"image_size": recorder.image_size, "bev_size": recorder.bev_size,
             "horizon": int(cfg.data.spec.horizon), "val_fraction": float(c["val_fraction"]),
-            "collection": {"scenarios": c.get("scenarios"), "recorder": c.get("recorder"),
-                           "noise": c.get("noise")}}
+            "collection": collection}
 
 
 def print_summary(summary: dict[str, Any]) -> None:

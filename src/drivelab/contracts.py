@@ -95,8 +95,8 @@ class Planner(nn.Module, ABC):
 class Loss(nn.Module, ABC):
     """``(batch, outputs) -> {name: scalar}``; the YAML weight multiplies every term.
 
-    ``outputs`` holds ``waypoints`` (planner), ``planner`` (its extras) and
-    ``temporal`` (the temporal module's info).
+    ``outputs`` holds ``waypoints`` (planner), ``planner`` (its extras), ``temporal`` (the
+    temporal module's info) and ``context`` (the fused tokens ``[B,N,d]`` the planner read).
     """
 
     @abstractmethod

@@ -102,6 +102,14 @@ def evaluate(kind: str, settings: dict[str, Any], scenarios: list[str], episodes
     return report
 
 
+def _plain_node(node: Any) -> dict[str, Any]:
+    """A config mapping (or None) as a plain dict."""
+    if node is None:
+        return {}
+    return dict(OmegaConf.to_container(node, resolve=True)) if OmegaConf.is_config(node) \
+        else dict(node)
+
+
 def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
     """Plain-dict settings a worker needs (picklable: no OmegaConf objects)."""
     from drivelab.sim.suite import check_env_overrides
@@ -118,6 +126,8 @@ def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
         "reference_model": reference,
         "ckpt": ckpt,
         "plan_every": int(cfg.eval.plan_every),
+        # inference-time planner arguments for a checkpoint (drivelab.checkpoint.load_model)
+        "planner_overrides": _plain_node(cfg.eval.get("planner_overrides")),
         "batch_envs": int(cfg.eval.get("batch_envs", 1)),
         # {scenario: {highway-env key: value}}, validated; evaluation only (not collection)
         "env_overrides": check_env_overrides(cfg.eval.get("env_overrides")),
@@ -161,7 +171,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
         from drivelab.checkpoint import load_model
 
-        load_model(ckpt)  # fail here, with the checkpoint's name, not in a worker
+        load_model(ckpt, settings["planner_overrides"])  # fail here, not in a worker
     scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else None
     if scenarios is None:
         from drivelab.sim.suite import SCENARIOS

@@ -111,6 +111,7 @@ class DrivingModel(nn.Module):
         return {
             "waypoints": p_out.waypoints,
             "actions": p_out.actions,
+            "context": t_out.context,  # the fused tokens (auxiliary heads decode them)
             "planner": p_out.extras,
             "temporal": t_out.info,
         }

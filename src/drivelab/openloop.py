@@ -19,7 +19,16 @@ reference: the training model config with ``eval.reference_planner`` (plugin dri
 expert that never crashed); ``box_test``; ``fps`` (``batch_1``: one window per forward
 pass on one CPU thread; ``eval_batch``: ``openloop.batch_size`` windows per pass with
 ``threads`` threads; frames = windows per second, model forward only, no data loading);
-``wall_time_s``.
+``wall_time_s``; ``trust_region`` (below).
+
+Trust-region score (:mod:`drivelab.eval.trust_region`, ``docs/openloop-score.md``): when
+rater references exist (``<data.root>/raters/references.npz`` from :mod:`drivelab.raters`,
+or ``openloop.trust_region.references``; ``compute_references=true`` builds missing or
+stale ones),
+the model also plans on every annotated val frame and ``trust_region`` holds ``overall`` and
+``per_scenario`` (``score`` mean, ``std``, ``count``, ``inside`` fraction, ``no_reference``),
+``frames``, ``unmatched`` (annotated frames that are no val window), ``references``,
+``manifest_sha256``, ``eval_times_s`` and ``thresholds``; null without references.
 """
 
 from __future__ import annotations
@@ -57,8 +66,9 @@ def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train), "
                                 "or use agent=constant_velocity for the reference planner.")
         from drivelab.checkpoint import load_model
+        from drivelab.evaluate import _plain_node
 
-        return load_model(ckpt)
+        return load_model(ckpt, _plain_node(cfg.eval.get("planner_overrides")))
     from drivelab.evaluate import eval_settings
     from drivelab.training.imitation import ImitationModule
 
@@ -67,8 +77,9 @@ def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
                            optimizer={}).eval()
 
 
-def val_windows(cfg: DictConfig, spec: Mapping[str, Any]) -> Any:
-    """The val windows of the dataset at ``data.root`` with the neighbours' futures."""
+def val_windows(cfg: DictConfig, spec: Mapping[str, Any], every: bool = False) -> Any:
+    """The val windows of the dataset at ``data.root`` with the neighbours' futures (with
+    ``every``: all of them, ignoring ``openloop.max_windows`` and ``window_stride``)."""
     from drivelab.data.episodes import EpisodeSource
     from drivelab.data.manifest import Manifest
 
@@ -90,7 +101,8 @@ def val_windows(cfg: DictConfig, spec: Mapping[str, Any]) -> Any:
     source = EpisodeSource(
         root, spec, include_failed=bool(src.get("include_failed", False)),
         verify=str(src.get("verify", "size")), max_episodes=src.get("max_episodes"),
-        val_windows=oc.max_windows, window_stride=int(oc.window_stride),
+        val_windows=None if every else oc.max_windows,
+        window_stride=1 if every else int(oc.window_stride),
         full_horizon=bool(src.get("full_horizon", True)), neighbours=True)
     return source.dataset("val")  # a DataError saying what to collect if it has no windows
 
@@ -190,6 +202,81 @@ def score(arrays: Mapping[str, np.ndarray], scenarios: list[str], episodes: list
             "log_collision_rate": logged["collision_rate"]}
 
 
+def references_path(cfg: DictConfig) -> Path:
+    """The rater references openloop reads: ``openloop.trust_region.references``, else
+    ``<data.root>/raters/references.npz``."""
+    from drivelab.raters import paths
+
+    given = (cfg.openloop.get("trust_region") or {}).get("references")
+    return Path(given) if given else paths(cfg.data.root)[0]
+
+
+def trust_region(cfg: DictConfig, module: Any, windows: Any, spec: Mapping[str, Any],
+                 batch_size: int, device: torch.device) -> dict[str, Any] | None:
+    """The trust-region score on the annotated val frames, or None without references."""
+    from torch.utils.data import Subset
+
+    from drivelab.data.manifest import MANIFEST_NAME
+    from drivelab.data.schema import WAYPOINT_DT
+    from drivelab.eval.trust_region import eval_steps, summarise, thresholds, trust_region_scores
+    from drivelab.raters import LOGGED, build_references, load_references, paths
+
+    tc = cfg.openloop.get("trust_region") or {}
+    path = references_path(cfg)
+    if bool(tc.get("compute_references", False)):
+        if path != paths(cfg.data.root)[0]:
+            raise DataError(f"openloop.trust_region.compute_references builds only "
+                            f"<data.root>/raters/references.npz, not references={path}: drop "
+                            f"one of the two, or build it with python -m drivelab.raters "
+                            f"data.root=...")
+        build_references(cfg)  # cached when they match the manifest and raters.* settings
+    if not path.is_file():
+        log.info("no rater references at %s, trust_region: null (build them with `python -m "
+                 "drivelab.raters data.root=%s` / `make raters`, or set "
+                 "openloop.trust_region.compute_references=true)", path, cfg.data.root)
+        return None
+    refs = load_references(path, Path(cfg.data.root) / MANIFEST_NAME)
+    full = windows if windows.picks is None and windows.window_stride == 1 else \
+        val_windows(cfg, spec, every=True)
+    episodes, steps = full.table()
+    index = {(full.episode_ids[e], int(t)): i
+             for i, (e, t) in enumerate(zip(episodes, steps, strict=True))}
+    frames, picks = [], []
+    for f, key in enumerate(zip(refs["episode_id"].tolist(), refs["step"].tolist(), strict=True)):
+        i = index.get((key[0], int(key[1])))
+        if i is not None:
+            frames.append(f)
+            picks.append(i)
+    frames_arr = np.asarray(frames, dtype=np.int64)
+    settings = thresholds(tc)
+    horizon = int(spec["horizon"])
+    out: dict[str, Any] = {
+        "references": str(path), "manifest_sha256": str(refs["manifest_sha256"]),
+        "frames": len(frames), "unmatched": int(len(refs["step"]) - len(frames)),
+        "eval_times_s": [round((k + 1) * WAYPOINT_DT, 3) for k in eval_steps(horizon)],
+        "thresholds": settings}
+    if not frames:
+        log.warning("none of the %d annotated frames in %s is a val window (failed episodes "
+                    "are not evaluated)", len(refs["step"]), path)
+        out.update({"overall": {"score": None, "std": None, "count": 0, "inside": None,
+                                "no_reference": 0}, "per_scenario": {}})
+        return out
+    arrays = predict(module, Subset(full, picks), batch_size, int(cfg.openloop.num_workers),
+                     device)
+    r = refs["refs"][frames_arr]
+    logged = (refs["kind"][frames_arr] == LOGGED) & refs["mask"][frames_arr]
+    gap = np.abs(r - arrays["target"][:, None]).max(axis=(-1, -2))[logged]
+    if gap.size and float(gap.max()) > 1e-2:
+        raise DataError(f"Rater references {path} do not match the dataset's waypoint labels "
+                        f"(logged reference {float(gap.max()):.3g} m off): rebuild them with "
+                        f"python -m drivelab.raters data.root={cfg.data.root} force=true.")
+    result = trust_region_scores(arrays["pred"], r, refs["quality"][frames_arr],
+                                 refs["mask"][frames_arr], refs["speed"][frames_arr], **settings)
+    names = [full.scenarios[full.locate(i)[0]] for i in picks]
+    out.update(summarise(result, names))
+    return out
+
+
 def print_report(report: Mapping[str, Any]) -> None:
     """L2 per step, Avg. L2, ADE, FDE and collision rate per scenario; FPS below."""
     from rich.console import Console
@@ -197,8 +284,9 @@ def print_report(report: Mapping[str, Any]) -> None:
 
     steps = list(report["overall"]["l2"])
     table = Table(title=f"open-loop, {report['label']}, {report['split']} split")
+    tr = report.get("trust_region") or {}
     for col in ("scenario", "windows", *(f"L2 {s}" for s in steps), "Avg. L2", "ADE", "FDE",
-                "collision"):
+                "collision", "TR score"):
         table.add_column(col, justify="left" if col == "scenario" else "right")
 
     def fmt(x: Any, pct: bool = False) -> str:
@@ -206,9 +294,11 @@ def print_report(report: Mapping[str, Any]) -> None:
 
     rows = [*report["per_scenario"].items(), ("overall", report["overall"])]
     for name, m in rows:
+        t = tr.get("overall") if name == "overall" else tr.get("per_scenario", {}).get(name)
         table.add_row(name, str(m["samples"]), *(fmt(m["l2"][s]) for s in steps),
                       fmt(m["l2_avg"]), fmt(m["ade"]), fmt(m["fde"]),
-                      fmt(m.get("collision_rate"), pct=True))
+                      fmt(m.get("collision_rate"), pct=True),
+                      fmt((t or {}).get("score")))
     console = Console(stderr=True, width=max(Console().width, 120))
     console.print(table)
     f = report["fps"]
@@ -217,21 +307,52 @@ def print_report(report: Mapping[str, Any]) -> None:
                   f"{f['eval_batch']['batch_size']} on {f['eval_batch']['threads']} thread(s); "
                   f"logged trajectory through the box test: "
                   f"{fmt(report['log_collision_rate'], pct=True)} collisions")
+    if tr:
+        o = tr["overall"]
+        console.print(f"trust-region score (0-10, floor {tr['thresholds']['floor']:g}) on "
+                      f"{o['count']} rater-annotated frames: {fmt(o['score'])} +- "
+                      f"{fmt(o['std'])}, {fmt(o['inside'], pct=True)} inside a trust region")
+    else:
+        console.print("trust-region score: no rater references (make raters SCALE=...)")
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def target_config(cfg: DictConfig) -> DictConfig:
+    """``cfg`` ready for :func:`openloop_report` from any job's config: the ``openloop`` and
+    ``raters`` nodes of conf/openloop.yaml where it has none (a training job), and for a
+    multi-source job (``data=mixture``, no ``data.root``) the target source's dataset."""
+    from omegaconf import OmegaConf
+
+    from drivelab.config import CONF_DIR
+
+    extra: dict[str, Any] = {}
+    for name, node in (("openloop", "openloop"), ("raters", "raters")):
+        if cfg.get(node) is None:
+            extra[node] = OmegaConf.load(CONF_DIR / f"{name}.yaml")[node]
+    if not cfg.data.get("root"):
+        sources = (cfg.data.get("source") or {}).get("sources") or {}
+        target = [s for s in sources.values() if (s or {}).get("role") == "target"]
+        if len(target) != 1:
+            raise DataError("Open-loop evaluation needs data.root, or a data.source.sources "
+                            "mapping with exactly one source of role target.")
+        extra["data"] = {"root": str(target[0]["root"])}
+    if not extra:
+        return cfg
+    cfg = cfg.copy()
+    OmegaConf.set_struct(cfg, False)
+    out = OmegaConf.merge(cfg, extra)
+    assert isinstance(out, DictConfig)
+    OmegaConf.set_struct(out, False)
+    return out
+
+
+def openloop_report(cfg: DictConfig, module: Any, kind: str, ckpt: str | None,
+                    fps: bool = True) -> dict[str, Any]:
+    """Every open-loop metric of ``module`` on the val split of ``cfg.data.root`` (the module
+    docstring's ``openloop.json``; ``fps=False`` skips the speed measurement)."""
     from drivelab.data.schema import WAYPOINT_DT
 
     started = time.perf_counter()
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if cfg.get("torch_threads"):
-        torch.set_num_threads(int(cfg.torch_threads))
-    kind, ckpt = str(cfg.agent), cfg.get("ckpt")
-    if ckpt and kind == "constant_velocity":
-        raise DrivelabError("agent=constant_velocity takes no checkpoint: drop ckpt=..., or use "
-                            "agent=checkpoint to evaluate it.")
     oc = cfg.openloop
-    module = build_module(kind, cfg, ckpt)
     spec = asdict(module.spec)
     windows = val_windows(cfg, spec)
     device = _device(str(oc.device))
@@ -247,6 +368,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "horizon_s": [round((k + 1) * WAYPOINT_DT, 3) for k in range(module.spec.horizon)],
     }
     report.update(score(arrays, scenarios, located, WAYPOINT_DT, ego_length, ego_width))
+    report["trust_region"] = trust_region(cfg, module, windows, spec, batch_size, device)
     report["box_test"] = {
         "ego_length": ego_length, "ego_width": ego_width,
         "neighbour": "logged length and heading, width 2 m (not logged)",
@@ -254,19 +376,34 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "test": "separating axis on oriented rectangles at each waypoint time; touching "
                 "counts; a window collides if any valid step does",
     }
-    one = next(iter(torch.utils.data.DataLoader(windows, batch_size=1)))
-    full = next(iter(torch.utils.data.DataLoader(windows, batch_size=batch_size)))
-    fps_args = {"warmup": int(oc.fps.warmup), "min_iters": int(oc.fps.min_iters),
-                "min_seconds": float(oc.fps.min_seconds)}
-    model = module.model.to(device).eval()
-    report["fps"] = {
-        "measures": "windows per second of the model forward (encoder over the current and "
-                    "K1 history frames, temporal module, planner); no data loading",
-        "batch_1": measure_fps(model, _inputs(one, device), 1, device, **fps_args),
-        "eval_batch": measure_fps(model, _inputs(full, device), torch.get_num_threads(),
-                                  device, **fps_args),
-    }
+    if fps:
+        one = next(iter(torch.utils.data.DataLoader(windows, batch_size=1)))
+        full = next(iter(torch.utils.data.DataLoader(windows, batch_size=batch_size)))
+        fps_args = {"warmup": int(oc.fps.warmup), "min_iters": int(oc.fps.min_iters),
+                    "min_seconds": float(oc.fps.min_seconds)}
+        model = module.model.to(device).eval()
+        report["fps"] = {
+            "measures": "windows per second of the model forward (encoder over the current and "
+                        "K1 history frames, temporal module, planner); no data loading",
+            "batch_1": measure_fps(model, _inputs(one, device), 1, device, **fps_args),
+            "eval_batch": measure_fps(model, _inputs(full, device), torch.get_num_threads(),
+                                      device, **fps_args),
+        }
     report["wall_time_s"] = round(time.perf_counter() - started, 2)
+    return report
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if cfg.get("torch_threads"):
+        torch.set_num_threads(int(cfg.torch_threads))
+    kind, ckpt = str(cfg.agent), cfg.get("ckpt")
+    if ckpt and kind == "constant_velocity":
+        raise DrivelabError("agent=constant_velocity takes no checkpoint: drop ckpt=..., or use "
+                            "agent=checkpoint to evaluate it.")
+    cfg = target_config(cfg)
+    module = build_module(kind, cfg, ckpt)
+    report = openloop_report(cfg, module, kind, ckpt)
     write_json_atomic(run_dir / "openloop.json", report)
     print_report(report)
     log.info("openloop.json written to %s", run_dir)

@@ -34,6 +34,9 @@ from drivelab.training.runinfo import config_hash, git_revision, read_json, writ
 
 log = logging.getLogger("drivelab.pipeline")
 REFERENCES = ("expert", "oracle", "constant_velocity")
+#: eval keys newer than the studies' results, with their defaults (see result_hash)
+NEW_EVAL_DEFAULTS = {"planner_overrides": {}, "closed_loop": True, "openloop": False,
+                     "variants": {}}
 
 
 def _uses_expert_data(cfg: DictConfig) -> bool:
@@ -101,8 +104,24 @@ def result_hash(cfg: DictConfig) -> str:
 
     extra = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("eval", "controller")
              if k in cfg}
+    # eval keys added later, at their defaults, leave earlier results' hashes unchanged
+    for key, default in NEW_EVAL_DEFAULTS.items():
+        if extra.get("eval", {}).get(key, default) == default:
+            extra.get("eval", {}).pop(key, None)
     blob = json.dumps({"config": config_hash(cfg), **extra}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _openloop_summary(report: dict[str, Any] | None) -> dict[str, Any] | None:
+    """What result.json keeps of an open-loop report: overall and per-scenario metrics and
+    the trust-region score (no FPS, no per-frame arrays)."""
+    if not report:
+        return None
+    keep = ("overall", "per_scenario", "trust_region", "windows", "episodes", "dataset")
+    out = {k: report.get(k) for k in keep}
+    if isinstance(out.get("trust_region"), dict):
+        out["trust_region"] = {k: v for k, v in out["trust_region"].items() if k != "frames_scores"}
+    return out
 
 
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
@@ -120,11 +139,21 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
         "scale": str(cfg.get("scale_name", "")),
         "temporal": str(cfg.model.temporal.name),
         "planner": str(cfg.model.planner.name),
-        "overall": report["overall"],
-        "per_ability": report["per_ability"],
-        "per_scenario": report["per_scenario"],
+        "overall": report.get("overall", {}),
+        "per_ability": report.get("per_ability", {}),
+        "per_scenario": report.get("per_scenario", {}),
         "episodes": (episode_records(report["episodes"])
                      if isinstance(report.get("episodes"), list) else []),
+        "openloop": _openloop_summary(report.get("openloop")),
+        "variants": {name: {
+            "planner_overrides": v.get("planner_overrides"),
+            "overall": v.get("overall", {}), "per_ability": v.get("per_ability", {}),
+            "per_scenario": v.get("per_scenario", {}),
+            "episodes": (episode_records(v["episodes"])
+                         if isinstance(v.get("episodes"), list) else []),
+            "openloop": _openloop_summary(v.get("openloop"))}
+            for name, v in (report.get("variants") or {}).items()},
+        "stages": report.get("stages") or {},
         "specialization": specialization_from_dir(run_dir / "eval" / "extras"),
         "val": {k: v for k, v in metrics.items() if k.startswith("val/")},
         "train_wall_time_s": metrics.get("wall_time_s"),
@@ -132,6 +161,8 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
                                               "train_windows_per_epoch", "train_windows_seen",
                                               "train_windows_per_s")},
         "eval_wall_time_s": report.get("wall_time_s"),
+        # everything after training: closed and open loop, every variant, the references
+        "evaluation_wall_time_s": report.get("evaluation_wall_time_s"),
         "config_hash": chash,
         "result_hash": result_hash(cfg),
         "git_rev": git_revision(),
@@ -140,10 +171,100 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
     return result
 
 
-def main_job(cfg: DictConfig) -> dict[str, Any]:
+def prepare_plugins(cfg: DictConfig) -> None:
+    """Let each model component prepare what it reads before training: a plugin class with a
+    ``prepare(node, cfg)`` static method gets its config node and the job's config (the
+    diffusion planner builds its trajectory vocabulary from the training split there)."""
+    from omegaconf import OmegaConf
+
+    from drivelab import registry
+
+    for kind in ("encoder", "temporal", "planner"):
+        node = OmegaConf.to_container(cfg.model[kind], resolve=True)
+        factory = registry.get(registry.KIND_TO_GROUP[kind], node["name"])
+        prepare = getattr(factory, "prepare", None)
+        if callable(prepare):
+            prepare(node, cfg)
+
+
+def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
+    the val split of the training data's target dataset (drivelab.openloop)."""
+    from drivelab.checkpoint import load_model
+    from drivelab.openloop import openloop_report, target_config
+
+    module = load_model(ckpt, overrides)
+    return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
+
+
+def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
+    """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
+    from omegaconf import OmegaConf
+
+    from drivelab.checkpoint import load_model
+
+    node = cfg.eval.get("variants")
+    variants = OmegaConf.to_container(node, resolve=True) if node is not None else {}
+    if variants and not callable(getattr(load_model(ckpt).model.planner, "set_inference", None)):
+        log.info("eval.variants: planner %s has no inference arguments; skipping them",
+                 cfg.model.planner.name)
+        return {}
+    return dict(variants)
+
+
+def evaluate_checkpoint(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
+    """The job's evaluation of its checkpoint: the closed loop (``eval.closed_loop``) beside
+    the reference rows, the open loop (``eval.openloop``), and each of ``eval.variants``
+    (the same checkpoint with other planner inference arguments, e.g. Open X-AV's N
+    proposals) the same way, under ``variants.<name>``."""
+    import time
+
     from drivelab import evaluate as ev
-    from drivelab import train as tr
     from drivelab.sim.suite import SCENARIOS
+
+    started = time.perf_counter()
+    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else list(SCENARIOS)
+    episodes = int(cfg.eval.episodes_per_scenario)
+    settings = ev.eval_settings(cfg, str(ckpt))
+    closed, opened = bool(cfg.eval.get("closed_loop", True)), bool(cfg.eval.get("openloop"))
+    label = f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})"
+
+    def drive(overrides: dict[str, Any], out: Path | None, name: str) -> dict[str, Any]:
+        return ev.evaluate("checkpoint", {**settings, "planner_overrides": overrides},
+                           scenarios, episodes, int(cfg.eval.first_seed), int(cfg.workers),
+                           out, int(cfg.eval.gifs_per_scenario) if out else 0, label=name)
+
+    report: dict[str, Any] = {"ckpt": str(ckpt)}
+    shown = []
+    if closed:
+        model = drive(settings["planner_overrides"], run_dir / "eval", label)
+        refs = {k: _reference(k, cfg, settings, scenarios, episodes)
+                for k in reference_rows(cfg.eval.get("references", True))}
+        report.update(model)
+        report["references"] = {k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
+                                for k, r in refs.items()}
+        shown = [model, *refs.values()]
+    if opened:
+        report["openloop"] = _openloop(cfg, ckpt, settings["planner_overrides"])
+    variants = {}
+    for name, overrides in _variants(cfg, ckpt).items():
+        v: dict[str, Any] = {"planner_overrides": overrides}
+        if closed:
+            v.update(drive(overrides, None, f"{label} {name}"))
+            shown.append(v)
+        if opened:
+            v["openloop"] = _openloop(cfg, ckpt, overrides)
+        variants[name] = v
+    if variants:
+        report["variants"] = variants
+    if shown:
+        ev.print_report(shown)
+    report["evaluation_wall_time_s"] = round(time.perf_counter() - started, 2)
+    return report
+
+
+def main_job(cfg: DictConfig) -> dict[str, Any]:
+    from drivelab import train as tr
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     chash = config_hash(cfg)
@@ -162,27 +283,43 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
         from drivelab.collect import collect, print_summary
 
         print_summary(collect(cfg))
+    elif "sources" in (cfg.data.get("source") or {}):  # several datasets (data=mixture)
+        if cfg.collect.get("in_pipeline", True):
+            from drivelab.data.mixture import collect_sources
+
+            collect_sources(cfg)
     else:
         log.warning("data=%s is not expert data: skipping collection",
                     cfg.data.source.get("_target_"))
-    tr.run(cfg)  # exits non-zero itself on a config error
-    ckpt = run_dir / "checkpoints" / "best.ckpt"
+    prepare_plugins(cfg)
+    train_dir = run_dir
+    stages: dict[str, Any] = {}
+    if cfg.get("stages"):  # a multi-stage recipe (drivelab.stages): the last stage is evaluated
+        from drivelab.stages import run_stages
+
+        # the job's own status (its stages keep theirs in their dirs): the report finds it
+        write_json_atomic(run_dir / "status.json", {"status": "running", "config_hash": chash})
+        try:
+            stages = run_stages(cfg, run_dir)
+        except BaseException as exc:
+            write_json_atomic(run_dir / "status.json", {
+                "status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                "config_hash": chash})
+            raise
+        train_dir = Path(list(stages.values())[-1]["dir"])
+    else:
+        tr.run(cfg)  # exits non-zero itself on a config error
+    ckpt = train_dir / "checkpoints" / "best.ckpt"
     if not ckpt.is_file():
-        ckpt = run_dir / "checkpoints" / "last.ckpt"
-    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else list(SCENARIOS)
-    episodes = int(cfg.eval.episodes_per_scenario)
-    settings = ev.eval_settings(cfg, str(ckpt))
-    model = ev.evaluate("checkpoint", settings, scenarios, episodes, int(cfg.eval.first_seed),
-                        int(cfg.workers), run_dir / "eval", int(cfg.eval.gifs_per_scenario),
-                        label=f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})")
-    refs = {k: _reference(k, cfg, settings, scenarios, episodes)
-            for k in reference_rows(cfg.eval.get("references", True))}
-    report = {**model, "ckpt": str(ckpt),
-              "references": {k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
-                             for k, r in refs.items()}}
+        ckpt = train_dir / "checkpoints" / "last.ckpt"
+    report = evaluate_checkpoint(cfg, ckpt, run_dir)
+    report["stages"] = {name: {"dir": s["dir"], **{k: s["metrics"].get(k) for k in (
+        "wall_time_s", "steps", "train_windows_seen", "val/loss")}} for name, s in stages.items()}
     write_json_atomic(run_dir / "eval.json", report)
-    ev.print_report([model, *refs.values()])
     write_result(cfg, run_dir, report, chash)
+    if stages:
+        write_json_atomic(run_dir / "status.json", {"status": "succeeded",
+                                                    "config_hash": chash})
     log.info("run dir: %s (checkpoint, metrics.json, eval.json, result.json)", run_dir)
     return report
 

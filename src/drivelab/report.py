@@ -17,7 +17,10 @@ and running it again rewrites the same files, so it can follow a study while it 
 - ``kind: curve`` -- one row per value of ``param`` (a swept override), a CSV and a PNG
   with one curve per entry of ``curves`` (TEX-Drive Fig. 3).
 
-``report.routing_figures`` draws Fig. 4 (:mod:`drivelab.eval.figures`).
+``report.routing_figures`` draws Fig. 4 (:mod:`drivelab.eval.figures`). Any table: ``digits``
+(decimals of the Markdown cells). Ablation tables: ``closed_loop: false`` for open-loop jobs
+(only the ``metrics`` columns, no paired DS), and a row's ``variant: <name>`` selects that
+inference variant of its jobs (``result.json`` ``variants``, ``eval.variants``).
 
 Statistics (:mod:`drivelab.stats`), appended after those columns so that nothing reading the
 old ones changes: every mean over training seeds ``<m>_mean`` (``<ability>``, ``mean`` in
@@ -61,7 +64,8 @@ from drivelab.errors import DrivelabError
 METRICS = {"ds": "driving_score", "sr": "success_rate", "ma": "multi_ability"}
 PERCENT = {"sr", "ma"}  # rates are fractions in result.json; the paper prints percent
 BOOTSTRAP = {"resamples": 10_000, "seed": 0}
-HEADERS = {"ds": "DS", "sr": "SR %", "ma": "MA %", "mean": "mean %"}
+HEADERS = {"ds": "DS", "sr": "SR %", "ma": "MA %", "mean": "mean %", "fde": "FDE m",
+           "tr": "TR score"}
 
 
 def episode_records(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -98,9 +102,13 @@ def _episodes_from_eval(job: Path) -> list[dict[str, Any]] | None:
 def load_results(runs: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """All ``result.json`` under ``runs``, and one note per job folder that has none."""
     results, notes = [], []
-    for status in sorted(runs.rglob("status.json")):
+    statuses = sorted(runs.rglob("status.json"))
+    jobs = {s.parent for s in statuses}
+    for status in statuses:
         job = status.parent
         if "references" in job.relative_to(runs).parts:
+            continue
+        if any(parent in jobs for parent in job.parents):  # a training stage inside a job
             continue
         result = job / "result.json"
         if result.is_file():
@@ -185,13 +193,15 @@ def _lookup(result: dict[str, Any], path: str) -> float | None:
 
 
 def _metrics(runs: list[dict[str, Any]], row: dict[str, Any], extra: dict[str, Any],
-             more: Sequence[dict[str, Any]] = ()) -> None:
+             more: Sequence[dict[str, Any]] = (), closed_loop: bool = True) -> None:
     """DS, SR, MA mean and std into ``row``; their t intervals and SR's Wilson into ``extra``;
     then each of ``more`` (``{column, path[, scale]}``: a number of result.json, e.g. the
-    validation ADE ``val.val/ade``) the same way."""
-    for short in METRICS:
-        _summary(_metric_values(runs, short), f"{short}_mean", short, row, extra)
-    extra["n_episodes"] = _wilson([_count(r.get("overall")) for r in runs], "sr", extra)
+    validation ADE ``val.val/ade``) the same way. ``closed_loop=False`` (a table of
+    open-loop jobs, ``closed_loop: false``): only ``more``."""
+    if closed_loop:
+        for short in METRICS:
+            _summary(_metric_values(runs, short), f"{short}_mean", short, row, extra)
+        extra["n_episodes"] = _wilson([_count(r.get("overall")) for r in runs], "sr", extra)
     for m in more:
         values = [_lookup(r, m["path"]) for r in runs]
         scale = float(m.get("scale", 1.0))
@@ -207,8 +217,21 @@ def _selection(entry: dict) -> dict[str, str]:
 
 
 def _select(results: list[dict], entry: dict) -> list[dict]:
+    """The results ``entry`` selects; with ``variant: <name>`` each one's evaluation of that
+    inference variant (``result.json`` ``variants.<name>``, drivelab.pipeline ``eval.variants``:
+    the same checkpoint with other planner arguments) in place of its own."""
     select = _selection(entry)
-    return [r for r in results if _matches(r, select)]
+    picked = [r for r in results if _matches(r, select)]
+    variant = entry.get("variant")
+    if variant is None:
+        return picked
+    return [{**r, **r["variants"][str(variant)], "variant": str(variant)} for r in picked
+            if str(variant) in (r.get("variants") or {})]
+
+
+def _key(entry: dict) -> tuple[dict[str, str], Any]:
+    """What identifies a row: its selection and its inference variant."""
+    return _selection(entry), entry.get("variant")
 
 
 def _episode_ds(runs: list[dict[str, Any]]) -> dict[str, dict[tuple[str, str], float]]:
@@ -291,7 +314,7 @@ def ablation_table(results: list[dict], spec: dict) -> pd.DataFrame:
         runs = _select(results, entry)
         row = {k: entry[k] for k in spec.get("label_columns", []) if k in entry}
         extra: dict[str, Any] = {}
-        _metrics(runs, row, extra, spec.get("metrics", ()))
+        _metrics(runs, row, extra, spec.get("metrics", ()), spec.get("closed_loop", True))
         row["n_seeds"] = len(runs)
         for short, value in (entry.get("paper") or {}).items():
             row[f"paper_{short}"] = value
@@ -299,11 +322,11 @@ def ablation_table(results: list[dict], spec: dict) -> pd.DataFrame:
         extras.append(extra)
         groups.append(runs)
     ref = spec.get("reference")
-    if ref is None:
+    if ref is None or not spec.get("closed_loop", True):  # paired on closed-loop episodes
         return _frame(rows, extras)
     labels = [_label(e, spec) for e in spec["rows"]]
-    want = _selection(ref)
-    ref_index = next((i for i, e in enumerate(spec["rows"]) if _selection(e) == want), None)
+    want = _key(ref)
+    ref_index = next((i for i, e in enumerate(spec["rows"]) if _key(e) == want), None)
     ref_runs = _select(results, ref)
     ref_label = labels[ref_index] if ref_index is not None else _label(ref, spec)
     _add_paired(spec, groups, ref_index, ref_runs, extras)
@@ -665,7 +688,7 @@ def report(study: Path, scale: str, runs: Path | None = None, out: Path | None =
         md = csv.with_suffix(".md")
         title = f"{tspec.get('title', name)} (scale={scale})"
         with_refs = refs if tspec["kind"] in ("ablation", "curve") else None
-        digits = 2 if tspec["kind"] == "specialization" else 1
+        digits = int(tspec.get("digits", 2 if tspec["kind"] == "specialization" else 1))
         md.write_text(to_markdown(df, title, notes, command, with_refs, digits))
         written[name] = csv
         if df.attrs.get("contrasts"):

@@ -73,6 +73,24 @@ def _summary(lit: Any, dm: Any, cfg: DictConfig, run_dir: Path) -> None:
     Console(stderr=True).print(table)
 
 
+def _init_weights(lit: Any, path: str) -> None:
+    """Start from another run's weights (``init_from``: a stage's ``last.ckpt``): every
+    parameter and buffer whose name and shape match is copied, the rest keep their
+    initialisation and are listed; optimiser and schedule start fresh."""
+    from drivelab.checkpoint import load_checkpoint
+
+    state = load_checkpoint(path)["state_dict"]
+    own = lit.state_dict()
+    taken = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not taken:
+        raise CompositionError(f"init_from={path} shares no parameter with this model: it is a "
+                               f"checkpoint of another architecture.")
+    lit.load_state_dict(taken, strict=False)
+    fresh = sorted(set(own) - set(taken))
+    log.info("initialised %d of %d tensors from %s%s", len(taken), len(own), path,
+             f" (new: {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''})" if fresh else "")
+
+
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build everything, check it, train, validate; return the metrics.json content."""
     import lightning as L
@@ -109,6 +127,8 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
         verify_checkpoint(last)
         log.info("Resuming from %s", last)
+    if ckpt_path is None and cfg.get("init_from"):
+        _init_weights(lit, str(cfg.init_from))
     trainer.fit(lit, datamodule=dm, ckpt_path=ckpt_path)
     results = trainer.validate(lit, datamodule=dm, verbose=False)
     metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
@@ -136,10 +156,11 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     }
 
 
-def run(cfg: DictConfig) -> float | None:
-    """The Hydra task: bookkeeping around :func:`fit`; returns val/loss for sweepers."""
-    hc = HydraConfig.get()
-    run_dir = Path(hc.runtime.output_dir)
+def run(cfg: DictConfig, run_dir: Path | None = None) -> float | None:
+    """The Hydra task: bookkeeping around :func:`fit`; returns val/loss for sweepers.
+    ``run_dir``: where this run's files go (default: Hydra's run dir; a training stage of
+    :mod:`drivelab.stages` passes its own)."""
+    run_dir = Path(run_dir) if run_dir is not None else Path(HydraConfig.get().runtime.output_dir)
     status_path = run_dir / "status.json"
     try:
         chash = config_hash(cfg)

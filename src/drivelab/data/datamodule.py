@@ -8,6 +8,11 @@ and ``describe() -> str``; a source of episodes also has ``chunks(split, length,
 ``batching``: ``windows`` (one window per item, its K1 + 1 frames each) or ``chunks`` (contiguous
 pieces of episodes, every frame once, the windows inside them; ``data.chunks``). Either way
 ``batch_size`` counts windows and an epoch shows every window of the split once.
+
+A source with ``batch_sampler(split, batch_size, seed, rank, world_size)`` (the dataset
+mixture, :class:`drivelab.data.mixture.MixtureSource`) composes its own train batches with
+``batching: windows`` (its sampler's epoch then follows its own rule); val keeps the plain
+loader, and chunk batching is refused for it.
 """
 
 from __future__ import annotations
@@ -56,6 +61,11 @@ class DrivingDataModule(L.LightningDataModule):
         if unknown:
             raise DataError(f"data.chunks has unknown keys {sorted(unknown)}; it takes length "
                             f"(windows per chunk) and step (control steps between frames).")
+        if batching == "chunks" and callable(getattr(source, "batch_sampler", None)):
+            raise DataError(
+                f"data.batching=chunks cannot serve {self.describe()}: a mixture of sources "
+                f"draws its own batches of windows (its per-source shares, "
+                f"drivelab.data.mixture): set data.batching=windows.")
         if batching == "chunks" and not callable(getattr(source, "chunks", None)):
             raise DataError(
                 f"data.batching=chunks needs a source of episodes, but {self.describe()} yields "
@@ -124,6 +134,12 @@ class DrivingDataModule(L.LightningDataModule):
             sampler = ChunkBatchSampler(order, dataset.window_counts, self.batch_size,
                                         rank=rank, world_size=world)
             return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate_chunks, **common)
+        if split == "train" and callable(getattr(self.source, "batch_sampler", None)):
+            # a source that composes its own batches (drivelab.data.mixture: per-source
+            # shares); it splits them across ranks itself
+            sampler = self.source.batch_sampler(split, self.batch_size, self.seed, rank=rank,
+                                                world_size=world)
+            return DataLoader(dataset, batch_sampler=sampler, **common)
         if world > 1:
             from torch.utils.data.distributed import DistributedSampler
 

@@ -34,12 +34,13 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
         return ExpertAgent()
     if kind == "oracle":
         return WaypointOracle(controller, horizon=settings["spec"]["horizon"])
-    key = f"{kind}:{settings.get('ckpt')}"
+    overrides = settings.get("planner_overrides") or {}
+    key = f"{kind}:{settings.get('ckpt')}:{sorted(overrides.items())}"
     if key not in _AGENT_CACHE:
         if kind == "checkpoint":
             from drivelab.checkpoint import load_model
 
-            _AGENT_CACHE[key] = load_model(settings["ckpt"])
+            _AGENT_CACHE[key] = load_model(settings["ckpt"], overrides)
         else:  # constant_velocity: the reference planner plugin behind the same Agent
             from drivelab.training.imitation import ImitationModule
 

@@ -228,6 +228,15 @@ def _counters(u: Any) -> tuple[float, int, int, bool]:
     return progress, int(st.red_light), int(st.speeding_steps), bool(st.success)
 
 
+def advance(sim: Any, action: np.ndarray) -> bool:
+    """One step of an env copy (its cheap ``rollout_step`` when it has one); True when done."""
+    step = getattr(sim, "rollout_step", None)
+    if callable(step):
+        return bool(step(action))
+    _, _, terminated, truncated, _ = sim.step(action)
+    return bool(terminated or truncated)
+
+
 class SearchExpert:
     """Look-ahead search over exact copies of the env (see the module docstring).
 
@@ -317,14 +326,8 @@ class SearchExpert:
         u = _unwrapped(env)
         sim = copy.deepcopy(u, {id(u.road.network): u.road.network})
         p0, red0, fast0, _ = _counters(sim)
-        step = getattr(sim, "rollout_step", None)
         for k in range(self.horizon):
-            action = route_follow_action(sim, speed, shift)
-            if callable(step):
-                done = step(action)
-            else:
-                _, _, terminated, truncated, _ = sim.step(action)
-                done = terminated or truncated
+            done = advance(sim, route_follow_action(sim, speed, shift))
             if sim.vehicle.crashed:
                 return -self.crash_penalty * (2.0 - k / self.horizon), False
             if done:

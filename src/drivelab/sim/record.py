@@ -96,11 +96,18 @@ class StepRecorder:
             not need it): records then have no ``"bev"`` key.
         include_objects: also count solid road objects (static obstacles) as neighbours;
             they are what the ego can collide with, and the BEV draws them as vehicles.
+        colour_gain, colour_offset: a camera colour response applied to the stored RGB
+            after the downsampling, ``clip(round(rgb * gain + offset), 0, 255)`` per channel
+            (``[r, g, b]``, or one number for all three; None: identity). Set by
+            ``collect.camera`` (:func:`camera_settings`) to give a dataset its own sensor
+            (Open X-AV's camera gap); closed-loop evaluation never sets them.
     """
 
     def __init__(self, image_size: int | Sequence[int] = 64, neighbours: int = 8,
                  bev: BEVRasterizer | Mapping[str, Any] | bool | None = None,
-                 include_objects: bool = True):
+                 include_objects: bool = True,
+                 colour_gain: float | Sequence[float] | None = None,
+                 colour_offset: float | Sequence[float] | None = None):
         self.image_size = ((image_size, image_size) if isinstance(image_size, int)
                            else (int(image_size[0]), int(image_size[1])))
         if neighbours < 0:
@@ -113,6 +120,8 @@ class StepRecorder:
         else:
             self.bev = BEVRasterizer(**dict(bev if isinstance(bev, Mapping) else {}))
         self.include_objects = include_objects
+        self.colour_gain = _rgb(colour_gain, "colour_gain", 1.0)
+        self.colour_offset = _rgb(colour_offset, "colour_offset", 0.0)
 
     @property
     def bev_size(self) -> tuple[int, int] | None:
@@ -136,7 +145,16 @@ class StepRecorder:
                 "env.render() returned an all-black frame: highway-env's viewer is not "
                 "drawing (is SDL_VIDEODRIVER=dummy set, or the viewer disabled?)."
             )
-        return downsample(frame, self.image_size)
+        return self.colour(downsample(frame, self.image_size))
+
+    def colour(self, image: np.ndarray) -> np.ndarray:
+        """``uint8 [3, H, W]`` through the camera's colour response (identity by default)."""
+        if self.colour_gain is None and self.colour_offset is None:
+            return image
+        gain = np.ones(3) if self.colour_gain is None else np.asarray(self.colour_gain)
+        offset = np.zeros(3) if self.colour_offset is None else np.asarray(self.colour_offset)
+        out = image.astype(np.float64) * gain[:, None, None] + offset[:, None, None]
+        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
     @staticmethod
     def reference_lane(env: Any) -> Any:
@@ -249,6 +267,56 @@ class StepRecorder:
             "neighbours": (self.num_neighbours, len(NEIGHBOUR_FIELDS)), "perturbed": (),
         }
         return {k: v for k, v in shapes.items() if v is not None}
+
+
+def _rgb(value: float | Sequence[float] | None, name: str, identity: float
+         ) -> tuple[float, float, float] | None:
+    """``value`` as ``(r, g, b)``; None when it is None or the identity everywhere."""
+    if value is None:
+        return None
+    values = [float(value)] * 3 if np.isscalar(value) else [float(v) for v in value]
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise DataError(f"{name} must be one number or [r, g, b], got {value!r}")
+    if name == "colour_gain" and min(values) < 0:
+        raise DataError(f"colour_gain must be >= 0 per channel, got {value!r}")
+    return None if all(v == identity for v in values) else (values[0], values[1], values[2])
+
+
+#: ``collect.camera`` keys (:func:`camera_settings`)
+CAMERA_KEYS = ("scaling", "colour_gain", "colour_offset")
+
+
+def camera_settings(camera: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """``collect.camera`` checked and normalised: ``{scaling, colour_gain, colour_offset}``
+    with gains/offsets as ``[r, g, b]`` lists, or None for the default camera (every key
+    null or the identity: ``scaling`` null or base.BASE_CONFIG's 2.5 px/m, gain 1, offset 0),
+    so a default collection's manifest is what it was before cameras existed.
+
+    ``scaling`` is highway-env's render zoom (pixels per metre of the 128 x 128 screen) and
+    goes to the scenario env's config at collection only; ``colour_*`` go to the
+    :class:`StepRecorder`. The stored image size stays ``collect.recorder.image_size``.
+    """
+    from drivelab.sim.base import BASE_CONFIG
+
+    if not camera:
+        return None
+    camera = dict(camera)
+    unknown = sorted(set(camera) - set(CAMERA_KEYS))
+    if unknown:
+        raise DataError(f"collect.camera has unknown keys {unknown}; it takes {list(CAMERA_KEYS)}.")
+    scaling = camera.get("scaling")
+    if scaling is not None:
+        scaling = float(scaling)
+        if not np.isfinite(scaling) or scaling <= 0:
+            raise DataError(f"collect.camera.scaling must be > 0 px/m, got {camera['scaling']!r}")
+        if scaling == float(BASE_CONFIG["scaling"]):
+            scaling = None
+    gain = _rgb(camera.get("colour_gain"), "colour_gain", 1.0)
+    offset = _rgb(camera.get("colour_offset"), "colour_offset", 0.0)
+    if scaling is None and gain is None and offset is None:
+        return None
+    return {"scaling": scaling, "colour_gain": None if gain is None else list(gain),
+            "colour_offset": None if offset is None else list(offset)}
 
 
 # ---------------------------------------------------------------------- episodes

@@ -46,20 +46,29 @@ def git_revision(path: Path | None = None) -> str:
     return rev + ("+dirty" if dirty else "")
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` through a temp file and ``os.replace``: never half a file."""
+def write_atomic(path: Path, write: Any, mode: str = "w") -> None:
+    """``write(fh)`` into a temp file beside ``path``, fsync, ``os.replace``: never half a
+    file at ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, sort_keys=True, default=str)
-            fh.write("\n")
+        with os.fdopen(fd, mode) as fh:
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to ``path`` through a temp file and ``os.replace``: never half a file."""
+    def dump(fh: Any) -> None:
+        json.dump(data, fh, indent=2, sort_keys=True, default=str)
+        fh.write("\n")
+
+    write_atomic(path, dump)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

@@ -1,0 +1,1 @@
+"""Open X-AV (DiffusionLTF, LTF, multi-source heads) as drivelab plugins."""
