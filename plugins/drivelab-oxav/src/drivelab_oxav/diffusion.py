@@ -239,6 +239,7 @@ class DiffusionLTFPlanner(Planner):
                                    f"truncation {self.truncation}: the denoiser never saw it.")
         self.timesteps, self.num_inference_steps = ddim_timesteps(start, steps,
                                                                   self.train_timesteps)
+        self.scheduler.set_timesteps(self.num_inference_steps)  # once, not per planning call
         self.inference_start, self.inference_steps = start, steps
         n = int(proposals if proposals is not None else self.proposals)
         if not 1 <= n <= self.num_anchors:
@@ -281,7 +282,6 @@ class DiffusionLTFPlanner(Planner):
     def sample(self, keys: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """DDIM from ``inference_start``: (x0, logits, corrupted anchors, t of the last call)."""
         b = keys.shape[0]
-        self.scheduler.set_timesteps(self.num_inference_steps)
         t0 = torch.full((b,), self.timesteps[0], dtype=torch.long)
         noisy = self.corrupt(t0, self._noise(b, keys))
         start = noisy
