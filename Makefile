@@ -18,7 +18,7 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune
 
-.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 byol-ablation report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -83,6 +83,20 @@ ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then t
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
 
+BYOL_RUNS = outputs/sweeps/byol_table4-$(SCALE)
+# 12 jobs of ~3 frames per window (collection noise drops 2 of 3 windows, their frames carry
+# the recurrent state): at small each trains 51,200 windows (800 steps of 64), 2/3 of the
+# other studies' budget, so the study fits 90 min on 2 cores (ARGS=windows_budget=... wins)
+BYOL_ARGS_small := windows_budget=51200
+byol-ablation: ## BYOL-Drive Table 4 on the front camera: 4 rows x 3 seeds, linear probes, Fig. 6, report (SCALE=small)
+	$(PY) -m drivelab.collect scale=$(SCALE) experiment=byol_drive
+	$(call references,byol_table4)
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=$(SCALE) $(BYOL_ARGS_$(SCALE)) $(ARGS); \
+	  status=$$?; \
+	  $(PY) -m drivelab_byol.probe --runs $(BYOL_RUNS); \
+	  $(PY) -m drivelab_byol.figures --ckpt $(BYOL_RUNS)/byol_table4/full/seed_0/checkpoints/last.ckpt --out results/byol_table4/fig6.png; \
+	  $(PY) -m drivelab.report sweeps/byol_table4.yaml --scale $(SCALE); exit $$status
+
 # Fig. 3 is 27 jobs (9 points x 3 seeds): at Table 4's budget (76800 windows) they would need
 # about 100 min on 2 cores, so at small each point trains half of it (ARGS=windows_budget=... wins)
 K2K3_ARGS_small := windows_budget=38400
@@ -139,15 +153,17 @@ oxav-table3: ## Open X-AV Table 3: every subset of the auxiliary sources in pre-
 oxav-table4: ## Open X-AV Table 4: which auxiliary sources continue in post-training (pre-trained on all); 3 post seeds
 	$(call oxav_mixture,oxav_table4)
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4 SCALE=...)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4 SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
-bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF
+bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost
 	$(PY) -m bench
 	$(PY) -m bench.lightning_overhead
 	$(PY) -m bench.closed_loop
 	$(PY) -m bench.tex
 	$(PY) -m bench.oxav
+	$(PY) -m bench.camera
+	$(PY) -m bench.byol
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

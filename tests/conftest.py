@@ -32,6 +32,13 @@ def run_cli(
     )
 
 
+def cli_ok(root: Path, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    """A drivelab command with ``paths.root_dir=root``, from ``root``; it must succeed."""
+    proc = run_cli([*args, f"paths.root_dir={root}"], cwd=root, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return proc
+
+
 def run_report(sweep: Path, runs: Path, root: Path) -> subprocess.CompletedProcess:
     """``python -m drivelab.report <sweep> --scale smoke --runs <runs> --out <root>/results``
     (the report step a study's make target runs), from ``root``."""

@@ -152,6 +152,7 @@ def test_unknown_row_is_rejected():
         tex.main(["--rows", "ktp_rnn", "--out", str(Path("/nonexistent/never.json"))])
 
 
+@pytest.mark.slow  # > 10 s: the default suite stays under 10 min on 2 cores
 def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
     """Both paths train for real on a generated TEST dataset (no dataset at --data)."""
     out = tmp_path / "tex.json"

@@ -177,6 +177,7 @@ def test_train_on_collected_data_then_evaluate_the_checkpoint(dataset, tmp_path)
     assert extras  # the planner's per-step extras (attention weights of the mlp planner)
 
 
+@pytest.mark.slow  # > 10 s: the default suite stays under 10 min on 2 cores
 def test_constant_velocity_does_not_score_like_the_expert(tmp_path):
     """On a stopped/slow leader and a hard-braking leader, keeping speed must be punished."""
     reports = {}

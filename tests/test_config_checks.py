@@ -209,7 +209,18 @@ def test_the_schemas_keep_every_key_and_type_of_the_yaml():
         "controller": "controller/pid.yaml",
         "paths": "paths/default.yaml",
     }
-    assert set(files) | {"openloop", "raters"} == set(SCHEMAS)
+    # options that extend another of their group: the schema after the base option
+    extends = {"data_expert_front": "data/expert_front.yaml", "collect_front": "collect/front.yaml"}
+    assert set(files) | set(extends) | {"openloop", "raters"} == set(SCHEMAS)
+    for name, rel in extends.items():
+        group, option = rel.split("/")
+        raw = OmegaConf.load(CONF_DIR / rel)
+        assert f"/drivelab_schema/{name}@_here_" in raw.defaults, rel
+        node = compose([f"{group}={option.removesuffix('.yaml')}", "~scale"])[group]
+        for key in raw:
+            if key != "defaults" and not OmegaConf.is_config(raw._get_node(key)):
+                got, want = node._get_node(key)._value(), raw._get_node(key)._value()
+                assert got == want and type(got) is type(want), (rel, key)
     for name, rel in files.items():
         group, option = rel.split("/")
         cfg = (

@@ -161,7 +161,10 @@ def test_data_option(hydra_cfg, group, option):
 
         episodes = [("test_straight", s, True, "straight", 60) for s in ids_in("train", 3)]
         episodes += [("test_straight", s, True, "straight", 60) for s in ids_in("val", 1)]
-        write_test_dataset(Path(cfg.data.root), episodes, image=cfg.data.spec.image_size)
+        front = cfg.data.spec.get("sensor", "topdown") == "front"
+        write_test_dataset(
+            Path(cfg.data.root), episodes, image=cfg.data.spec.image_size, front=front
+        )
     elif "sources" in cfg.data.source:  # several datasets (data=mixture): one per source
         from test_mixture import write_config_sources
 

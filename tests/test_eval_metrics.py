@@ -53,6 +53,17 @@ def test_collision_and_red_light_multiply():
     assert episode_driving_score(s) == pytest.approx(100 * 0.8 * 0.6 * 0.7)
 
 
+def test_infraction_score_is_the_product_of_the_penalty_factors():
+    from drivelab.eval.metrics import episode_infraction_score
+
+    crash = summary(route_completion=0.8, success=False, crashed=True, red_light=1)
+    assert episode_infraction_score(crash) == pytest.approx(0.6 * 0.7)
+    assert episode_infraction_score(summary(route_completion=0.3)) == 1.0
+    table = aggregate([crash, summary(route_completion=0.3, success=False)])["overall"]
+    # the mean over episodes, independent of route completion (DS is not RC x IS on average)
+    assert table["infraction_score"] == pytest.approx((0.42 + 1.0) / 2)
+
+
 def test_hand_computed_scores():
     # two red lights and a timeout
     s = summary(route_completion=0.5, success=False, red_light=2, timed_out=True)

@@ -12,13 +12,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conftest import REPO, read_json, run_cli, run_report
+from conftest import REPO, cli_ok, read_json, run_report
 
-
-def _cli(root: Path, *args: str, timeout: float = 900):
-    proc = run_cli([*args, f"paths.root_dir={root}"], cwd=root, timeout=timeout)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return proc
+_cli = cli_ok  # drivelab commands with paths.root_dir=root (conftest)
 
 
 @pytest.fixture(scope="module")

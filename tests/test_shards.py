@@ -115,20 +115,29 @@ def write_test_dataset(
     episodes: list[tuple[str, int, bool, str, int]],
     image: int = IMAGE,
     val_fraction: float = 0.05,
+    front: bool = False,
 ) -> Manifest:
-    """TEST DATA: shards + manifest for ``(scenario, seed, success, path, length)`` tuples."""
+    """TEST DATA: shards + manifest for ``(scenario, seed, success, path, length)`` tuples;
+    ``front``: also the front camera's field (the top-down frames inverted) and its manifest
+    entries, as ``collect=front`` records them."""
+    collection: dict = {"note": "test data from tests/test_shards"}
+    if front:
+        collection.update(sensors=["topdown", "front"], front={"size": [image, image], "fov": 90.0})
     manifest = Manifest.load_or_create(
         root,
         image_size=image,
         bev_size=BEV,
         horizon=HORIZON,
         val_fraction=val_fraction,
-        collection={"note": "test data from tests/test_shards"},
+        collection=collection,
     )
     for scenario, seed, success, path, length in episodes:
         meta = fake_meta(scenario, seed, success)
         eid = episode_id(scenario, seed)
-        info = write_episode(root, eid, fake_episode(length, path, image=image), meta)
+        arrays = fake_episode(length, path, image=image)
+        if front:
+            arrays["front"] = 255 - arrays["image"]
+        info = write_episode(root, eid, arrays, meta)
         manifest.add(manifest.record(info, meta))
     manifest.save()
     return manifest

@@ -70,6 +70,7 @@ def test_same_command_twice_gives_the_same_numbers(smoke_run, tmp_path):
         assert a[key] == b[key], key
 
 
+@pytest.mark.slow  # > 10 s: the default suite stays under 10 min on 2 cores
 def test_another_seed_gives_other_numbers(smoke_run, tmp_path):
     proc = train(tmp_path / "seed1", "seed=1")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -113,6 +114,10 @@ def test_other_config_in_the_same_run_dir_is_refused(smoke_run, tmp_path):
     assert read_json(run_dir / "metrics.json") == read_json(smoke_run / "metrics.json")
 
 
+#: 2 training steps per epoch: 40 epochs leave time to kill the run, and resuming is quick
+SHORT_EPOCHS = ("data.source.train_windows=32", "data.source.val_windows=16")
+
+
 def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     args = [
@@ -124,6 +129,7 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
         "logger=csv",
         "trainer.max_epochs=40",
         "torch_threads=1",  # 2 threads beside other work spin: the same test, 3x the time
+        *SHORT_EPOCHS,
         f"hydra.run.dir={run_dir}",
     ]
     proc = subprocess.Popen(
@@ -141,7 +147,7 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     assert not (run_dir / "metrics.json").exists()
     assert read_json(run_dir / "status.json")["status"] == "running"
     killed_at = torch.load(last, weights_only=True)["epoch"]
-    done = train(run_dir, "trainer.max_epochs=40", "torch_threads=1")
+    done = train(run_dir, "trainer.max_epochs=40", "torch_threads=1", *SHORT_EPOCHS)
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = read_json(run_dir / "metrics.json")
     assert metrics["resumed"] and metrics["epochs"] == 40 and killed_at < 40
@@ -173,6 +179,7 @@ def test_sweep_failing_job_keeps_the_others(tmp_path):
     assert status["status"] == "failed" and "layers" in status["error"]
 
 
+@pytest.mark.slow  # > 10 s: the default suite stays under 10 min on 2 cores
 def test_example_sweep_runs_every_job_in_parallel(tmp_path):
     sweep_dir = tmp_path / "sweep"
     proc = run_cli(

@@ -16,6 +16,10 @@ recorder:
 #   '+collect.camera.colour_gain=[0.8,1.0,1.25]'  per-channel gain on the stored RGB
 #   '+collect.camera.colour_offset=[0,0,10]'      per-channel offset (uint8, clipped)
 # (drivelab.sim.record.camera_settings; conf/data/mixture.yaml sets one per source)
+# sensors (optional, not keys here either; absent: [topdown], the `image` field) -- more cameras,
+# each in its own shard field, recorded in the manifest (docs/sensors.md):
+#   '+collect.sensors=[topdown,front]'   also the forward pinhole camera (field `front`)
+#   +collect.front.fov=60 ...            its FrontCamera arguments (size: recorder.image_size)
 # Recovery data (drivelab.sim.noise): in a fraction of the episodes the executed action is
 # perturbed for a few steps now and then; the stored action stays the expert's, and training
 # uses only steps whose 2 s label horizon is noise-free. episode_fraction: 0 turns it off.

@@ -17,18 +17,22 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivelab.data.schema import EGO_FIELDS, WAYPOINT_STEPS, ego_goal_vectors
+from drivelab.data.schema import EGO_FIELDS, SENSORS, WAYPOINT_STEPS, ego_goal_vectors
 from drivelab.sim.base import world_to_ego
 
 
 def model_inputs(
-    record: dict[str, np.ndarray], ego_inputs: tuple[str, ...] = EGO_FIELDS
+    record: dict[str, np.ndarray],
+    ego_inputs: tuple[str, ...] = EGO_FIELDS,
+    field: str = "image",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One recorded step -> the model's ``image [1,3,H,W]``, ``ego [1,E]``, ``goal [1,G]``.
 
-    The same normalisation the training windows use (:mod:`drivelab.data.schema`).
+    The same normalisation the training windows use (:mod:`drivelab.data.schema`). ``field``:
+    the record's frame the model sees, ``SENSORS[spec.sensor]`` (``image``: top-down,
+    ``front``: the front camera).
     """
-    image = torch.from_numpy(np.ascontiguousarray(record["image"])).float().div_(255.0)
+    image = torch.from_numpy(np.ascontiguousarray(record[field])).float().div_(255.0)
     ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"], ego_inputs)
     return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
 
@@ -84,13 +88,27 @@ class ModelAgent:
         self.plan_every = int(plan_every)
         self.torch_threads = None if torch_threads is None else int(torch_threads)
         self.k1, self.stride = int(self.spec.history), int(self.spec.stride)
-        self.uses_history = bool(self.model.temporal.uses_history) and self.k1 > 0
+        #: a recurrent temporal module: one state per episode, updated at every frame of the
+        #: chunk rate it trained at (every ``stride`` steps), planning from the latest state
+        self.recurrent = bool(getattr(self.model.temporal, "recurrent", False))
+        if self.recurrent and self.plan_every % self.stride:
+            raise ValueError(
+                f"plan_every={plan_every}: the recurrent temporal module updates its state "
+                f"every data.spec.stride={self.stride} steps (its training frame rate), so "
+                f"plans must fall on those frames: use a multiple of {self.stride}."
+            )
+        self.uses_history = (
+            bool(self.model.temporal.uses_history) and self.k1 > 0 and not self.recurrent
+        )
         lags = range(self.k1 + 1) if self.uses_history else range(1)
         #: needed[t % P]: whether frame t is read by a plan step (t + stride*i, i in lags)
         self.needed = [
-            any((r + self.stride * i) % self.plan_every == 0 for i in lags)
+            (r % self.stride == 0)
+            if self.recurrent
+            else any((r + self.stride * i) % self.plan_every == 0 for i in lags)
             for r in range(self.plan_every)
         ]
+        self.state: torch.Tensor | None = None  # the recurrent state after the last frame
         #: (step, tokens [1,N,d]) of the encoded frames a later plan still reads, oldest first
         self.features: deque[tuple[int, torch.Tensor]] = deque()
         self._empty: tuple[torch.Tensor, torch.Tensor] | None = None  # no-history inputs
@@ -99,6 +117,7 @@ class ModelAgent:
 
     def reset(self, env: Any = None) -> None:
         self.features.clear()
+        self.state = None  # the next frame is an episode's first: the state starts afresh
         self.controller.reset()
         self.t, self.plan_step = 0, 0
         self.planned = False  # whether this step called the planner (evaluate logs it)
@@ -130,11 +149,17 @@ class ModelAgent:
         """Encode each agent's frame ``t`` in one ``encode`` call (kept if a later plan of that
         agent reads it) and plan, in one ``plan`` call, for the agents whose step plans."""
         model = agents[0].model
-        inputs = [model_inputs(r, a.spec.ego_inputs) for a, r in zip(agents, records, strict=True)]
+        inputs = [
+            model_inputs(r, a.spec.ego_inputs, SENSORS[a.spec.sensor])
+            for a, r in zip(agents, records, strict=True)
+        ]
         image, ego, goal = (
             x[0] if len(x) == 1 else torch.cat(x) for x in zip(*inputs, strict=True)
         )
         tokens = model.encode(image, ego)
+        if agents[0].recurrent:
+            ModelAgent._step_recurrent(agents, tokens, goal, ego)
+            return
         rows = [tokens[j : j + 1] for j in range(len(agents))] if len(agents) > 1 else [tokens]
         for a, row in zip(agents, rows, strict=True):
             if a.uses_history:
@@ -161,6 +186,38 @@ class ModelAgent:
             for k, v in out[part].items()
             if torch.is_tensor(v)
         }
+        for row, j in enumerate(plans):
+            agents[j].plan_waypoints = waypoints[row]
+            agents[j].extras = {k: v[row] for k, v in extras.items()}
+
+    @staticmethod
+    def _step_recurrent(
+        agents: Sequence[ModelAgent], tokens: torch.Tensor, goal: torch.Tensor, ego: torch.Tensor
+    ) -> None:
+        """Recurrent temporal module: every agent's state takes this frame in one ``step`` call
+        (reset where the episode starts), then the agents whose step plans plan from it."""
+        model = agents[0].model
+        temporal = model.temporal
+        first = torch.tensor([a.state is None for a in agents])
+        states = [temporal.initial_state(1, tokens) if a.state is None else a.state for a in agents]
+        state = torch.cat(states) if len(states) > 1 else states[0]
+        out, state = temporal.step(tokens, state, first)
+        for j, a in enumerate(agents):
+            a.state = state[j : j + 1]
+        plans = [j for j, a in enumerate(agents) if a.planned]
+        if not plans:
+            return
+        idx = torch.tensor(plans)
+        p_out = model.planner(out.context[idx], goal[idx], ego[idx])
+        waypoints = p_out.waypoints.numpy()
+        extras = {f"planner/{k}": v.numpy() for k, v in p_out.extras.items() if torch.is_tensor(v)}
+        extras.update(
+            {
+                f"temporal/{k}": v[idx].numpy()
+                for k, v in out.info.items()
+                if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(agents)
+            }
+        )
         for row, j in enumerate(plans):
             agents[j].plan_waypoints = waypoints[row]
             agents[j].extras = {k: v[row] for k, v in extras.items()}

@@ -334,8 +334,8 @@ def model_problems(cfg: DictConfig) -> list[DrivelabError]:
         return [ConfigError(f"model does not resolve: {_one_line(exc)}")]
     assert isinstance(model_cfg, dict)
     try:
-        build_model(model_cfg, spec)
-        return []
+        model, losses = build_model(model_cfg, spec)
+        return requirement_problems(cfg, model, losses)
     except DrivelabError as exc:
         first = exc
     problems: list[DrivelabError] = []
@@ -354,6 +354,54 @@ def model_problems(cfg: DictConfig) -> list[DrivelabError]:
             except DrivelabError as exc:
                 problems.append(exc)
     return problems or [first]
+
+
+#: what a component may declare in ``requires`` -> (config test, what to set)
+REQUIREMENTS: dict[str, tuple[Callable[[DictConfig], bool], str]] = {
+    "chunk": (
+        lambda cfg: str(OmegaConf.select(cfg, "data.batching", default="windows")) == "chunks",
+        "data.batching=chunks (batches of consecutive frames)",
+    ),
+    "bev": (
+        lambda cfg: bool(OmegaConf.select(cfg, "data.source.bev", default=False)),
+        "data.source.bev=true (the dataset's BEV labels)",
+    ),
+}
+
+
+def requirement_problems(cfg: DictConfig, model: Any, losses: Any) -> list[DrivelabError]:
+    """Each component's and loss's ``requires`` (drivelab.contracts) against the data config,
+    so that e.g. a BEV head on a source without BEV fails before any data is opened."""
+    parts = [
+        (f"{kind} '{getattr(m, 'plugin_name', type(m).__name__)}'", m)
+        for kind, m in (
+            ("encoder", model.encoder),
+            ("temporal module", model.temporal),
+            ("planner", model.planner),
+        )
+    ]
+    parts += [(f"loss '{n}'", m) for n, m in zip(losses.names, losses.losses, strict=True)]
+    problems: list[DrivelabError] = []
+    missing: dict[str, list[str]] = {}
+    for label, part in parts:
+        for need in getattr(part, "requires", ()):
+            if need not in REQUIREMENTS:
+                problems.append(
+                    ConfigError(
+                        f"The {label} requires '{need}', which drivelab does not know; "
+                        f"known requirements: {', '.join(REQUIREMENTS)}."
+                    )
+                )
+            elif not REQUIREMENTS[need][0](cfg):
+                missing.setdefault(need, []).append(label)
+    for need, labels in missing.items():
+        problems.append(
+            ConfigError(
+                f"The {' and the '.join(labels)} need{'s' if len(labels) == 1 else ''} "
+                f"{REQUIREMENTS[need][1]}: set it in the YAML."
+            )
+        )
+    return problems
 
 
 def reference_planner_problems(cfg: DictConfig) -> list[DrivelabError]:

@@ -22,6 +22,17 @@ records it and a resumed collection must ask for the same one. It is not a key o
 conf/collect/default.yaml (adding one would change every run's config hash), so set it with
 ``+collect.camera.scaling=3.5 '+collect.camera.colour_gain=[0.8,1.0,1.25]'``; the mixture
 collector (:mod:`drivelab.data.mixture`) sets it per source. Evaluation never reads it.
+
+``collect.sensors`` (absent: ``[topdown]``, the ``image`` field every dataset has) adds
+cameras: ``+collect.sensors=[topdown,front]`` also renders the forward pinhole camera
+(:class:`drivelab.sim.camera.FrontCamera`) into each shard's ``front`` field, with the camera
+arguments of ``+collect.front.<arg>=...`` (``size`` defaults to ``collect.recorder.image_size``,
+i.e. ``data.spec.image_size``). Like the camera, neither is a key of conf/collect/default.yaml,
+so the default collection and its manifest stay exactly what they were; a non-default
+collection records ``collection.sensors`` and ``collection.front`` (every camera argument) in
+the manifest, and a resumed one must ask for the same. Collect it into its own directory
+(docs/sensors.md): ``make collect SCALE=small ARGS="+collect.sensors=[topdown,front]
+data.root=data/expert-small-front"``.
 """
 
 from __future__ import annotations
@@ -85,6 +96,8 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
             **settings.get("recorder", {}),
             colour_gain=camera.get("colour_gain"),
             colour_offset=camera.get("colour_offset"),
+            sensors=settings.get("sensors") or ("topdown",),
+            front=settings.get("front"),
         )
         steps: list[dict[str, np.ndarray]] = []
         info: dict[str, Any] = {}
@@ -170,6 +183,7 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
     )
     camera = meta["collection"].get("camera")
     for m in {id(dataset): dataset, id(manifest): manifest}.values():
+        _check_same_sensors(m, meta["collection"])
         if m.path.is_file() and (m.collection or {}).get("camera") != camera:
             raise DataError(
                 f"{m.path} was collected with collect.camera="
@@ -192,7 +206,13 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
         workers,
         root,
     )
-    settings = {"recorder": c.get("recorder", {}), "noise": c.get("noise") or {}, "camera": camera}
+    settings = {
+        "recorder": c.get("recorder", {}),
+        "noise": c.get("noise") or {},
+        "camera": camera,
+        "sensors": meta["collection"].get("sensors"),
+        "front": meta["collection"].get("front"),
+    }
     failures: list[str] = []
     started = time.perf_counter()
     with Progress(
@@ -258,7 +278,14 @@ def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> d
 
 def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     """Dataset-level manifest fields; a resumed collection must match them."""
-    from drivelab.sim.record import StepRecorder, camera_settings
+    from drivelab.data.schema import DEFAULT_SENSORS
+    from drivelab.errors import DataError
+    from drivelab.sim.record import (
+        StepRecorder,
+        camera_settings,
+        collection_sensors,
+        front_settings,
+    )
 
     recorder = StepRecorder(**c.get("recorder", {}))
     collection = {
@@ -269,6 +296,16 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     camera = camera_settings(c.get("camera"))
     if camera is not None:  # the default camera leaves the manifest as it always was
         collection["camera"] = camera
+    sensors = collection_sensors(c.get("sensors"))
+    if sensors != DEFAULT_SENSORS:  # so do the default sensors (topdown only)
+        collection["sensors"] = list(sensors)
+        if "front" in sensors:
+            collection["front"] = front_settings(c.get("front"), recorder.image_size)
+    elif c.get("front"):
+        raise DataError(
+            f"collect.front={c.get('front')} is set but collect.sensors={list(sensors)} does "
+            f"not render the front camera: add +collect.sensors=[topdown,front]."
+        )
     return {
         "image_size": recorder.image_size,
         "bev_size": recorder.bev_size,
@@ -276,6 +313,23 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
         "val_fraction": float(c["val_fraction"]),
         "collection": collection,
     }
+
+
+def _check_same_sensors(manifest: Any, collection: dict[str, Any]) -> None:
+    """A resumed collection must render the sensors (and front camera) the dataset has."""
+    from drivelab.errors import DataError
+
+    if not manifest.path.is_file():
+        return
+    old = manifest.collection or {}
+    for key, default in (("sensors", None), ("front", None)):
+        if old.get(key, default) != collection.get(key, default):
+            raise DataError(
+                f"{manifest.path} was collected with collect.{key}={old.get(key)} (null: the "
+                f"default, top-down image only), this collection asks for collect.{key}="
+                f"{collection.get(key)}: collect into another data directory (data.root=...) "
+                f"rather than mixing sensors in one dataset."
+            )
 
 
 def print_summary(summary: dict[str, Any]) -> None:

@@ -209,13 +209,69 @@ def check_widths(spec: DataSpec, encoder: nn.Module, temporal: nn.Module, planne
         )
 
 
+#: the BEV raster of the example chunk batch (drivelab.sim.bev's default 64 x 64)
+EXAMPLE_BEV_SIZE = (64, 64)
+
+
+def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dict[str, Any]:
+    """A zero chunk batch (:data:`drivelab.data.schema.CHUNK_FIELDS`) of the data's shapes:
+    ``chunks`` chunks of ``length`` frames from an episode start, one window at each chunk's
+    last frame, for dry runs of recurrent models (BEV included, as ``data.source.bev``)."""
+    from drivelab.data.schema import BEV_CHANNELS
+
+    c, n, h, w = chunks, length, *spec.image_size
+    steps = torch.arange(n).repeat(c, 1) * spec.stride
+    chunk = {
+        "image": torch.zeros(c, n, spec.image_channels, h, w, dtype=torch.uint8),
+        "ego": torch.zeros(c, n, spec.ego_dim),
+        "goal": torch.zeros(c, n, spec.goal_dim),
+        "action": torch.zeros(c, n, 2),
+        "action_interval": torch.zeros(c, n, 2),
+        "pose": torch.zeros(c, n, 3),
+        "perturbed": torch.zeros(c, n, dtype=torch.bool),
+        "step": steps,
+        "mask": torch.ones(c, n, dtype=torch.bool),
+        "first": steps == 0,
+        "episode": torch.arange(c),
+        "bev": torch.zeros(c, n, len(BEV_CHANNELS), *EXAMPLE_BEV_SIZE, dtype=torch.uint8),
+    }
+    k = spec.history
+    window = torch.arange(c) * n + (n - 1)
+    lag = torch.arange(k, 0, -1)  # oldest first
+    history_mask = (lag <= n - 1).repeat(c, 1)
+    history_index = torch.where(history_mask, window[:, None] - lag[None, :], 0)
+    return {
+        "chunk": chunk,
+        "window_index": window,
+        "history_index": history_index,
+        "history_mask": history_mask,
+        "ego": torch.zeros(c, spec.ego_dim),
+        "goal": torch.zeros(c, spec.goal_dim),
+        "action": torch.zeros(c, 2),
+        "waypoints": torch.zeros(c, spec.horizon, 2),
+        "waypoint_mask": torch.ones(c, spec.horizon, dtype=torch.bool),
+    }
+
+
+def _describe(batch: Mapping[str, Any]) -> str:
+    parts = []
+    for k, v in batch.items():
+        if isinstance(v, Mapping):
+            parts.append(f"{k} {{{_describe(v)}}}")
+        else:
+            parts.append(f"{k} {list(v.shape)}")
+    return ", ".join(parts)
+
+
 def dry_run(model: nn.Module, spec: DataSpec, losses: nn.Module | None = None) -> None:
     """One forward (and loss) on a zero batch: shapes that contradict the declared widths fail.
 
     ``model``: a :class:`drivelab.model.DrivingModel` (its ``planner`` is read); not imported
-    here, since drivelab.model builds on this module.
+    here, since drivelab.model builds on this module. A recurrent temporal module gets a chunk
+    batch (:func:`example_chunk_batch`), every other model a window batch.
     """
-    batch = spec.example_batch(2)
+    recurrent = bool(getattr(getattr(model, "temporal", None), "recurrent", False))
+    batch = example_chunk_batch(spec) if recurrent else spec.example_batch(2)
     was_training = model.training
     model.eval()
     try:
@@ -224,7 +280,7 @@ def dry_run(model: nn.Module, spec: DataSpec, losses: nn.Module | None = None) -
     except Exception as exc:
         raise CompositionError(
             f"The composed model fails on a zero batch of the data's shapes "
-            f"({', '.join(f'{k} {list(v.shape)}' for k, v in batch.items())}): "
+            f"({_describe(batch)}): "
             f"{type(exc).__name__}: {exc}"
         ) from exc
     finally:

@@ -69,6 +69,13 @@ class SpecWithInputsSchema(SpecSchema):
 
 
 @dataclass
+class FrontSpecSchema(SpecWithInputsSchema):
+    """``data.spec`` of conf/data/expert_front.yaml: the model's image is a camera's field."""
+
+    sensor: str = _missing()
+
+
+@dataclass
 class ChunksSchema:
     length: int | None = _missing()
     step: int | None = _missing()
@@ -87,6 +94,13 @@ class ExpertDataSchema:
     root: str | None = _missing()
     spec: SpecWithInputsSchema = _missing()
     source: Any = _missing()
+
+
+@dataclass
+class ExpertFrontDataSchema(ExpertDataSchema):
+    """conf/data/expert_front.yaml: expert data whose model image is another camera's."""
+
+    spec: FrontSpecSchema = _missing()
 
 
 @dataclass
@@ -143,6 +157,14 @@ class CollectSchema:
     val_fraction: float = _missing()
     recorder: RecorderSchema = _missing()
     noise: NoiseSchema = _missing()
+
+
+@dataclass
+class FrontCollectSchema(CollectSchema):
+    """conf/collect/front.yaml: the sensors recorded and the front camera's arguments."""
+
+    sensors: list[str] = _missing()
+    front: dict[str, Any] = _missing()  # drivelab.sim.camera.FrontCamera's keyword arguments
 
 
 @dataclass
@@ -262,9 +284,11 @@ class RatersSchema:
 SCHEMAS: dict[str, tuple[type, bool]] = {
     "trainer": (TrainerSchema, True),
     "data_expert": (ExpertDataSchema, False),
+    "data_expert_front": (ExpertFrontDataSchema, False),
     "data_synthetic": (SyntheticDataSchema, False),
     "data_mixture": (MixtureDataSchema, False),
     "collect": (CollectSchema, False),
+    "collect_front": (FrontCollectSchema, False),
     "eval": (EvalSchema, False),
     "controller": (ControllerSchema, False),
     "paths": (PathsSchema, False),

@@ -47,6 +47,7 @@ class Encoder(nn.Module, ABC):
     ego_dim: int
     out_dim: int
     num_tokens: int
+    requires: ClassVar[tuple[str, ...]] = ()  # as TemporalModule.requires
 
     @abstractmethod
     def forward(self, image: Tensor, ego: Tensor) -> Tensor:
@@ -64,10 +65,39 @@ class TemporalModule(nn.Module, ABC):
     in_dim: int
     out_dim: int
     uses_history: ClassVar[bool] = True
+    #: A recurrent module (``True``) carries a state from frame to frame instead of reading a
+    #: window of K1 history frames: it trains on chunk batches (``data.batching=chunks``)
+    #: through :meth:`forward_sequence` and drives through :meth:`initial_state` and
+    #: :meth:`step`, the agent keeping one state per episode (docs/architecture.md).
+    recurrent: ClassVar[bool] = False
+    #: What a component reads beyond the window fields: ``"chunk"`` (chunk batches),
+    #: ``"bev"`` (``data.source.bev``). Checked against the data config before any data is
+    #: opened (:func:`drivelab.checks.model_problems`); losses may declare it too.
+    requires: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def forward(self, current: Tensor, history: Tensor, history_mask: Tensor) -> TemporalOutput:
         """Fuse the current frame with its history."""
+
+    # -- recurrent modules (``recurrent = True``) implement these three instead of forward --
+
+    def initial_state(self, batch_size: int, like: Tensor) -> Tensor:
+        """The state before an episode's first frame, ``[B, ...]`` (``like``: dtype/device)."""
+        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
+
+    def step(self, current: Tensor, state: Tensor, first: Tensor) -> tuple[TemporalOutput, Tensor]:
+        """One frame: ``current [B,N,d]``, the state after the previous frame, ``first [B]``
+        (True: the episode starts here, the state is reset) -> (output, new state)."""
+        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
+
+    def forward_sequence(
+        self, tokens: Tensor, chunk: dict[str, Tensor], encoder: nn.Module
+    ) -> TemporalOutput:
+        """Every frame of a chunk batch: ``tokens [C,L,N,d]`` (zeros where
+        ``chunk["mask"]`` is False) -> ``context [C,L,N',d']``, the state reset where
+        ``chunk["first"]`` is True. ``info`` tensors are per chunk frame (``[C,L,...]``) or
+        scalars; ``encoder`` is the model's (e.g. for an EMA target branch)."""
+        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
 
 
 class Planner(nn.Module, ABC):
@@ -82,6 +112,7 @@ class Planner(nn.Module, ABC):
     ego_dim: int
     horizon: int
     produces: ClassVar[str] = "waypoints"
+    requires: ClassVar[tuple[str, ...]] = ()  # as TemporalModule.requires
 
     @abstractmethod
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
@@ -94,6 +125,8 @@ class Loss(nn.Module, ABC):
     ``outputs`` holds ``waypoints`` (planner), ``planner`` (its extras), ``temporal`` (the
     temporal module's info) and ``context`` (the fused tokens ``[B,N,d]`` the planner read).
     """
+
+    requires: ClassVar[tuple[str, ...]] = ()  # as TemporalModule.requires
 
     @abstractmethod
     def forward(self, batch: dict[str, Tensor], outputs: dict[str, Any]) -> dict[str, Tensor]:
@@ -129,9 +162,24 @@ class DataSpec:
     stride: int = 1  # control steps between history frames
     #: ego measurements the model sees (drivelab.data.schema.EGO_FIELDS); the others are zeroed
     ego_inputs: tuple[str, ...] = ("speed", "heading", "steering", "acceleration", "lateral_offset")
+    #: the camera the model's ``image`` comes from (drivelab.data.schema.SENSORS): the top-down
+    #: render (``image`` field) or the front pinhole camera (``front`` field)
+    sensor: str = "topdown"
+    #: that camera's settings (plain data, from the dataset's manifest; None for topdown), so
+    #: a checkpoint drives closed-loop with the camera it was trained on
+    sensor_settings: dict[str, Any] | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "ego_inputs", tuple(self.ego_inputs))
+        from drivelab.data.schema import SENSORS
+
+        if self.sensor not in SENSORS:
+            from drivelab.errors import DataError
+
+            raise DataError(
+                f"data.spec.sensor={self.sensor!r} is unknown; the known sensors are "
+                f"{list(SENSORS)} (topdown: the top-down render, front: the forward camera)."
+            )
 
     def example_batch(self, batch_size: int = 2) -> dict[str, Tensor]:
         """A zero batch of the right shapes, for dry runs of a composed model."""

@@ -33,6 +33,9 @@ class DrivingModel(nn.Module):
         self.temporal = temporal
         self.planner = planner
         self.history_grad = bool(history_grad)
+        bind = getattr(temporal, "bind_encoder", None)
+        if callable(bind):  # e.g. an EMA target copy of the encoder (drivelab-byol)
+            bind(encoder)
 
     def encode(self, image: Tensor, ego: Tensor) -> Tensor:
         """``image [B,C,H,W]``, ``ego [B,E]`` -> ``tokens [B,N,d]``."""
@@ -110,6 +113,68 @@ class DrivingModel(nn.Module):
         history = table[h_index] * h_mask[:, :, None, None].to(table.dtype)
         return current, history, int(len(needed))
 
+    def forward_recurrent(self, batch: Mapping[str, Any]) -> dict[str, Any]:
+        """A recurrent temporal module over a chunk batch: every real frame of every chunk is
+        encoded, the module runs through each chunk in time order (its state reset at
+        ``first``), and each window plans from its current frame's context; the module's
+        ``chunk`` also holds ``window [C,L]``, True at the windows' own frames. Frames before a
+        chunk's first window (its K1 * stride prefix) warm the state up; the closed-loop
+        agent's state has seen every frame since the episode start (docs/architecture.md).
+        ``history_grad=False``: only the windows' own frames are encoded with gradient; the
+        other frames (the warm-up prefix, steps whose label horizon holds collection noise)
+        still advance the state, and the losses still read them, but send the encoder no
+        gradient: a third of the backward passes at the data's ~3 frames per window."""
+        if "chunk" not in batch:
+            raise CompositionError(
+                f"The temporal module '{getattr(self.temporal, 'plugin_name', '?')}' is "
+                "recurrent and trains on consecutive frames: set data.batching=chunks."
+            )
+        chunk = batch["chunk"]
+        c, length = chunk["mask"].shape
+        image, ego = chunk["image"].flatten(0, 1), chunk["ego"].flatten(0, 1)
+        real = torch.nonzero(chunk["mask"].flatten()).squeeze(1)
+
+        def encode(index: Tensor) -> Tensor:  # chunk frames are stored uint8 (CHUNK_FIELDS)
+            frames = image[index]
+            frames = frames.float().div_(255.0) if frames.dtype == torch.uint8 else frames
+            return self.encode(frames, ego[index])
+
+        if self.history_grad:
+            tokens = encode(real)
+            table = tokens.new_zeros(c * length, *tokens.shape[1:]).index_copy(0, real, tokens)
+        else:  # the encoder learns from the windows' frames; the others only carry the state
+            live_index = torch.unique(batch["window_index"])
+            rest = real[~torch.isin(real, live_index)]
+            live = encode(live_index)
+            table = live.new_zeros(c * length, *live.shape[1:])
+            if len(rest):
+                with torch.no_grad():
+                    table = table.index_copy(0, rest, encode(rest))
+            table = table.index_copy(0, live_index, live)
+        window = torch.zeros(c * length, dtype=torch.bool, device=real.device)
+        window[batch["window_index"]] = True  # the frames that are some window's own
+        chunk = {**chunk, "window": window.view(c, length)}
+        t_out = self.temporal.forward_sequence(table.unflatten(0, (c, length)), chunk, self.encoder)
+        context = t_out.context.flatten(0, 1)[batch["window_index"]]
+        p_out = self.planner(context, batch["goal"], batch["ego"])
+        return {
+            "waypoints": p_out.waypoints,
+            "actions": p_out.actions,
+            "context": context,
+            "planner": p_out.extras,
+            "temporal": t_out.info,
+            "frames_encoded": int(len(real)),
+        }
+
+    def after_optimizer_step(self, progress: float) -> None:
+        """Components' post-update hooks (e.g. an EMA target network): ``progress`` is the
+        fraction of training done, in [0, 1]. The training module calls it after every
+        optimiser step."""
+        for part in (self.encoder, self.temporal, self.planner):
+            hook = getattr(part, "after_optimizer_step", None)
+            if callable(hook):
+                hook(progress)
+
     def plan(
         self, current: Tensor, history: Tensor, history_mask: Tensor, goal: Tensor, ego: Tensor
     ) -> dict[str, Any]:
@@ -127,6 +192,8 @@ class DrivingModel(nn.Module):
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         """A window batch or a chunk batch (``"chunk"`` in it): the same outputs per window;
         ``outputs["frames_encoded"]`` counts the frames the encoder ran on."""
+        if self.temporal.recurrent:
+            return self.forward_recurrent(batch)
         if "chunk" in batch:
             current, history, frames = self.encode_chunks(batch)
         else:
@@ -204,6 +271,10 @@ def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[Dri
     temporal = build_component("temporal", cfg["temporal"])
     planner = build_component("planner", cfg["planner"])
     check_widths(spec, encoder, temporal, planner)
+    for part in (encoder, temporal, planner):  # a component's own check of the data it gets
+        hook = getattr(part, "check_spec", None)
+        if callable(hook):
+            hook(spec)
     model = DrivingModel(
         encoder, temporal, planner, history_grad=bool(cfg.get("history_grad", True))
     )

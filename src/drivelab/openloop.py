@@ -98,10 +98,10 @@ def val_windows(cfg: DictConfig, spec: Mapping[str, Any], every: bool = False) -
     manifest = Manifest.load(root)  # a clear "collect it first" error if absent
     size = spec["image_size"]
     size = [size, size] if isinstance(size, int) else list(size)
-    for key, have, want in (
-        ("image_size", list(manifest.image_size), size),
-        ("horizon", manifest.horizon, spec["horizon"]),
-    ):
+    checks = [("horizon", manifest.horizon, spec["horizon"])]
+    if spec.get("sensor", "topdown") == "topdown":  # other cameras: EpisodeSource checks them
+        checks.insert(0, ("image_size", list(manifest.image_size), size))
+    for key, have, want in checks:
         if have != want:
             raise DataError(
                 f"The dataset at {root} has {key}={have} but the model expects "

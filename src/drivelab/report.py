@@ -10,7 +10,8 @@ and running it again rewrites the same files, so it can follow a study while it 
 
 - ``kind: ablation`` -- one row per entry of ``rows`` in that order, mean +- std over seeds
   of DS, SR and Multi-Ability (TEX-Drive Table 4), the paper's numbers beside them, and of
-  any ``metrics: [{column, path, scale}]`` read from result.json (e.g. ``val.val/ade``);
+  any ``metrics: [{column, path, scale}]`` read from result.json (e.g. ``val.val/ade``;
+  ``file: probe.json`` reads that JSON of the job's folder instead);
 - ``kind: abilities`` -- success per ability and their mean (Table 2);
 - ``kind: specialization`` -- routing entropy, temporal persistence, utilisation entropy
   (Table 3, :mod:`drivelab.eval.routing`);
@@ -240,6 +241,21 @@ def _lookup(result: dict[str, Any], path: str) -> float | None:
     return float(node) if isinstance(node, (int, float)) else None
 
 
+def _value(result: dict[str, Any], metric: dict[str, Any]) -> float | None:
+    """A ``metrics:`` entry's number for one job: ``path`` in its result.json, or in another
+    JSON file of the job's folder when the entry names one (``file: probe.json``, written
+    by a step after the job, e.g. BYOL-Drive's linear probe); None where it is missing."""
+    name = metric.get("file")
+    if not name:
+        return _lookup(result, metric["path"])
+    path = Path(result.get("_dir", ".")) / str(name)
+    try:
+        side = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return _lookup(side, metric["path"]) if isinstance(side, dict) else None
+
+
 def _metrics(
     runs: list[dict[str, Any]],
     row: dict[str, Any],
@@ -248,15 +264,16 @@ def _metrics(
     closed_loop: bool = True,
 ) -> None:
     """DS, SR, MA mean and std into ``row``; their t intervals and SR's Wilson into ``extra``;
-    then each of ``more`` (``{column, path[, scale]}``: a number of result.json, e.g. the
-    validation ADE ``val.val/ade``) the same way. ``closed_loop=False`` (a table of
-    open-loop jobs, ``closed_loop: false``): only ``more``."""
+    then each of ``more`` (``{column, path[, scale, file]}``: a number of result.json, e.g.
+    the validation ADE ``val.val/ade``, or of the job folder's ``file``) the same way.
+    ``closed_loop=False`` (a table of open-loop jobs, ``closed_loop: false``): only
+    ``more``."""
     if closed_loop:
         for short in METRICS:
             _summary(_metric_values(runs, short), f"{short}_mean", short, row, extra)
         extra["n_episodes"] = _wilson([_count(r.get("overall")) for r in runs], "sr", extra)
     for m in more:
-        values = [_lookup(r, m["path"]) for r in runs]
+        values = [_value(r, m) for r in runs]
         scale = float(m.get("scale", 1.0))
         _summary(
             [scale * v for v in values if v is not None],
@@ -451,13 +468,12 @@ def _paired_metric(a: list[dict], b: list[dict], metric: dict) -> dict[str, Any]
     """A ``metrics:`` column's ``a - b`` paired by training seed: the mean of the per-seed
     differences and its Student-t 95% interval (``<column>_diff_*``); significant where the
     interval excludes 0 (two seeds or more)."""
-    by_seed = {str(r.get("seed")): _lookup(r, metric["path"]) for r in b}
+    by_seed = {str(r.get("seed")): _value(r, metric) for r in b}
     scale = float(metric.get("scale", 1.0))
     diffs = [
         scale * (va - by_seed[str(r.get("seed"))])
         for r in a
-        if (va := _lookup(r, metric["path"])) is not None
-        and by_seed.get(str(r.get("seed"))) is not None
+        if (va := _value(r, metric)) is not None and by_seed.get(str(r.get("seed"))) is not None
     ]
     mean, _, low, high = stats.mean_ci(diffs)
     col = metric["column"]

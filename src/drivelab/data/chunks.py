@@ -39,7 +39,19 @@ from drivelab.data.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, WAYPOINT_STEPS
 from drivelab.errors import DataError
 
 #: per-step fields every chunk carries beside its frames (CHUNK_FIELDS)
-STEP_ARRAYS = ("ego", "goal", "action", "pose", "perturbed")
+STEP_ARRAYS = ("ego", "goal", "action", "action_interval", "pose", "perturbed")
+
+
+def interval_actions(action: np.ndarray, steps: np.ndarray, step: int) -> np.ndarray:
+    """``[n,2]``: the mean expert action over control steps ``s .. s+step-1`` of each frame
+    step ``s`` (the episode's last steps: what is left), i.e. the action between a chunk
+    frame and the next one (a world model's a_t at the chunk's frame rate)."""
+    action = np.asarray(action, dtype=np.float64)
+    csum = np.concatenate([np.zeros((1, action.shape[1])), np.cumsum(action, axis=0)])
+    start = np.asarray(steps, dtype=np.int64)
+    end = np.minimum(start + int(step), len(action))
+    count = np.maximum(end - start, 1)[:, None]
+    return ((csum[end] - csum[start]) / count).astype(np.float32)
 
 
 def plan_chunks(
@@ -137,6 +149,7 @@ class EpisodeChunks(Dataset):
             "ego": small["ego"][steps] * ds.ego_weights,
             "goal": goal_vectors(small["command"][steps], small["goal_xy"][steps]),
             "action": small["action"][steps].astype(np.float32),
+            "action_interval": interval_actions(small["action"], steps, self.step),
             "pose": small["pose"][steps].astype(np.float32),
             "perturbed": small["perturbed"][steps].astype(bool),
             "step": steps.astype(np.int64),

@@ -47,6 +47,7 @@ from drivelab.data.manifest import Manifest
 from drivelab.data.schema import (
     EGO_DIM,
     GOAL_DIM,
+    SENSORS,
     WAYPOINT_STEPS,
     ego_goal_vectors,
     ego_weights,
@@ -153,10 +154,11 @@ class EpisodeSource:
             )
 
     def _check_manifest(self) -> None:
-        """The dataset on disk must be what data.spec declares (image size, horizon)."""
+        """The dataset on disk must be what data.spec declares (sensor, image size, horizon)."""
         m = self.manifest
+        size = list(m.image_size) if self.spec.sensor == "topdown" else self._check_sensor()
         for key, have, want in (
-            ("image_size", list(m.image_size), list(self.spec.image_size)),
+            ("image_size", size, list(self.spec.image_size)),
             ("horizon", m.horizon, self.spec.horizon),
         ):
             if have != want:
@@ -165,6 +167,51 @@ class EpisodeSource:
                     f"data.spec.{key}={want}: set data.spec.{key} to match, or collect a "
                     f"dataset with that {key} (`make collect`) into another data.source.root."
                 )
+
+    def _check_sensor(self) -> list[int]:
+        """``data.spec.sensor`` must be a camera this dataset recorded; fills
+        ``spec.sensor_settings`` from the manifest (the checkpoint then carries them) and
+        returns that camera's image size."""
+        from dataclasses import replace
+
+        m, sensor = self.manifest, self.spec.sensor
+        collection = m.collection or {}
+        recorded = collection.get("sensors") or ["topdown"]
+        if sensor not in recorded:
+            root = self.root.rstrip("/")
+            base = os.path.basename(root)
+            scale = base[len("expert-") :] if base.startswith("expert-") else "<scale>"
+            raise DataError(
+                f"data.spec.sensor={sensor} but the dataset at {self.root} was collected with "
+                f"collect.sensors={recorded} (no '{SENSORS[sensor]}' field). Collect a dataset "
+                f"with that camera into its own directory, e.g. `make collect SCALE={scale} "
+                f"ARGS=\"'+collect.sensors=[topdown,{sensor}]' data.root={root}-{sensor}\"`, "
+                f"and train on it with data.root={root}-{sensor} +data.spec.sensor={sensor}; "
+                f"the config groups `collect=front data=expert_front` do both for "
+                f"data/expert-<scale>-front (docs/sensors.md)."
+            )
+        settings = collection.get(sensor)
+        if not isinstance(settings, dict) or "size" not in settings:
+            raise DataError(
+                f"The manifest {m.path} lists sensor {sensor} but not its settings "
+                f"(collection.{sensor}); collect the dataset again with drivelab.collect."
+            )
+        if self.spec.sensor_settings is not None and dict(self.spec.sensor_settings) != settings:
+            raise DataError(
+                f"This model's {sensor} camera {dict(self.spec.sensor_settings)} is not the "
+                f"camera of the dataset at {self.root} ({settings}): evaluate it on a dataset "
+                f"collected with its camera."
+            )
+        size = [int(v) for v in settings["size"]]
+        if size != list(self.spec.image_size):
+            raise DataError(
+                f"The dataset at {self.root} recorded its {sensor} camera at size {size} "
+                f"(collect.{sensor}.size), but data.spec.image_size={list(self.spec.image_size)}: "
+                f"set data.spec.image_size={size} to train on it, or collect the camera at the "
+                f"model's size (+collect.{sensor}.size=...) into another data.root."
+            )
+        self.spec = replace(self.spec, sensor_settings=dict(settings))
+        return size
 
     def _verify(self, deep: bool) -> None:
         problems = []
@@ -229,6 +276,8 @@ class EpisodeWindows(Dataset):
     def __init__(self, source: EpisodeSource, records: list, max_windows: int | None):
         spec = source.spec
         self.spec = spec
+        #: the step field the model's ``image`` is read from (data.spec.sensor)
+        self.image_field = SENSORS[spec.sensor]
         self.root = source.root
         self.bev = source.bev
         self.neighbours = source.neighbours
@@ -312,10 +361,10 @@ class EpisodeWindows(Dataset):
         h5 = open_shard(path, rdcc_nbytes=128 * 1024)
         try:  # the full structure check ran at construction (verify=); here only what is read
             h, w = self.spec.image_size
-            image = h5["image"]
+            image = h5[self.image_field]
             if image.shape[1:] != (3, h, w):
                 raise DataError(
-                    f"Shard {path} has images {image.shape[1:]}, data.spec "
+                    f"Shard {path} has '{self.image_field}' frames {image.shape[1:]}, data.spec "
                     f"expects (3, {h}, {w}). {RECOLLECT}"
                 )
             small = {name: h5[name][...] for name in self.small_fields}
@@ -330,7 +379,7 @@ class EpisodeWindows(Dataset):
         except BaseException:
             h5.close()
             raise
-        self._open[episode] = (h5, small, {"image": image})
+        self._open[episode] = (h5, small, {self.image_field: image})
         while len(self._open) > self.max_open_files:
             old = self._open.popitem(last=False)[1][0]
             old.close()
@@ -340,7 +389,10 @@ class EpisodeWindows(Dataset):
         self, entry: tuple[Any, dict, dict], name: str, steps: list[int], path: str
     ) -> np.ndarray:
         """Frames at ``steps`` as uint8, one read per step (h5py's fancy indexing and
-        ``read_direct`` are 2-5x slower per frame); the dataset object is cached per file."""
+        ``read_direct`` are 2-5x slower per frame); the dataset object is cached per file.
+        ``name="image"`` reads the model's image: the field of ``data.spec.sensor``."""
+        if name == "image":
+            name = self.image_field
         h5, _, cache = entry
         ds = cache.get(name)
         if ds is None:

@@ -41,6 +41,11 @@ CHUNK_FIELDS: dict[str, tuple[str, str]] = {
         "consecutive frames)",
         "float32",
     ),
+    "action_interval": (
+        "[C,L,2] mean expert action from the frame's step to the next frame's (a world "
+        "model's a_t between consecutive chunk frames; = action at step=1)",
+        "float32",
+    ),
     "pose": ("[C,L,3] ego world x, y, heading", "float32"),
     "perturbed": ("[C,L] collection noise on the executed action at that step", "bool"),
     "step": ("[C,L] step t of the frame in its episode, -1 where padded", "int64"),
@@ -84,7 +89,10 @@ GOAL_DIM = len(COMMANDS) + 2
 #: What an expert episode stores per control step (10 Hz) on disk, T steps per episode.
 #: Raw physical units; the window source normalises ego by EGO_SCALE. field -> (shape, dtype)
 STEP_FIELDS: dict[str, tuple[str, str]] = {
-    "image": ("[T,3,H,W] rendered top-down RGB the model sees", "uint8"),
+    "image": (
+        "[T,3,H,W] rendered top-down RGB (the model's image with data.spec.sensor=topdown)",
+        "uint8",
+    ),
     "ego": (
         "[T,5] speed m/s, heading rad, steering rad, acceleration m/s^2, lateral offset m",
         "float32",
@@ -107,6 +115,20 @@ STEP_FIELDS: dict[str, tuple[str, str]] = {
         "bool",
     ),
 }
+#: Per-step fields a dataset stores only when collected with them (``collect.sensors``); a
+#: shard without them is complete. field -> (shape, dtype), as STEP_FIELDS.
+OPTIONAL_STEP_FIELDS: dict[str, tuple[str, str]] = {
+    "front": (
+        "[T,3,Hf,Wf] forward-facing pinhole camera RGB (drivelab.sim.camera.FrontCamera; "
+        "collect.sensors includes front, its settings in the manifest's collection.front)",
+        "uint8",
+    ),
+}
+#: the sensors a dataset can record (``collect.sensors``) and the model can see
+#: (``data.spec.sensor``) -> the step field holding its frames
+SENSORS: dict[str, str] = {"topdown": "image", "front": "front"}
+#: what every collection records (the default ``collect.sensors``)
+DEFAULT_SENSORS = ("topdown",)
 BEV_CHANNELS = ("drivable", "lane_lines", "vehicles", "ego", "route", "signal")
 #: divide raw ego measurements by these to get the model's ego vector (order of EGO_FIELDS)
 EGO_SCALE = (20.0, 1.0, 1.0, 5.0, 1.0)

@@ -3,7 +3,8 @@
 Layout of ``<root>/shards/<scenario>/<episode_id>.h5``:
 
 * one dataset per :data:`drivelab.data.schema.STEP_FIELDS` key, with that key's dtype and
-  ``T`` (the episode length) as the first axis;
+  ``T`` (the episode length) as the first axis, plus the
+  :data:`~drivelab.data.schema.OPTIONAL_STEP_FIELDS` it was collected with (``front``);
 * file attributes ``episode_id``, ``scenario``, ``ability``, ``seed``, ``length``,
   ``outcome`` (a JSON object: success, crashed, timed_out, route_completion, ...),
   ``extra`` (JSON of any other metadata), ``drivelab_version``, ``schema_version`` and
@@ -53,7 +54,7 @@ import h5py
 import numpy as np
 
 import drivelab
-from drivelab.data.schema import COMMANDS, STEP_FIELDS
+from drivelab.data.schema import COMMANDS, OPTIONAL_STEP_FIELDS, STEP_FIELDS
 from drivelab.errors import DataError
 
 #: version of the shard layout (fields, dtypes, attributes); bump when a reader must change
@@ -64,7 +65,7 @@ COMPRESSION = "gzip"
 COMPRESSION_LEVEL = 4
 #: steps per chunk for the frame datasets (image, bev); see the module docstring
 FRAME_CHUNK_STEPS = 1
-FRAME_FIELDS = ("image", "bev")
+FRAME_FIELDS = ("image", "bev", "front")
 #: trailing shape after T of every STEP_FIELDS entry; None: any size (the same in one shard)
 TRAILING_SHAPES: dict[str, tuple[int | None, ...]] = {
     "image": (3, None, None),
@@ -76,11 +77,15 @@ TRAILING_SHAPES: dict[str, tuple[int | None, ...]] = {
     "pose": (3,),
     "neighbours": (None, 7),
     "perturbed": (),
+    "front": (3, None, None),  # OPTIONAL_STEP_FIELDS
 }
-if set(TRAILING_SHAPES) != set(STEP_FIELDS):  # keep this table in step with schema.py
+#: every field a shard may hold: STEP_FIELDS always, OPTIONAL_STEP_FIELDS when collected
+ALL_FIELDS: dict[str, tuple[str, str]] = {**STEP_FIELDS, **OPTIONAL_STEP_FIELDS}
+if set(TRAILING_SHAPES) != set(ALL_FIELDS):  # keep this table in step with schema.py
     raise RuntimeError(
         f"drivelab.data.shards.TRAILING_SHAPES covers {sorted(TRAILING_SHAPES)} but "
-        f"schema.STEP_FIELDS has {sorted(STEP_FIELDS)}: update shards.py with the schema."
+        f"schema.STEP_FIELDS + OPTIONAL_STEP_FIELDS have {sorted(ALL_FIELDS)}: update "
+        f"shards.py with the schema."
     )
 REQUIRED_META = ("scenario", "ability", "seed", "outcome")
 _SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -140,9 +145,10 @@ def to_json(value: Any, what: str) -> str:
 
 
 def _check_arrays(episode: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Arrays cast to the STEP_FIELDS dtypes, after checking keys, ranks and one shared T."""
+    """Arrays cast to the STEP_FIELDS dtypes, after checking keys, ranks and one shared T
+    (OPTIONAL_STEP_FIELDS too, where present)."""
     missing = [k for k in STEP_FIELDS if k not in arrays]
-    unknown = [k for k in arrays if k not in STEP_FIELDS]
+    unknown = [k for k in arrays if k not in ALL_FIELDS]
     if missing or unknown:
         raise DataError(
             f"Episode {episode}: arrays must have exactly the STEP_FIELDS keys; missing "
@@ -150,7 +156,9 @@ def _check_arrays(episode: str, arrays: dict[str, np.ndarray]) -> dict[str, np.n
         )
     out: dict[str, np.ndarray] = {}
     length = None
-    for name, (desc, dtype) in STEP_FIELDS.items():
+    for name, (desc, dtype) in ALL_FIELDS.items():
+        if name not in arrays:  # an optional field this episode was not collected with
+            continue
         arr = np.asarray(arrays[name])
         want = np.dtype(dtype)
         if arr.dtype != want and not np.can_cast(arr.dtype, want, casting="same_kind"):
@@ -343,8 +351,10 @@ def check_structure(h5: h5py.File, path: Path | str, length: int | None = None) 
         )
     if length is not None and meta["length"] != length:
         raise _corrupt(path, f"it holds {meta['length']} steps, the manifest says {length}")
-    for name, (desc, dtype) in STEP_FIELDS.items():
+    for name, (desc, dtype) in ALL_FIELDS.items():
         if name not in h5:
+            if name in OPTIONAL_STEP_FIELDS:
+                continue
             raise _corrupt(path, f"field '{name}' ({desc}) is missing")
         ds = h5[name]
         if ds.dtype != np.dtype(dtype) or ds.ndim != 1 + len(TRAILING_SHAPES[name]):
@@ -384,7 +394,7 @@ def verify_shard(
     with open_shard(path) as h5:
         meta = check_structure(h5, path, length)
         if read_data:
-            for name in STEP_FIELDS:
+            for name in (n for n in ALL_FIELDS if n in h5):
                 try:
                     h5[name][...]
                 except OSError as exc:
@@ -416,7 +426,8 @@ def read_episode(
     with open_shard(path) as h5:
         meta = check_structure(h5, path)
         try:
-            arrays = {name: h5[name][...] for name in (fields or tuple(STEP_FIELDS))}
+            names = fields or tuple(n for n in ALL_FIELDS if n in h5)
+            arrays = {name: h5[name][...] for name in names}
         except OSError as exc:
             raise _corrupt(path, f"its data does not decode ({exc})") from exc
     return arrays, meta

@@ -166,9 +166,21 @@ def episode_driving_score(
 
     ``penalties`` overrides entries of :data:`DEFAULT_PENALTIES` (e.g. from YAML).
     """
-    factors = episode_penalties(summary, penalties, sim_hz, speeding_event_s)
     rc = min(1.0, max(0.0, float(summary["route_completion"])))
-    return 100.0 * rc * float(np.prod(list(factors.values())))
+    return 100.0 * rc * episode_infraction_score(summary, penalties, sim_hz, speeding_event_s)
+
+
+def episode_infraction_score(
+    summary: Mapping[str, Any],
+    penalties: Mapping[str, float] | None = None,
+    sim_hz: float = SIM_HZ,
+    speeding_event_s: float = SPEEDING_EVENT_S,
+) -> float:
+    """CARLA's infraction score of one episode in [0, 1]: the product of the penalty factors
+    (DS = 100 * RC * IS per episode; BYOL-Drive's IS column averages it over routes)."""
+    return float(
+        np.prod(list(episode_penalties(summary, penalties, sim_hz, speeding_event_s).values()))
+    )
 
 
 def episode_outcome(
@@ -216,6 +228,9 @@ def _table(
                 "scenario": str(s["scenario"]),
                 "ability": str(s["ability"]),
                 "driving_score": episode_driving_score(s, penalties, sim_hz, speeding_event_s),
+                "infraction_score": episode_infraction_score(
+                    s, penalties, sim_hz, speeding_event_s
+                ),
                 "route_completion": min(1.0, max(0.0, float(s["route_completion"]))),
                 "outcome": episode_outcome(s, sim_hz, blocked_s),
                 "vehicle_crash": bool(s["crashed"]) or bool(s.get("vehicle_collisions")),
@@ -256,6 +271,7 @@ def _group_metrics(df: pd.DataFrame) -> dict[str, Any]:
         "driving_score_std": float(df["driving_score"].std(ddof=0)),
         "success_rate": float((outcome == "success").mean()),
         "route_completion": float(df["route_completion"].mean()),
+        "infraction_score": float(df["infraction_score"].mean()),
         "crash_rate": float((outcome == "crash").mean()),
         "overtime_rate": float((outcome == "overtime").mean()),
         "other_rate": float((outcome == "other").mean()),
@@ -282,7 +298,8 @@ def aggregate(
     """``{"overall": {...}, "per_scenario": {name: {...}}, "per_ability": {name: {...}}}``.
 
     Every table has ``driving_score`` (mean DS, 0-100), ``success_rate``,
-    ``route_completion``, ``crash_rate``, ``overtime_rate`` (fractions in [0, 1]) and
+    ``route_completion``, ``infraction_score`` (mean product of the penalty factors, 0-1),
+    ``crash_rate``, ``overtime_rate`` (fractions in [0, 1]) and
     ``episodes``, plus ``driving_score_std``, ``other_rate``, per-kind collision rates,
     ``off_road_rate``, ``infractions`` (totals; off-road and speeding in seconds),
     ``infractions_per_km`` and ``km_driven`` (None unless every summary has ``distance`` or

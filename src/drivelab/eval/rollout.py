@@ -44,8 +44,12 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
         else:  # constant_velocity: the reference planner plugin behind the same Agent
             from drivelab.training.imitation import ImitationModule
 
+            # it ignores the image: the top-down one, whatever camera data.spec.sensor names
+            spec = {
+                k: v for k, v in settings["spec"].items() if k not in ("sensor", "sensor_settings")
+            }
             _AGENT_CACHE[key] = ImitationModule(
-                model=settings["reference_model"], spec=settings["spec"], optimizer={}
+                model=settings["reference_model"], spec=spec, optimizer={}
             ).eval()
     return ModelAgent(_AGENT_CACHE[key], controller, plan_every=settings.get("plan_every", 1))
 
@@ -57,7 +61,7 @@ class Episode:
         self, kind: str, scenario: str, seed: int, settings: dict[str, Any], gif: bool | str = False
     ):
         from drivelab.eval.gifs import GifRecorder
-        from drivelab.sim.record import StepRecorder
+        from drivelab.sim.record import StepRecorder, sensor_recorder
         from drivelab.sim.suite import make_env
 
         self.kind, self.scenario, self.seed = kind, scenario, int(seed)
@@ -72,7 +76,9 @@ class Episode:
         # config keys over the scenario's default_config()
         self.env = make_env(scenario, config=(settings.get("env_overrides") or {}).get(scenario))
         self.agent = build_agent(kind, settings)
-        self.recorder = StepRecorder(**settings.get("recorder", {}), bev=False)
+        # the camera the agent's model sees (its checkpoint's spec.sensor and camera settings)
+        sensors = sensor_recorder(getattr(self.agent, "spec", None))
+        self.recorder = StepRecorder(**settings.get("recorder", {}), bev=False, **sensors)
         self._no_action = np.zeros(2, np.float32)  # the recorder's action field (unused here)
         self.extras: list[dict[str, np.ndarray]] = []
         self.motion: list[tuple[float, ...]] = []

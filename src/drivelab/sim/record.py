@@ -31,10 +31,17 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import BEV_CHANNELS, STEP_FIELDS
+from drivelab.data.schema import (
+    BEV_CHANNELS,
+    DEFAULT_SENSORS,
+    OPTIONAL_STEP_FIELDS,
+    SENSORS,
+    STEP_FIELDS,
+)
 from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
+from drivelab.sim.image import downsample  # noqa: F401 - re-exported (its old home)
 
 #: columns of one ``neighbours`` row (STEP_FIELDS["neighbours"])
 NEIGHBOUR_FIELDS = ("present", "x", "y", "vx", "vy", "heading", "length")
@@ -59,31 +66,6 @@ def check_render_driver() -> None:
         )
 
 
-def downsample(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Area-average an ``[H, W, 3]`` uint8 frame to ``size = (h, w)``; returns ``[3, h, w]``.
-
-    An integer factor is an exact block mean (numpy); any other ratio uses Pillow's BOX
-    filter, which is the same area average with fractional pixel weights.
-    """
-    h, w = size
-    big_h, big_w = image.shape[:2]
-    if (big_h, big_w) == (h, w):
-        small = image
-    elif big_h % h == 0 and big_w % w == 0:
-        fh, fw = big_h // h, big_w // w
-        acc = np.zeros((h, w, image.shape[2]), dtype=np.uint32)
-        for i in range(fh):  # strided sums: ~10x faster than reshape().mean() on 2 cores
-            for j in range(fw):
-                acc += image[i::fh, j::fw]
-        n = fh * fw
-        small = ((acc + n // 2) // n).astype(np.uint8)
-    else:
-        from PIL import Image
-
-        small = np.asarray(Image.fromarray(image).resize((w, h), Image.Resampling.BOX))
-    return np.ascontiguousarray(small.transpose(2, 0, 1))
-
-
 class StepRecorder:
     """Turns the current env state into one STEP_FIELDS record (see the module docstring).
 
@@ -101,6 +83,12 @@ class StepRecorder:
             (``[r, g, b]``, or one number for all three; None: identity). Set by
             ``collect.camera`` (:func:`camera_settings`) to give a dataset its own sensor
             (Open X-AV's camera gap); closed-loop evaluation never sets them.
+        sensors: which cameras to render (``collect.sensors``, :data:`SENSORS`):
+            ``topdown`` is the ``image`` field (every dataset has it), ``front`` the
+            ``front`` field (:class:`drivelab.sim.camera.FrontCamera`). Closed-loop evaluation
+            renders only the sensor its model sees (:func:`sensor_recorder`).
+        front: the front camera, or keyword arguments for one (its ``size`` defaults to
+            ``image_size``), used when ``sensors`` has ``front``.
     """
 
     def __init__(
@@ -111,6 +99,8 @@ class StepRecorder:
         include_objects: bool = True,
         colour_gain: float | Sequence[float] | None = None,
         colour_offset: float | Sequence[float] | None = None,
+        sensors: Sequence[str] = DEFAULT_SENSORS,
+        front: Any = None,
     ):
         self.image_size = (
             (image_size, image_size)
@@ -129,6 +119,15 @@ class StepRecorder:
         self.include_objects = include_objects
         self.colour_gain = _rgb(colour_gain, "colour_gain", 1.0)
         self.colour_offset = _rgb(colour_offset, "colour_offset", 0.0)
+        self.sensors = check_sensors(sensors, "sensors")
+        self.front = None
+        if "front" in self.sensors:
+            from drivelab.sim.camera import FrontCamera
+
+            if isinstance(front, FrontCamera):
+                self.front = front
+            else:
+                self.front = FrontCamera(**front_settings(front, self.image_size))
 
     @property
     def bev_size(self) -> tuple[int, int] | None:
@@ -250,7 +249,7 @@ class StepRecorder:
             np.asarray(u.goal_position(), dtype=np.float64), ego.position, ego.heading
         )
         out = {
-            "image": self.image(env),
+            "image": self.image(env) if "topdown" in self.sensors else None,
             "ego": self.ego_state(env),
             "command": np.int8(u.command()),
             "goal_xy": goal.astype(np.float32),
@@ -264,6 +263,10 @@ class StepRecorder:
             del out["bev"]
         else:
             out["bev"] = self.bev(env)
+        if out["image"] is None:
+            del out["image"]
+        if self.front is not None:
+            out["front"] = self.front(env)
         return out
 
     __call__ = record
@@ -272,7 +275,7 @@ class StepRecorder:
         """Per-step shape of every STEP_FIELDS entry this recorder produces."""
         h, w = self.image_size
         shapes = {
-            "image": (3, h, w),
+            "image": (3, h, w) if "topdown" in self.sensors else None,
             "ego": (5,),
             "command": (),
             "goal_xy": (2,),
@@ -281,6 +284,7 @@ class StepRecorder:
             "pose": (3,),
             "neighbours": (self.num_neighbours, len(NEIGHBOUR_FIELDS)),
             "perturbed": (),
+            "front": None if self.front is None else self.front.shape,
         }
         return {k: v for k, v in shapes.items() if v is not None}
 
@@ -339,6 +343,74 @@ def camera_settings(camera: Mapping[str, Any] | None) -> dict[str, Any] | None:
     }
 
 
+def check_sensors(sensors: Any, key: str = "collect.sensors") -> tuple[str, ...]:
+    """``sensors`` as a tuple of known sensor names (:data:`SENSORS`), or a DataError listing
+    them."""
+    if isinstance(sensors, str):
+        sensors = [sensors]
+    names = tuple(str(s) for s in (sensors or ()))
+    unknown = [s for s in names if s not in SENSORS]
+    if unknown or not names:
+        what = f"names unknown sensor(s) {unknown}" if unknown else "names no sensor"
+        raise DataError(f"{key} {what}; the known sensors are {list(SENSORS)}.")
+    return tuple(dict.fromkeys(names))  # duplicates dropped, order kept
+
+
+def collection_sensors(sensors: Any) -> tuple[str, ...]:
+    """``collect.sensors`` checked: ``topdown`` must be among them (every dataset stores the
+    ``image`` field); None means the default, :data:`DEFAULT_SENSORS`."""
+    names = DEFAULT_SENSORS if sensors is None else check_sensors(sensors)
+    if "topdown" not in names:
+        raise DataError(
+            f"collect.sensors={list(names)} must include topdown: every dataset stores the "
+            f"top-down image (STEP_FIELDS['image']); write collect.sensors=[topdown,"
+            f"{','.join(n for n in names if n != 'topdown')}]."
+        )
+    return names
+
+
+def front_settings(front: Any, image_size: int | Sequence[int] = 64) -> dict[str, Any]:
+    """``collect.front`` (None or keyword arguments of :class:`~drivelab.sim.camera.FrontCamera`)
+    checked and completed: every camera argument, ``size`` defaulting to ``image_size``, as
+    plain data (what the manifest's ``collection.front`` and a checkpoint's
+    ``spec.sensor_settings`` record)."""
+    import inspect
+
+    from drivelab.sim.camera import FrontCamera
+
+    given = dict(front or {})
+    known = [p for p in inspect.signature(FrontCamera).parameters]
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        raise DataError(f"collect.front has unknown keys {unknown}; FrontCamera takes {known}.")
+    given.setdefault("size", image_size)
+    try:
+        return FrontCamera(**given).settings
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"collect.front={given} is not a valid front camera: {exc}") from exc
+
+
+def sensor_recorder(spec: Any) -> dict[str, Any]:
+    """:class:`StepRecorder` keyword arguments that render what a model with DataSpec ``spec``
+    sees: its sensor only (``sensors``), and for ``front`` the camera of its dataset
+    (``spec.sensor_settings``, saved in the checkpoint). Closed-loop evaluation uses this."""
+    sensor = getattr(spec, "sensor", "topdown") if spec is not None else "topdown"
+    if sensor == "topdown":
+        return {}
+    if sensor == "front":
+        settings = getattr(spec, "sensor_settings", None)
+        if not settings:
+            raise DataError(
+                "This model sees the front camera (data.spec.sensor=front) but carries no camera "
+                "settings (spec.sensor_settings): it was not trained through "
+                "drivelab.data.episodes.EpisodeSource, which copies them from the dataset's "
+                "manifest. Train it on a dataset collected with collect.sensors=[topdown,front]."
+            )
+        return {"sensors": ("front",), "front": dict(settings)}
+    check_sensors([sensor], "data.spec.sensor")
+    raise DataError(f"no recorder for sensor {sensor!r}")
+
+
 # ---------------------------------------------------------------------- episodes
 
 
@@ -346,7 +418,8 @@ def stack_steps(steps: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarr
     """Stack per-step records into the ``[T, ...]`` arrays of STEP_FIELDS."""
     if not steps:
         raise DataError("an episode needs at least one recorded step")
-    out = {k: np.stack([np.asarray(s[k]) for s in steps]) for k in STEP_FIELDS}
+    keys = [*STEP_FIELDS, *(k for k in OPTIONAL_STEP_FIELDS if k in steps[0])]
+    out = {k: np.stack([np.asarray(s[k]) for s in steps]) for k in keys}
     check_steps(out)
     return out
 
@@ -359,9 +432,11 @@ def _rank(spec: str) -> int:
 
 
 def check_steps(arrays: Mapping[str, np.ndarray]) -> None:
-    """Raise :class:`DataError` unless ``arrays`` has exactly the STEP_FIELDS keys, dtypes and
-    ranks, one common ``T`` and :data:`BEV_CHANNELS` bev channels."""
-    missing, extra = set(STEP_FIELDS) - set(arrays), set(arrays) - set(STEP_FIELDS)
+    """Raise :class:`DataError` unless ``arrays`` has exactly the STEP_FIELDS keys (plus any
+    OPTIONAL_STEP_FIELDS), dtypes and ranks, one common ``T`` and :data:`BEV_CHANNELS` bev
+    channels."""
+    fields = {**STEP_FIELDS, **{k: v for k, v in OPTIONAL_STEP_FIELDS.items() if k in arrays}}
+    missing, extra = set(STEP_FIELDS) - set(arrays), set(arrays) - set(fields)
     if missing or extra:
         raise DataError(
             f"episode arrays do not match STEP_FIELDS: missing {sorted(missing)}, "
@@ -369,7 +444,7 @@ def check_steps(arrays: Mapping[str, np.ndarray]) -> None:
         )
     lengths = {k: np.shape(v)[0] if np.ndim(v) else None for k, v in arrays.items()}
     bad = []
-    for key, (spec, dtype) in STEP_FIELDS.items():
+    for key, (spec, dtype) in fields.items():
         arr = np.asarray(arrays[key])
         if arr.dtype != np.dtype(dtype):
             bad.append(f"{key} dtype {arr.dtype} (want {dtype})")

@@ -6,6 +6,7 @@ so a checkpoint rebuilds its own model and loads with ``torch.load(weights_only=
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 from typing import Any
 
@@ -203,6 +204,17 @@ class ImitationModule(L.LightningModule):
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         self.windows_seen += int(batch["waypoints"].shape[0])
         return self._step(batch, "train", batch_idx)
+
+    def on_train_start(self) -> None:
+        est = float(self.trainer.estimated_stepping_batches or 0)
+        self._total_steps = int(est) if math.isfinite(est) and est >= 1 else 0
+
+    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        """After the optimiser step: the components' hooks (an EMA target network's update,
+        its τ scheduled on the fraction of training done, DrivingModel.after_optimizer_step;
+        0 throughout when the run has no step budget)."""
+        total = getattr(self, "_total_steps", 0)
+        self.model.after_optimizer_step(min(self.global_step / total, 1.0) if total else 0.0)
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         self._step(batch, "val")
