@@ -93,7 +93,7 @@ byol-ablation: ## BYOL-Drive Table 4 on the front camera: 4 rows x 3 seeds, line
 	$(call references,byol_table4)
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=$(SCALE) $(BYOL_ARGS_$(SCALE)) $(ARGS); \
 	  status=$$?; \
-	  $(PY) -m drivelab_byol.probe --runs $(BYOL_RUNS); \
+	  $(PY) -m drivelab_byol.probe --runs $(BYOL_RUNS) --max-chunks 300; \
 	  $(PY) -m drivelab_byol.figures --ckpt $(BYOL_RUNS)/byol_table4/full/seed_0/checkpoints/last.ckpt --out results/byol_table4/fig6.png; \
 	  $(PY) -m drivelab.report sweeps/byol_table4.yaml --scale $(SCALE); exit $$status
 

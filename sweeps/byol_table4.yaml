@@ -3,7 +3,7 @@
 # probe of each job's frozen state (probe.json) and Fig. 6 from the full model.
 #   make byol-ablation SCALE=small     # = collection + references + the sweep + probes + report
 #   python -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=small windows_budget=51200
-#   python -m drivelab_byol.probe --runs outputs/sweeps/byol_table4-small
+#   python -m drivelab_byol.probe --runs outputs/sweeps/byol_table4-small --max-chunks 300
 #   python -m drivelab.report sweeps/byol_table4.yaml --scale small
 # Re-runnable: finished jobs are skipped, killed ones resume from last.ckpt.
 defaults:
