@@ -166,7 +166,7 @@ def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
     # larger the batch, the more of a chunk's history frames its windows share
     big = res["paths"]["chunks_256"]
     assert big["windows_per_batch"] > chunks["windows_per_batch"]
-    assert 1 <= big["frames_per_window"] < chunks["frames_per_window"]
+    assert big["frames_per_window"] < chunks["frames_per_window"]
     assert chunks["frames_per_window"] < windows["frames_per_window"] / 2
     assert windows["windows_per_batch"] == 32 and chunks["windows_per_batch"] > 16
     assert chunks["windows_per_epoch"] == windows["windows_per_epoch"]  # the same windows

@@ -179,15 +179,27 @@ class ModelAgent:
         else:
             history, mask = torch.cat([h for h, _ in hist]), torch.cat([m for _, m in hist])
         out = model.plan(tokens, history, mask, goal, ego)
-        waypoints = out["waypoints"].numpy()
+        ModelAgent._store_plans(agents, plans, out["waypoints"], out["planner"], out["temporal"])
+
+    @staticmethod
+    def _store_plans(
+        agents: Sequence[ModelAgent],
+        plans: Sequence[int],
+        waypoints: torch.Tensor,
+        planner: dict[str, Any],
+        temporal: dict[str, Any],
+    ) -> None:
+        """Row r of the plan call's outputs (waypoints, the planner's and the temporal
+        module's per-row tensors) to agent ``plans[r]``."""
         extras = {
             f"{part}/{k}": v.numpy()
-            for part in ("planner", "temporal")
-            for k, v in out[part].items()
-            if torch.is_tensor(v)
+            for part, values in (("planner", planner), ("temporal", temporal))
+            for k, v in values.items()
+            if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(plans)
         }
+        wp = waypoints.numpy()
         for row, j in enumerate(plans):
-            agents[j].plan_waypoints = waypoints[row]
+            agents[j].plan_waypoints = wp[row]
             agents[j].extras = {k: v[row] for k, v in extras.items()}
 
     @staticmethod
@@ -209,18 +221,12 @@ class ModelAgent:
             return
         idx = torch.tensor(plans)
         p_out = model.planner(out.context[idx], goal[idx], ego[idx])
-        waypoints = p_out.waypoints.numpy()
-        extras = {f"planner/{k}": v.numpy() for k, v in p_out.extras.items() if torch.is_tensor(v)}
-        extras.update(
-            {
-                f"temporal/{k}": v[idx].numpy()
-                for k, v in out.info.items()
-                if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(agents)
-            }
-        )
-        for row, j in enumerate(plans):
-            agents[j].plan_waypoints = waypoints[row]
-            agents[j].extras = {k: v[row] for k, v in extras.items()}
+        info = {  # the module's per-agent info, for the agents that plan
+            k: v[idx]
+            for k, v in out.info.items()
+            if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(agents)
+        }
+        ModelAgent._store_plans(agents, plans, p_out.waypoints, p_out.extras, info)
 
     @staticmethod
     def ego_pose(env: Any, record: dict[str, np.ndarray]) -> tuple[np.ndarray, float]:

@@ -65,10 +65,8 @@ class TemporalModule(nn.Module, ABC):
     in_dim: int
     out_dim: int
     uses_history: ClassVar[bool] = True
-    #: A recurrent module (``True``) carries a state from frame to frame instead of reading a
-    #: window of K1 history frames: it trains on chunk batches (``data.batching=chunks``)
-    #: through :meth:`forward_sequence` and drives through :meth:`initial_state` and
-    #: :meth:`step`, the agent keeping one state per episode (docs/architecture.md).
+    #: True for a :class:`RecurrentTemporalModule` (a state from frame to frame instead of a
+    #: window of K1 history frames; docs/architecture.md)
     recurrent: ClassVar[bool] = False
     #: What a component reads beyond the window fields: ``"chunk"`` (chunk batches),
     #: ``"bev"`` (``data.source.bev``). Checked against the data config before any data is
@@ -79,17 +77,27 @@ class TemporalModule(nn.Module, ABC):
     def forward(self, current: Tensor, history: Tensor, history_mask: Tensor) -> TemporalOutput:
         """Fuse the current frame with its history."""
 
-    # -- recurrent modules (``recurrent = True``) implement these three instead of forward --
 
+class RecurrentTemporalModule(TemporalModule):
+    """A temporal module that carries a state from frame to frame:
+    trained over chunk batches by :meth:`forward_sequence`, driven by :meth:`initial_state`
+    and :meth:`step` (the agent keeps one state per episode). The window call runs one frame
+    from a fresh state, so the composition checks and a dry run see the same module."""
+
+    recurrent: ClassVar[bool] = True
+    uses_history: ClassVar[bool] = False
+    requires: ClassVar[tuple[str, ...]] = ("chunk",)
+
+    @abstractmethod
     def initial_state(self, batch_size: int, like: Tensor) -> Tensor:
         """The state before an episode's first frame, ``[B, ...]`` (``like``: dtype/device)."""
-        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
 
+    @abstractmethod
     def step(self, current: Tensor, state: Tensor, first: Tensor) -> tuple[TemporalOutput, Tensor]:
         """One frame: ``current [B,N,d]``, the state after the previous frame, ``first [B]``
         (True: the episode starts here, the state is reset) -> (output, new state)."""
-        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
 
+    @abstractmethod
     def forward_sequence(
         self, tokens: Tensor, chunk: dict[str, Tensor], encoder: nn.Module
     ) -> TemporalOutput:
@@ -97,7 +105,11 @@ class TemporalModule(nn.Module, ABC):
         ``chunk["mask"]`` is False) -> ``context [C,L,N',d']``, the state reset where
         ``chunk["first"]`` is True. ``info`` tensors are per chunk frame (``[C,L,...]``) or
         scalars; ``encoder`` is the model's (e.g. for an EMA target branch)."""
-        raise NotImplementedError(f"{type(self).__name__} is not recurrent")
+
+    def forward(self, current: Tensor, history: Tensor, history_mask: Tensor) -> TemporalOutput:
+        first = torch.ones(current.shape[0], dtype=torch.bool, device=current.device)
+        out, _ = self.step(current, self.initial_state(current.shape[0], current), first)
+        return out
 
 
 class Planner(nn.Module, ABC):

@@ -68,6 +68,33 @@ class DrivingModel(nn.Module):
         tokens = self.encode(frames, egos).unflatten(0, (b, k + 1))
         return tokens[:, 0], tokens[:, 1:]
 
+    def _encode_frames(self, chunk: Mapping[str, Tensor], index: Tensor) -> Tensor:
+        """Tokens of the chunk frames at flat ``index`` (frames are stored uint8, CHUNK_FIELDS)."""
+        frames = chunk["image"].flatten(0, 1)[index]
+        frames = frames.float().div_(255.0) if frames.dtype == torch.uint8 else frames
+        return self.encode(frames, chunk["ego"].flatten(0, 1)[index])
+
+    def _frame_table(
+        self, chunk: Mapping[str, Tensor], needed: Tensor, grad_set: Tensor, live_grad: bool
+    ) -> tuple[Tensor, Tensor | None]:
+        """Tokens of every chunk frame in ``needed`` at its flat index (zeros elsewhere), and
+        the tokens of ``grad_set`` (None with ``history_grad``: every needed frame is encoded
+        with gradient). Without ``history_grad`` only ``grad_set`` (the windows' own frames)
+        is encoded with gradient; ``live_grad``: whether the table's rows of those frames
+        keep it (the recurrent path) or are detached (window history reads no gradient)."""
+        n = chunk["mask"].numel()
+        if self.history_grad:
+            tokens = self._encode_frames(chunk, needed)
+            return tokens.new_zeros(n, *tokens.shape[1:]).index_copy(0, needed, tokens), None
+        rest = needed[~torch.isin(needed, grad_set)]
+        live = self._encode_frames(chunk, grad_set)
+        table = live.new_zeros(n, *live.shape[1:])
+        if len(rest):
+            with torch.no_grad():
+                table = table.index_copy(0, rest, self._encode_frames(chunk, rest))
+        table = table.index_copy(0, grad_set, live if live_grad else live.detach())
+        return table, live
+
     def encode_chunks(self, batch: Mapping[str, Any]) -> tuple[Tensor, Tensor, int]:
         """A chunk batch (:mod:`drivelab.data.chunks`): every frame a window reads is encoded
         once, then each window takes its current tokens and its K1 history tokens from them.
@@ -78,16 +105,9 @@ class DrivingModel(nn.Module):
         with gradient only where they are some window's current frame and history tokens
         carry none, so loss and gradients equal the window path's on the same windows.
         """
-        chunk = batch["chunk"]
-        image, ego = chunk["image"].flatten(0, 1), chunk["ego"].flatten(0, 1)
-
-        def frames(index: Tensor) -> Tensor:  # chunk frames are stored uint8 (CHUNK_FIELDS)
-            picked = image[index]
-            return picked.float().div_(255.0) if picked.dtype == torch.uint8 else picked
-
         w_index = batch["window_index"]
         if not self.temporal.uses_history:
-            current = self.encode(frames(w_index), ego[w_index])
+            current = self._encode_frames(batch["chunk"], w_index)
             return (
                 current,
                 current.new_zeros(len(w_index), 0, *current.shape[1:]),
@@ -96,19 +116,10 @@ class DrivingModel(nn.Module):
         h_index, h_mask = batch["history_index"], batch["history_mask"]
         needed = torch.unique(torch.cat([w_index, h_index[h_mask]]))
         grad_set = torch.unique(w_index)
-        if self.history_grad:
-            tokens = self.encode(frames(needed), ego[needed])
-            table = tokens.new_zeros(image.shape[0], *tokens.shape[1:])
-            table = table.index_copy(0, needed, tokens)
+        table, live = self._frame_table(batch["chunk"], needed, grad_set, live_grad=False)
+        if live is None:  # history_grad: every frame with gradient
             current = table[w_index]
         else:
-            rest = needed[~torch.isin(needed, grad_set)]
-            live = self.encode(frames(grad_set), ego[grad_set])
-            table = live.new_zeros(image.shape[0], *live.shape[1:])
-            with torch.no_grad():
-                if len(rest):
-                    table[rest] = self.encode(frames(rest), ego[rest])
-                table[grad_set] = live.detach()
             current = live[torch.searchsorted(grad_set, w_index)]
         history = table[h_index] * h_mask[:, :, None, None].to(table.dtype)
         return current, history, int(len(needed))
@@ -131,26 +142,11 @@ class DrivingModel(nn.Module):
             )
         chunk = batch["chunk"]
         c, length = chunk["mask"].shape
-        image, ego = chunk["image"].flatten(0, 1), chunk["ego"].flatten(0, 1)
         real = torch.nonzero(chunk["mask"].flatten()).squeeze(1)
-
-        def encode(index: Tensor) -> Tensor:  # chunk frames are stored uint8 (CHUNK_FIELDS)
-            frames = image[index]
-            frames = frames.float().div_(255.0) if frames.dtype == torch.uint8 else frames
-            return self.encode(frames, ego[index])
-
-        if self.history_grad:
-            tokens = encode(real)
-            table = tokens.new_zeros(c * length, *tokens.shape[1:]).index_copy(0, real, tokens)
-        else:  # the encoder learns from the windows' frames; the others only carry the state
-            live_index = torch.unique(batch["window_index"])
-            rest = real[~torch.isin(real, live_index)]
-            live = encode(live_index)
-            table = live.new_zeros(c * length, *live.shape[1:])
-            if len(rest):
-                with torch.no_grad():
-                    table = table.index_copy(0, rest, encode(rest))
-            table = table.index_copy(0, live_index, live)
+        # the encoder learns from the windows' frames alone without history_grad; the others
+        # carry the state (with gradient into the temporal module, none into the encoder)
+        live_index = torch.unique(batch["window_index"])
+        table, _ = self._frame_table(chunk, real, live_index, live_grad=True)
         window = torch.zeros(c * length, dtype=torch.bool, device=real.device)
         window[batch["window_index"]] = True  # the frames that are some window's own
         chunk = {**chunk, "window": window.view(c, length)}

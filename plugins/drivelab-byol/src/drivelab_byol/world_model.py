@@ -1,5 +1,5 @@
 """P_φ, U_φ and the EMA target encoder E_ξ: BYOL-Drive's state prediction (Sec. 4.1.2,
-Fig. 3, Algorithm 1), a recurrent temporal module (``recurrent = True``, drivelab.contracts).
+Fig. 3, Algorithm 1), a recurrent temporal module (drivelab.contracts.RecurrentTemporalModule).
 
 Per frame t of a chunk (frames ``data.chunks.step`` control steps apart):
 
@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from drivelab.contracts import TemporalModule, TemporalOutput
+from drivelab.contracts import RecurrentTemporalModule, TemporalOutput
 
 from .encoder import split_tokens
 from .gaussian import ema_update, reparameterise, tau_schedule
@@ -40,12 +40,8 @@ SAMPLING = ("train", "always", "never")
 LOSS_FRAMES = ("windows", "all")
 
 
-class BYOLWorldModel(TemporalModule):
+class BYOLWorldModel(RecurrentTemporalModule):
     """Module docstring. ``in_dim``: the encoder's 2 C_s; ``grid``: its (H_b, W_b)."""
-
-    recurrent = True
-    uses_history = False
-    requires = ("chunk",)
 
     def __init__(
         self,
@@ -140,16 +136,6 @@ class BYOLWorldModel(TemporalModule):
         h = torch.where(first.to(state.device)[:, None], torch.zeros_like(state), state)
         out = TemporalOutput(self._context(s, h))
         return out, self.cell(self.embed(s), h)
-
-    def forward(self, current: Tensor, history: Tensor, history_mask: Tensor) -> TemporalOutput:
-        """A single frame from a fresh state (the contract's window call; training and the
-        closed loop use :meth:`forward_sequence` and :meth:`step`)."""
-        out, _ = self.step(
-            current,
-            self.initial_state(current.shape[0], current),
-            torch.ones(current.shape[0], dtype=torch.bool),
-        )
-        return out
 
     def forward_sequence(
         self, tokens: Tensor, chunk: dict[str, Tensor], encoder: nn.Module
