@@ -18,7 +18,7 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 stf-predictor sac-study byol-ablation report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -169,10 +169,33 @@ sac-study: ## STF-SAC decision tables: SAC with STF / EGCN / BiLSTM / no predict
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name stf_sac scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/stf_sac.yaml --scale $(SCALE); exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4|stf_predictor|stf_sac SCALE=...)
+dreamer: ## Think2Drive: the Dreamer planner on the straight roads (30 min at small), then the evaluator (ARGS=)
+	$(PY) -m drivelab.rl experiment=think2drive/dreamer scale=$(SCALE) $(ARGS)
+
+T2D_REFS = outputs/sweeps/think2drive-$(SCALE)/references
+T2D_EVAL = eval.scenarios=[main_road_merge,overtake,hard_brake,cut_in,speed_limit] eval.episodes_per_scenario=$(if $(filter smoke,$(SCALE)),1,$(if $(filter paper,$(SCALE)),100,20)) eval.gifs_per_scenario=0
+dreamer-study: ## Think2Drive Table 2: Dreamer vs model-free SAC, same wall-clock budget, 3 seeds -> results/think2drive (+ Fig. 2)
+	test -f $(T2D_REFS)/constant_velocity/eval.json || $(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/constant_velocity
+	test -f $(T2D_REFS)/expert/eval.json || $(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/expert
+	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/think2drive.yaml --scale $(SCALE); \
+	  $(PY) -m drivelab_dreamer.figures imagine --ckpt outputs/sweeps/think2drive-$(SCALE)/think2drive/dreamer/seed_0/checkpoints/last.ckpt --out results/think2drive/fig2.png; exit $$status
+
+T2D_STRAIGHT = collect.scenarios=[main_road_merge,overtake,hard_brake,cut_in,speed_limit]
+dreamer-students: ## Think2Drive+TCP: the default model on the rule expert's and on the Dreamer's data (CKPT=, default: dreamer-study seed 0) -> results/think2drive/students
+	$(PY) -m drivelab.collect scale=$(SCALE) $(T2D_STRAIGHT) data.root=data/expert-$(SCALE)-t2d-rule
+	$(PY) -m drivelab.collect scale=$(SCALE) $(T2D_STRAIGHT) expert=checkpoint ckpt=$(or $(CKPT),outputs/sweeps/think2drive-$(SCALE)/think2drive/dreamer/seed_0/checkpoints/last.ckpt) data.root=data/expert-$(SCALE)-t2d-dreamer
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name think2drive_students scale=$(SCALE) $(T2D_EVAL) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/think2drive_students.yaml --scale $(SCALE); exit $$status
+
+dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> results/think2drive/bricks.{png,csv}
+	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
+	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
+
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4|stf_predictor|stf_sac|think2drive SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
-bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost
+bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl
 	$(PY) -m bench
 	$(PY) -m bench.lightning_overhead
 	$(PY) -m bench.closed_loop
@@ -180,6 +203,7 @@ bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medi
 	$(PY) -m bench.oxav
 	$(PY) -m bench.camera
 	$(PY) -m bench.byol
+	$(PY) -m bench.dreamer --out bench/dreamer.json
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

@@ -10,9 +10,9 @@ defaults:
   - eval: default
   - controller: pid
   - _self_
-  - experiment: null
   - scale: small
   - rl_scale: ${scale}
+  - experiment: null   # last, as lightning-hydra-template: an experiment wins over the scale
 
 task_name: rl
 seed: 0
@@ -25,6 +25,8 @@ eval:
   reference_planner: null # (imitation's constant-velocity row reads the imitation data spec)
 rl:
   env_steps: 20000        # transitions collected: the budget (rl_scale sets it per scale)
+  time_budget_s: null     # seconds of training (resumes included) that end the run first
+  replay_priority: 0.0    # sequence replays: batch fraction ending on a terminal step
   num_envs: 2             # environments stepped together (worker processes: 1.8x on 2 cores)
   asynchronous: true      # false: all envs in this process (no overlap with the updates)
   learning_starts: 1000   # uniform random actions before the first update

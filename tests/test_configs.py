@@ -42,6 +42,7 @@ GROUPS = (
     "scale",
     "experiment",
     "collect",
+    "expert",  # drivelab.collect's only (not in train.yaml): tests/test_collect_checkpoint.py
     "eval",
     "controller",
     "hydra/launcher",  # composed with every sweep in tests/test_launchers.py

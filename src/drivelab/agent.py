@@ -434,17 +434,25 @@ class StatePolicyAgent(ABC):
     """A policy over the RL state in the loop (:class:`drivelab.rl.observation.StateBuilder`,
     read from the simulator): :meth:`decide` every ``repeat`` control steps, the action held
     in between, the tracks ticked after every step, exactly as :class:`drivelab.rl.envs.
-    DrivingEnv` trains. Subclasses say how a state becomes an action."""
+    DrivingEnv` trains. ``state`` is the env's ``rl.state`` (``{bev: {...}}``: the BEV
+    history and ego history at policy steps of ``repeat`` control steps, each decided action
+    recorded). Subclasses say how a state becomes an action."""
 
     kind = "model"
     needs_observation = False  # the state is read from the simulator, no camera frame
 
-    def __init__(self, repeat: int, neighbours: int, torch_threads: int | None = 1):
+    def __init__(
+        self,
+        repeat: int,
+        neighbours: int,
+        torch_threads: int | None = 1,
+        state: Any = None,
+    ):
         from drivelab.rl.observation import StateBuilder
 
         self.spec = None
         self.repeat = int(repeat)
-        self.state = StateBuilder(neighbours=neighbours)
+        self.state = StateBuilder.from_config(state, neighbours=neighbours, every=self.repeat)
         self.torch_threads = torch_threads
         self.extras: dict[str, np.ndarray] = {}
         self.waypoints = None
@@ -469,6 +477,8 @@ class StatePolicyAgent(ABC):
                 self.action = np.asarray(self.decide(self.state.observe(env)), np.float32)
             finally:
                 torch.set_num_threads(threads)
+            # the env clips what it applies; the state records the applied action
+            self.state.record_action(np.clip(self.action.reshape(2), -1.0, 1.0))
         self.t += 1
         return self.action.reshape(2)
 
@@ -476,14 +486,32 @@ class StatePolicyAgent(ABC):
 class PolicyAgent(StatePolicyAgent):
     """An RL policy (:class:`drivelab.training.reinforcement.ReinforcementModule`) in the loop:
     its deterministic action (the squashed Gaussian's mode for SAC) on the state it trained
-    on, every ``rl.action_repeat`` control steps."""
+    on (``rl.state``), every ``rl.action_repeat`` control steps."""
 
     def __init__(self, module: Any, torch_threads: int | None = 1):
-        super().__init__(module.rl["action_repeat"], module.neighbours, torch_threads)
+        super().__init__(
+            module.rl["action_repeat"], module.neighbours, torch_threads, module.rl.get("state")
+        )
         self.module = self.model = module.eval()
+        self.memory = None  # a recurrent planner's state in this episode (reset per episode)
 
     def decide(self, state: dict[str, np.ndarray]) -> np.ndarray:
-        obs = {k: torch.from_numpy(np.asarray(v, np.float32))[None] for k, v in state.items()}
+        # the env's dtypes, as the training module keeps them: float32, the BEV masks uint8
+        dtypes = self.state.dtypes
+        obs = {k: torch.from_numpy(np.asarray(v, dtypes[k]))[None] for k, v in state.items()}
         with torch.inference_mode():
             obs = self.module.add_predictions(obs)
-            return self.module.act(obs, deterministic=True)[0].numpy()
+            if not getattr(self.module, "sequences", False):
+                return self.module.act(obs, deterministic=True)[0].numpy()
+            # a recurrent planner (a world model's belief): one state per episode
+            planner = self.module.planner
+            first = torch.tensor([self.memory is None])
+            memory = self.memory if self.memory is not None else planner.initial_state(1)
+            action, self.memory = planner.act_step(
+                *self.module.features(obs), memory, first, deterministic=True
+            )
+            return action[0].numpy()
+
+    def reset(self, env: Any) -> None:
+        super().reset(env)
+        self.memory: dict[str, torch.Tensor] | None = None

@@ -33,6 +33,18 @@ collection records ``collection.sensors`` and ``collection.front`` (every camera
 the manifest, and a resumed one must ask for the same. Collect it into its own directory
 (docs/sensors.md): ``make collect SCALE=small ARGS="+collect.sensors=[topdown,front]
 data.root=data/expert-small-front"``.
+
+``expert=checkpoint ckpt=PATH`` (conf/expert/; default ``expert=rule``, the privileged
+rule-based expert) collects with a trained policy as the expert (Think2Drive Sec. 4.4): each
+worker loads the checkpoint once and drives every episode with the agent the evaluator builds
+for it (:func:`drivelab.eval.rollout.build_agent`), ``reset(env)`` at each episode start (a
+recurrent planner keeps no state from the previous episode), then ``act(env, record)`` per
+control step. The shards are the rule expert's format, field for field (``action``: the
+agent's action, before collection noise). The manifest's ``collection.expert`` records the
+checkpoint (:func:`expert_meta`: path, sha256, planner, the scenarios it trained on) and a
+resumed collection must ask for the same weights; ``expert=rule`` records nothing there, so the
+default manifest stays what it was. ``expert`` and ``ckpt`` are keys of this command only
+(not of conf/train.yaml: no training run's config hash changes).
 """
 
 from __future__ import annotations
@@ -73,11 +85,104 @@ def planned_episodes(collect: dict[str, Any]) -> list[tuple[str, int]]:
     return [(name, seed) for name in names for seed in range(first, first + n)]
 
 
+#: the ``expert`` options (conf/expert/)
+EXPERTS = ("rule", "checkpoint")
+
+
+def expert_meta(cfg: DictConfig) -> dict[str, Any] | None:
+    """The manifest's ``collection.expert``: None for the rule-based expert (``expert=rule``
+    or no ``expert`` key, as in the pipeline's collection), else the checkpoint's ``kind``,
+    ``ckpt`` (absolute path), ``sha256``, ``planner`` and the ``scenarios`` it trained on.
+    Loads the checkpoint, so a missing, unreadable or non-acting one fails here, in the main
+    process, before any worker starts."""
+    from drivelab.checkpoint import load_model
+    from drivelab.data.shards import sha256_file
+    from drivelab.errors import DataError
+
+    node = cfg.get("expert")
+    kind = str(node.get("kind", "rule")) if node is not None else "rule"
+    if kind not in EXPERTS:
+        raise DrivelabError(
+            f"expert.kind={kind} is unknown: use expert=rule (the privileged rule-based "
+            f"expert, the default) or expert=checkpoint ckpt=PATH (a trained policy)."
+        )
+    if kind == "rule":
+        if cfg.get("ckpt"):
+            raise DrivelabError(
+                f"ckpt={cfg.ckpt} is set but the expert is the rule-based one (expert=rule): "
+                f"add expert=checkpoint to collect with that checkpoint, or drop ckpt=."
+            )
+        return None
+    ckpt = node.get("ckpt")
+    if not ckpt:
+        raise DrivelabError(
+            "expert=checkpoint needs ckpt=PATH: a policy checkpoint from python -m drivelab.rl "
+            "(RUN/checkpoints/last.ckpt)."
+        )
+    path = Path(str(ckpt)).expanduser().resolve()
+    module = load_model(path)  # DataError: missing, truncated, not a drivelab checkpoint
+    if not getattr(module, "acts", False):
+        raise DataError(
+            f"ckpt={ckpt} is an imitation model (drivelab.train), not a policy: expert=checkpoint "
+            f"drives a policy trained by python -m drivelab.rl (RUN/checkpoints/last.ckpt). "
+            f"Evaluate an imitation model with python -m drivelab.evaluate agent=checkpoint."
+        )
+    hp = dict(getattr(module, "hparams", {}) or {})
+    scenarios = (hp.get("rl") or {}).get("scenarios")
+    return {
+        "kind": "checkpoint",
+        "ckpt": str(path),
+        "sha256": sha256_file(path),
+        "planner": ((hp.get("model") or {}).get("planner") or {}).get("name"),
+        "scenarios": list(scenarios) if scenarios is not None else None,
+    }
+
+
+def expert_agent(expert: dict[str, Any] | None, controller: dict[str, Any] | None = None) -> Any:
+    """The agent that drives one collection episode (``reset(env)``, then ``act(env,
+    record)``): the rule-based expert (:class:`drivelab.agent.ExpertAgent`, i.e.
+    ``make_expert``) for None, else the evaluator's agent for the checkpoint of
+    :func:`expert_meta` (its module cached per process: loaded once per worker)."""
+    from drivelab.agent import ExpertAgent
+
+    if expert is None:
+        return ExpertAgent()
+    from drivelab.eval.rollout import build_agent
+
+    return build_agent(
+        "checkpoint", {"controller": controller or {}, "ckpt": expert["ckpt"], "plan_every": 1}
+    )
+
+
+def _observer(agent: Any, recorder: dict[str, Any]) -> Any:
+    """``env -> record`` for ``agent.act``: what the evaluator gives it (its own camera from
+    :func:`drivelab.sim.record.sensor_recorder`, no BEV) if it needs an observation, else
+    ``{}`` (the expert and RL policies read the simulator)."""
+    import numpy as np
+
+    if not getattr(agent, "needs_observation", False):
+        return lambda env: {}
+    from drivelab.sim.record import StepRecorder, sensor_recorder
+
+    own = StepRecorder(**recorder, bev=False, **sensor_recorder(getattr(agent, "spec", None)))
+    no_action = np.zeros(2, np.float32)
+    return lambda env: own.record(env, no_action)
+
+
+def describe_expert(expert: dict[str, Any] | None) -> str:
+    """``collection.expert`` in words, for messages and logs."""
+    if expert is None:
+        return "the rule-based expert (expert=rule)"
+    return (
+        f"checkpoint {expert.get('ckpt')} (planner {expert.get('planner')}, sha256 "
+        f"{str(expert.get('sha256'))[:12]}, expert=checkpoint)"
+    )
+
+
 def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dict, dict]:
     """Drive one expert episode and record every control step (runs in a worker)."""
     import numpy as np
 
-    from drivelab.sim.expert import make_expert
     from drivelab.sim.noise import ActionNoise
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import SCENARIOS, make_env
@@ -90,8 +195,9 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
     noise.reset(scenario, seed)
     try:
         env.reset(seed=seed)
-        expert = make_expert(env)
-        expert.reset(env)
+        agent = expert_agent(settings.get("expert"), settings.get("controller"))
+        agent.reset(env)  # every episode: a recurrent planner starts from a fresh state
+        observe = _observer(agent, settings.get("recorder", {}))
         recorder = StepRecorder(
             **settings.get("recorder", {}),
             colour_gain=camera.get("colour_gain"),
@@ -103,7 +209,7 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
         info: dict[str, Any] = {}
         total_reward = 0.0
         while True:
-            action = np.asarray(expert.act(env), dtype=np.float32)
+            action = np.asarray(agent.act(env, observe(env)), dtype=np.float32).reshape(2)
             executed, perturbed = noise(action)
             steps.append(recorder.record(env, action, perturbed))
             _, reward, terminated, truncated, info = env.step(executed)
@@ -184,6 +290,7 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
     camera = meta["collection"].get("camera")
     for m in {id(dataset): dataset, id(manifest): manifest}.values():
         _check_same_sensors(m, meta["collection"])
+        _check_same_expert(m, meta["collection"].get("expert"))
         if m.path.is_file() and (m.collection or {}).get("camera") != camera:
             raise DataError(
                 f"{m.path} was collected with collect.camera="
@@ -206,12 +313,19 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
         workers,
         root,
     )
+    expert = meta["collection"].get("expert")
+    if expert is not None:
+        log.info("the expert: %s", describe_expert(expert))
     settings = {
         "recorder": c.get("recorder", {}),
         "noise": c.get("noise") or {},
         "camera": camera,
         "sensors": meta["collection"].get("sensors"),
         "front": meta["collection"].get("front"),
+        "expert": expert,
+        "controller": OmegaConf.to_container(cfg.controller, resolve=True)
+        if cfg.get("controller") is not None
+        else None,
     }
     failures: list[str] = []
     started = time.perf_counter()
@@ -222,7 +336,10 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
         TimeElapsedColumn(),
         transient=False,
     ) as progress:
-        task = progress.add_task("collecting expert episodes", total=len(jobs))
+        task = progress.add_task(
+            f"collecting {'expert' if expert is None else expert['planner'] or 'policy'} episodes",
+            total=len(jobs),
+        )
         if workers == 1:
             for s, seed in jobs:
                 manifest.add(_collect_one(s, seed, str(root), settings))
@@ -306,6 +423,9 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
             f"collect.front={c.get('front')} is set but collect.sensors={list(sensors)} does "
             f"not render the front camera: add +collect.sensors=[topdown,front]."
         )
+    expert = expert_meta(cfg)
+    if expert is not None:  # the rule expert (expert=rule) leaves the manifest as it was too
+        collection["expert"] = expert
     return {
         "image_size": recorder.image_size,
         "bev_size": recorder.bev_size,
@@ -330,6 +450,27 @@ def _check_same_sensors(manifest: Any, collection: dict[str, Any]) -> None:
                 f"{collection.get(key)}: collect into another data directory (data.root=...) "
                 f"rather than mixing sensors in one dataset."
             )
+
+
+def _check_same_expert(manifest: Any, expert: dict[str, Any] | None) -> None:
+    """A resumed collection must drive the expert the dataset was made with: the same kind
+    and, for a checkpoint, the same weights (sha256; the file may have moved)."""
+    from drivelab.errors import DataError
+
+    if not manifest.path.is_file():
+        return
+    old = (manifest.collection or {}).get("expert")
+
+    def identity(e: dict[str, Any] | None) -> tuple[Any, ...]:
+        return ("rule",) if e is None else (e.get("kind"), e.get("sha256"))
+
+    if identity(old) != identity(expert):
+        raise DataError(
+            f"{manifest.path} was collected by {describe_expert(old)}, this collection asks "
+            f"for {describe_expert(expert)}: collect into another data directory "
+            f"(data.root=...) rather than mixing two experts in one dataset (to train on it "
+            f"as it is from make train / drivelab.pipeline, pass collect.in_pipeline=false)."
+        )
 
 
 def print_summary(summary: dict[str, Any]) -> None:
@@ -358,7 +499,18 @@ def _task(cfg: DictConfig) -> None:
 
 # collect.shard and merge exist for this command only: keys in conf/ would change every
 # training run's config hash (conf/collect is part of it)
-main = hydra_entry(_task, overrides=["task_name=collect", "+collect.shard=null", "+merge=false"])
+# (expert, conf/expert/, and ckpt likewise: the pipeline's collection has neither, i.e. the
+# rule expert)
+main = hydra_entry(
+    _task,
+    overrides=[
+        "task_name=collect",
+        "+collect.shard=null",
+        "+merge=false",
+        "+expert=rule",
+        "+ckpt=null",
+    ],
+)
 
 
 if __name__ == "__main__":

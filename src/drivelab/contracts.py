@@ -40,10 +40,15 @@ class PlannerOutput:
 #: The observation fields an encoder may read (``Encoder.reads``): field -> what it holds, per
 #: sample. Imitation data provides ``image`` and ``ego`` (plus ``bev`` with data.source.bev);
 #: the RL environments (:mod:`drivelab.rl.observation`) provide ``ego``, ``goal``,
-#: ``neighbours``, ``tracks`` and, with a trajectory predictor configured, ``predictions``.
+#: ``neighbours``, ``tracks`` and, with a trajectory predictor configured, ``predictions``;
+#: with ``rl.state.bev`` also ``bev`` (its RL layout) and ``ego_history``.
 OBSERVATION_FIELDS: dict[str, str] = {
     "image": "[C,H,W] the camera frame in [0, 1] (data.spec.sensor)",
-    "bev": "[6,Hb,Wb] the BEV semantic masks in [0, 1]",
+    "bev": "[6,Hb,Wb] the BEV semantic masks in [0, 1]; in the RL env (rl.state.bev) uint8 "
+    "0-255 [4+2T,H,W]: drivable, lane_lines, ego, route, then (vehicles, signal) at T policy "
+    "steps, oldest first, all in the current ego frame (docs/think2drive-env.md)",
+    "ego_history": "[3P] (speed / EGO_SCALE speed, acc, steer) applied at the P previous "
+    "policy steps, oldest first, zeros before the episode start (rl.state.bev.previous)",
     "ego": "[E] the ego vector (drivelab.data.schema.EGO_FIELDS / EGO_SCALE)",
     "goal": "[G] route command one-hot + goal (x, y) / GOAL_SCALE, ego frame",
     "neighbours": "[M,5] present, x, y, vx, vy of the M nearest vehicles in the region of "
@@ -187,8 +192,48 @@ class ActingPlanner(Planner):
         and temporal module; ``optimizers`` are :meth:`optimizer_groups`' by name, stepped
         here after ``backward(loss)``. Returns named scalars to log."""
 
+    def random_actions(self, n: int) -> Tensor:
+        """The warm-up's actions before ``rl.learning_starts``: uniform in [-1, 1]^2."""
+        return torch.rand(int(n), 2) * 2.0 - 1.0
+
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
         return PlannerOutput(actions=self.act(context, goal, ego, deterministic=True))
+
+
+class RecurrentActingPlanner(ActingPlanner):
+    """An acting planner with a state per environment (a world model's belief) that learns
+    from replayed *sequences* (``replay = "sequences"``: B x ``sequence_length`` steps).
+
+    :meth:`act_step` advances the state with one observation (rows with ``first`` start an
+    episode: the state resets there). A sequence batch holds ``obs`` fields ``[B, T, ...]``,
+    ``action`` (a_{t-1}, the action that led to obs t; zero at an episode's first step),
+    ``reward`` (r_t, received on arriving at obs t), ``terminal`` and ``first`` ``[B, T]``.
+    :meth:`act` is one step from a fresh state.
+    """
+
+    replay: ClassVar[str] = "sequences"
+    sequence_length: int
+
+    @abstractmethod
+    def initial_state(self, n: int) -> dict[str, Tensor]:
+        """The state of ``n`` environments before their first observation."""
+
+    @abstractmethod
+    def act_step(
+        self,
+        context: Tensor,
+        goal: Tensor,
+        ego: Tensor,
+        state: dict[str, Tensor],
+        first: Tensor,
+        deterministic: bool,
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """(actions ``[B, action_dim]``, the next state) for one observation per row."""
+
+    def act(self, context: Tensor, goal: Tensor, ego: Tensor, deterministic: bool) -> Tensor:
+        n = context.shape[0]
+        first = torch.ones(n, dtype=torch.bool, device=context.device)
+        return self.act_step(context, goal, ego, self.initial_state(n), first, deterministic)[0]
 
 
 class Loss(nn.Module, ABC):

@@ -452,6 +452,13 @@ def build_references(cfg: DictConfig, force: bool = False) -> dict[str, Any]:
         )
     root = Path(root)
     manifest = Manifest.load(root)  # a clear "collect it first" error if absent
+    expert = (manifest.collection or {}).get("expert")
+    if expert:  # the re-simulation replays the rule expert's episodes only
+        raise DataError(
+            f"{root} was collected by a {expert.get('kind')} expert ({expert.get('ckpt')}); "
+            f"the rater annotations re-simulate the rule-based expert's episodes, so build "
+            f"them on a rule-expert dataset (python -m drivelab.collect without expert=...)."
+        )
     manifest_sha = sha256_of(manifest.path)
     settings = settings_of(cfg, manifest)
     if settings["every"] < 1:

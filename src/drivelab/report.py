@@ -804,6 +804,26 @@ LEGEND_PAIRED = (
 )
 
 
+def reference_pairs(
+    results: list[dict[str, Any]], spec: dict, refs: dict[str, dict[str, Any]]
+) -> dict[str, dict[str, Any]] | None:
+    """The table's reference row against each reference agent (constant velocity, the
+    expert): DS of the row minus the agent's on the same evaluation episodes, every training
+    seed of the row paired with the agent's one run (:func:`paired_ds`)."""
+    ref = spec.get("reference")
+    if not ref or not refs:
+        return None
+    row = _select(results, ref)
+    seeds = {str(r.get("seed")) for r in row}
+    out = {}
+    for agent, rep in refs.items():
+        episodes = episode_records(rep.get("episodes") or [])
+        if episodes:
+            runs = [{"seed": s, "episodes": episodes} for s in sorted(seeds)]
+            out[agent] = paired_ds(row, runs, spec.get("bootstrap"))
+    return out or None
+
+
 def to_markdown(
     df: pd.DataFrame,
     title: str,
@@ -811,6 +831,7 @@ def to_markdown(
     command: str,
     refs: dict[str, dict[str, Any]] | None = None,
     digits: int = 1,
+    ref_pairs: dict[str, dict[str, Any]] | None = None,
 ) -> str:
     lines = [f"# {title}", "", f"Made by `{command}`.", ""]
     view = _md_columns(df, digits)
@@ -842,6 +863,15 @@ def to_markdown(
                 f"| {100 * o['multi_ability']:.1f} | {100 * o['crash_rate']:.1f} "
                 f"| {o['episodes']} |"
             )
+        if ref_pairs:
+            lines += [
+                "",
+                "The reference row against each reference agent, on the same episodes:",
+                "",
+            ]
+            for agent, p in ref_pairs.items():
+                text, _ = _diff_text({f"ds_diff_{k}": p[k] for k in PAIRED})
+                lines.append(f"- DS − {agent}: {text} ({p['n_pairs']} pairs)")
     if notes:
         lines += [
             "",
@@ -932,7 +962,15 @@ def report(
         title = f"{tspec.get('title', name)} (scale={scale})"
         with_refs = refs if tspec["kind"] in ("ablation", "curve") else None
         digits = int(tspec.get("digits", 2 if tspec["kind"] == "specialization" else 1))
-        md.write_text(to_markdown(df, title, notes, command, with_refs, digits))
+        ref_pairs = reference_pairs(results, tspec, refs) if with_refs else None
+        md.write_text(to_markdown(df, title, notes, command, with_refs, digits, ref_pairs))
+        if ref_pairs:
+            extra = csv.with_name(f"{csv.stem}_references.csv")
+            rows = [
+                {"agent": a, **{f"ds_diff_{k}": v[k] for k in PAIRED}} for a, v in ref_pairs.items()
+            ]
+            pd.DataFrame(rows).to_csv(extra, index=False, float_format="%.4f")
+            written[f"{name}_references"] = extra
         written[name] = csv
         if df.attrs.get("contrasts"):
             extra = csv.with_name(f"{csv.stem}_contrasts.csv")

@@ -170,6 +170,23 @@ def episode_driving_score(
     return 100.0 * rc * episode_infraction_score(summary, penalties, sim_hz, speeding_event_s)
 
 
+def episode_weighted_driving_score(
+    summary: Mapping[str, Any],
+    penalties: Mapping[str, float] | None = None,
+    sim_hz: float = SIM_HZ,
+    speeding_event_s: float = SPEEDING_EVENT_S,
+) -> float:
+    """Think2Drive's weighted Driving Score (Eq. 7) of one episode: ``100 * RC * prod_i
+    penalty_i^(n_i / density)``, the infraction counts divided by the route's scenario density
+    (``summary["scenarios"]``: scenarios on the route, default 1). Every suite episode drives
+    one scenario, so there WDS = DS; a route with several scenarios counts each infraction
+    per scenario. The off-road factor (not a power) is raised to 1 / density the same way."""
+    density = max(1.0, float(summary.get("scenarios", 1) or 1))
+    rc = min(1.0, max(0.0, float(summary["route_completion"])))
+    score = episode_infraction_score(summary, penalties, sim_hz, speeding_event_s)
+    return 100.0 * rc * score ** (1.0 / density)
+
+
 def episode_infraction_score(
     summary: Mapping[str, Any],
     penalties: Mapping[str, float] | None = None,
@@ -231,6 +248,9 @@ def _table(
                 "infraction_score": episode_infraction_score(
                     s, penalties, sim_hz, speeding_event_s
                 ),
+                "weighted_driving_score": episode_weighted_driving_score(
+                    s, penalties, sim_hz, speeding_event_s
+                ),
                 "route_completion": min(1.0, max(0.0, float(s["route_completion"]))),
                 "outcome": episode_outcome(s, sim_hz, blocked_s),
                 "vehicle_crash": bool(s["crashed"]) or bool(s.get("vehicle_collisions")),
@@ -272,6 +292,7 @@ def _group_metrics(df: pd.DataFrame) -> dict[str, Any]:
         "success_rate": float((outcome == "success").mean()),
         "route_completion": float(df["route_completion"].mean()),
         "infraction_score": float(df["infraction_score"].mean()),
+        "weighted_driving_score": float(df["weighted_driving_score"].mean()),
         "crash_rate": float((outcome == "crash").mean()),
         "overtime_rate": float((outcome == "overtime").mean()),
         "other_rate": float((outcome == "other").mean()),

@@ -38,12 +38,15 @@ from drivelab.errors import CompositionError, DivergenceError
 log = logging.getLogger("drivelab.rl")
 
 
-def state_shapes(neighbours: int, predictor: bool) -> dict[str, tuple[int, ...]]:
-    """The environment's state fields and shapes (:attr:`StateBuilder.shapes`), plus the
-    predictor's ``predictions`` (the shape of ``tracks``, over TRACK_OUT steps) with one."""
+def state_shapes(
+    neighbours: int, predictor: bool, state: dict[str, Any] | None = None
+) -> dict[str, tuple[int, ...]]:
+    """The environment's state fields and shapes (:attr:`StateBuilder.shapes`, with the
+    ``rl.state`` options: e.g. the BEV history), plus the predictor's ``predictions`` (the
+    shape of ``tracks``, over TRACK_OUT steps) with one."""
     from drivelab.rl.observation import StateBuilder
 
-    shapes = dict(StateBuilder(neighbours=neighbours).shapes)
+    shapes = dict(StateBuilder.from_config(state or None, neighbours=neighbours).shapes)
     if predictor:
         shapes["predictions"] = (neighbours + 1, TRACK_OUT, len(TRACK_FEATURES))
     return shapes
@@ -65,12 +68,17 @@ def policy_problems(
     enc = getattr(encoder, "plugin_name", type(encoder).__name__)
     missing = [f for f in getattr(encoder, "reads", ()) if f not in shapes]
     if missing:
-        hint = (
-            " (predictions come from a trajectory predictor: set rl.predictor.ckpt=PATH, "
-            "from `make stf-predictor`)"
-            if "predictions" in missing
-            else ""
-        )
+        hint = ""
+        if "predictions" in missing:
+            hint = (
+                " (predictions come from a trajectory predictor: set rl.predictor.ckpt=PATH, "
+                "from `make stf-predictor`)"
+            )
+        elif {"bev", "ego_history"} & set(missing):
+            hint = (
+                " (the BEV masks and the ego history come with rl.state.bev: use "
+                "env=think2drive, or set +rl.state.bev={size: 32, history: 4, previous: 4})"
+            )
         problems.append(
             f"encoder '{enc}' reads {missing}, which the RL environment does not provide: it "
             f"provides {list(shapes)}{hint}"
@@ -103,10 +111,14 @@ class ReinforcementModule(L.LightningModule):
         self.automatic_optimization = False
         self.rl = dict(rl)
         self.neighbours = int(self.rl.get("neighbours", 8))
-        self.shapes = state_shapes(self.neighbours, predictor is not None)
+        self.state_options = dict(self.rl.get("state") or {})
+        self.shapes = state_shapes(self.neighbours, predictor is not None, self.state_options)
         self.encoder = build_component("encoder", model["encoder"])
         self.temporal = build_component("temporal", model["temporal"])
         self.planner = build_component("planner", model["planner"])
+        if hasattr(self.planner, "bind_encoder"):  # e.g. a world model's decoder heads
+            self.planner.bind_encoder(self.encoder)
+        self.sequences = getattr(self.planner, "replay", "transitions") == "sequences"
         problems = policy_problems(self.encoder, self.temporal, self.planner, self.shapes)
         if problems:
             raise CompositionError("The RL policy does not fit: " + "; ".join(problems) + ".")
@@ -124,7 +136,12 @@ class ReinforcementModule(L.LightningModule):
         self._returns: np.ndarray | None = None
         self._lengths: np.ndarray | None = None
         self._pending_buffer: dict[str, Any] | None = None
-        self._clock: tuple[float, int] | None = None
+        self._clock: tuple[float, int, int] | None = None
+        self._credit = 0.0  # fractional gradient updates carried to the next step
+        self.grad_updates = 0
+        self._seconds_before = 0.0  # training seconds of the run's earlier (killed) parts
+        self._pstate: dict[str, Tensor] | None = None  # a recurrent planner's per-env state
+        self._first: Tensor | None = None
         self.dry_run()
 
     # ------------------------------------------------------------------ the policy
@@ -141,7 +158,10 @@ class ReinforcementModule(L.LightningModule):
 
     def dry_run(self) -> None:
         """One action on a zero state of the environment's shapes: contradictions fail here."""
-        obs = {k: torch.zeros(2, *s) for k, s in self.shapes.items()}
+        obs = {
+            k: torch.zeros(2, *s, dtype=torch.uint8 if k == "bev" else torch.float32)
+            for k, s in self.shapes.items()
+        }
         try:
             with torch.no_grad():
                 a = self.act(self.add_predictions(obs))
@@ -172,8 +192,14 @@ class ReinforcementModule(L.LightningModule):
         """What the replay keeps per state: the encoder's fields, the goal and the ego."""
         return sorted({*self.encoder.reads, "goal", "ego"})
 
-    def _tensors(self, obs: dict[str, np.ndarray]) -> dict[str, Tensor]:
-        return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in obs.items()}
+    @staticmethod
+    def _tensors(obs: dict[str, np.ndarray]) -> dict[str, Tensor]:
+        """float32 state fields; uint8 ones (the BEV masks) stay uint8 (4x less replay)."""
+        out = {}
+        for k, v in obs.items():
+            v = np.asarray(v)
+            out[k] = torch.as_tensor(v, dtype=torch.uint8 if v.dtype == np.uint8 else torch.float32)
+        return out
 
     def train_dataloader(self):
         steps = int(self.rl["steps_per_epoch"])
@@ -182,10 +208,19 @@ class ReinforcementModule(L.LightningModule):
     def on_train_start(self) -> None:
         """The replay (refilled from ``replay.pt`` on resume: Lightning restores the checkpoint
         after ``setup``, so not earlier) and the envs."""
-        from drivelab.rl.buffer import ReplayBuffer
+        from drivelab.rl.buffer import ReplayBuffer, SequenceReplay
         from drivelab.rl.envs import make_vector_env
 
-        if self.buffer is None:
+        n = int(self.rl["num_envs"])
+        if self.buffer is None and self.sequences:
+            self.buffer = SequenceReplay(
+                int(self.rl["buffer_size"]),
+                int(self.planner.batch_size),
+                int(self.planner.sequence_length),
+                n,
+                priority=float(self.rl.get("replay_priority", 0.0)),
+            )
+        elif self.buffer is None:
             self.buffer = ReplayBuffer(int(self.rl["buffer_size"]), int(self.planner.batch_size))
         if self._pending_buffer is not None:
             self.buffer.load_state_dict(self._pending_buffer)
@@ -198,13 +233,26 @@ class ReinforcementModule(L.LightningModule):
             neighbours=self.neighbours,
             env_overrides=self.rl.get("env_overrides") or {},
             asynchronous=bool(self.rl.get("asynchronous", True)),
+            state=self.state_options or None,
+            reward=dict(self.rl.get("reward") or {}) or None,
+            scenario_sampling=self.rl.get("scenario_sampling") or "uniform",
         )
         # a resumed run starts fresh episodes, from seeds no earlier episode used
         obs, _ = self.envs.reset(seed=int(self.rl["seed"]) * 100_003 + self.env_steps)
         self._obs = self.add_predictions(self._tensors(obs))
-        n = int(self.rl["num_envs"])
         self._returns, self._lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
-        self._clock = (time.perf_counter(), self.env_steps)
+        self._clock = (time.perf_counter(), self.env_steps, self.grad_updates)
+        if self.sequences:  # every env's stream starts an episode
+            self._first = torch.ones(n, dtype=torch.bool)
+            self._pstate = self.planner.initial_state(n)
+            self._add_rows(
+                torch.arange(n),
+                self._obs,
+                torch.zeros(n, 2),
+                torch.zeros(n),
+                torch.zeros(n, dtype=torch.bool),
+                torch.ones(n, dtype=torch.bool),
+            )
 
     def on_train_end(self) -> None:
         if self.envs is not None:
@@ -216,7 +264,15 @@ class ReinforcementModule(L.LightningModule):
         obs = self._obs
         assert obs is not None
         if self.env_steps < int(self.rl["learning_starts"]):
-            actions = torch.rand(n, 2) * 2.0 - 1.0
+            actions = self.planner.random_actions(n)
+            self._first = torch.ones(n, dtype=torch.bool)  # the policy's state starts afresh
+        elif self.sequences:
+            assert self._pstate is not None and self._first is not None
+            with torch.no_grad():
+                actions, self._pstate = self.planner.act_step(
+                    *self.features(obs), self._pstate, self._first, deterministic=False
+                )
+            self._first = torch.zeros(n, dtype=torch.bool)
         else:
             with torch.no_grad():
                 actions = self.act(obs, deterministic=False)
@@ -239,13 +295,16 @@ class ReinforcementModule(L.LightningModule):
                     real_next[k][i] = torch.as_tensor(np.asarray(v), dtype=torch.float32)
         real_t = self.add_predictions(real_next)
         keep = self.stored_fields
-        self.buffer.add(
-            {k: obs[k] for k in keep},
-            actions,
-            torch.as_tensor(reward, dtype=torch.float32),
-            {k: real_t[k] for k in keep},
-            torch.as_tensor(terminated),
-        )
+        if self.sequences:
+            self._sequence_rows(real_t, next_t, actions, reward, terminated, ended)
+        else:
+            self.buffer.add(
+                {k: obs[k] for k in keep},
+                actions,
+                torch.as_tensor(reward, dtype=torch.float32),
+                {k: real_t[k] for k in keep},
+                torch.as_tensor(terminated),
+            )
         self._obs = real_t
         if len(ended) and self.predictor is not None:  # forecasts for the reset rows only
             rows = torch.from_numpy(ended)
@@ -259,14 +318,55 @@ class ReinforcementModule(L.LightningModule):
         self._episodes(reward, done, info)
         self._log(logs)
 
+    def _add_rows(self, env, obs, action, reward, terminal, first) -> None:
+        keep = self.stored_fields
+        self.buffer.add(env, {k: obs[k] for k in keep}, action, reward, terminal, first)
+
+    def _sequence_rows(self, real_t, next_t, actions, reward, terminated, ended) -> None:
+        """Every env's step (its real last state where an episode ended), then a first row
+        for each env that started a new episode (SAME_STEP autoreset)."""
+        n = actions.shape[0]
+        self._add_rows(
+            torch.arange(n),
+            real_t,
+            actions,
+            torch.as_tensor(reward, dtype=torch.float32),
+            torch.as_tensor(terminated),
+            torch.zeros(n, dtype=torch.bool),
+        )
+        if len(ended):
+            rows = torch.from_numpy(ended)
+            k = len(ended)
+            self._add_rows(
+                rows,
+                {f: v[rows] for f, v in next_t.items()},
+                torch.zeros(k, 2),
+                torch.zeros(k),
+                torch.zeros(k, dtype=torch.bool),
+                torch.ones(k, dtype=torch.bool),
+            )
+            assert self._first is not None
+            self._first[rows] = True
+
+    def _ready(self) -> bool:
+        if self.sequences:
+            return self.buffer.ready()
+        return len(self.buffer) >= int(self.planner.batch_size)
+
     def _updates(self, n: int) -> dict[str, Tensor]:
-        if self.env_steps < int(self.rl["learning_starts"]) or len(self.buffer) < int(
-            self.planner.batch_size
-        ):
+        if self.env_steps < int(self.rl["learning_starts"]) or not self._ready():
+            return {}
+        # rl.updates_per_step gradient updates per transition; a fraction (a world model's
+        # replay ratio, e.g. 1/16) carries over until it makes a whole update
+        self._credit += float(self.rl["updates_per_step"]) * n
+        count = int(self._credit)
+        self._credit -= count
+        if not count:
             return {}
         optimizers = dict(zip(self._optimizer_names, self._as_list(self.optimizers()), strict=True))
         logs: dict[str, Tensor] = {}
-        for _ in range(max(1, round(float(self.rl["updates_per_step"]) * n))):
+        for _ in range(count):
+            self.grad_updates += 1
             logs = self.planner.update(
                 self.buffer.sample(), self.features, optimizers, self.manual_backward
             )
@@ -304,26 +404,38 @@ class ReinforcementModule(L.LightningModule):
             self._returns[i], self._lengths[i] = 0.0, 0
             self.episodes += 1
 
+    def train_seconds(self) -> float:
+        """Training wall time so far, over every resumed part of the run."""
+        since = 0.0 if self._clock is None else time.perf_counter() - self._clock[0]
+        return self._seconds_before + since
+
+    def out_of_time(self) -> bool:
+        budget = self.rl.get("time_budget_s")
+        return budget is not None and self.train_seconds() >= float(budget)
+
     def _log(self, logs: dict[str, Tensor]) -> None:
         """Progress and losses every ``trainer.log_every_n_steps`` steps only: each
         ``self.log`` costs Lightning ~0.5 ms of Python, and a dozen per step were ~30 % of a
         SAC step on this machine (cProfile); the budget check runs every step."""
-        if self.env_steps >= int(self.rl["env_steps"]):
+        if self.env_steps >= int(self.rl["env_steps"]) or self.out_of_time():
             self.trainer.should_stop = True
         connector = getattr(self._trainer, "_logger_connector", None)
         if connector is not None and not connector.should_update_logs:
             return
-        t0, s0 = self._clock or (time.perf_counter(), self.env_steps)
+        t0, s0, g0 = self._clock or (time.perf_counter(), self.env_steps, self.grad_updates)
         elapsed = time.perf_counter() - t0
         rate = (self.env_steps - s0) / elapsed if elapsed > 0 else 0.0
+        grad_rate = (self.grad_updates - g0) / elapsed if elapsed > 0 else 0.0
         self.log("rl/env_steps", float(self.env_steps), prog_bar=True, on_step=True)
         self.log("rl/env_steps_per_s", rate, prog_bar=True, on_step=True)
+        self.log("rl/grad_steps_per_s", grad_rate, prog_bar=True, on_step=True)
         if self._recent:
             for key in ("return", "success", "crash", "length"):
                 value = float(np.mean([e[key] for e in self._recent]))
                 self.log(f"rl/episode_{key}", value, prog_bar=key == "return", on_step=True)
         for k, v in logs.items():
-            self.log(f"train/{k}", v, on_step=True, on_epoch=False)
+            bar = k == "imagined_return"  # a world model's dreamt return, in the bar
+            self.log(f"train/{k}", v, on_step=True, on_epoch=False, prog_bar=bar)
 
     # ------------------------------------------------------------------ optimisers
     def configure_optimizers(self):
@@ -337,12 +449,14 @@ class ReinforcementModule(L.LightningModule):
         shared = [p for m in (self.encoder, self.temporal) for p in m.parameters()]
         self._optimizer_names = list(groups)
         opts = []
-        for name, (params, lr) in groups.items():
+        for name, group in groups.items():
+            params, lr = group[0], group[1]
+            extra = dict(group[2]) if len(group) > 2 else {}  # e.g. Adam's eps
             params = list(params) + (shared if name == feature else [])
             # fused Adam: one kernel over the group's tensors (the per-tensor loop costs more
             # than the arithmetic for SAC's small networks on a CPU)
             fused = all(p.device.type in ("cpu", "cuda") for p in params) or None
-            opts.append(torch.optim.Adam(params, lr=float(lr), fused=fused))
+            opts.append(torch.optim.Adam(params, lr=float(lr), fused=fused, **extra))
         return opts
 
     # ------------------------------------------------------------------ checkpoints
@@ -353,6 +467,8 @@ class ReinforcementModule(L.LightningModule):
         from drivelab.training.rng import collect_rng_states
 
         checkpoint["env_steps"] = int(self.env_steps)
+        checkpoint["grad_updates"] = int(self.grad_updates)
+        checkpoint["train_seconds"] = float(self.train_seconds())
         checkpoint["episodes"] = int(self.episodes)
         checkpoint["rng_states"] = [collect_rng_states()]
         path = self.replay_path()
@@ -366,6 +482,8 @@ class ReinforcementModule(L.LightningModule):
         from drivelab.training.rng import set_rng_states
 
         self.env_steps = int(checkpoint.get("env_steps", 0))
+        self.grad_updates = int(checkpoint.get("grad_updates", 0))
+        self._seconds_before = float(checkpoint.get("train_seconds", 0.0))
         self.episodes = int(checkpoint.get("episodes", 0))
         states = checkpoint.get("rng_states") or []
         if states:

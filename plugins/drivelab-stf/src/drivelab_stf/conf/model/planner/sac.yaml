@@ -7,7 +7,7 @@ goal_dim: 5          # drivelab.data.schema.GOAL_DIM
 ego_dim: 5           # drivelab.data.schema.EGO_DIM
 tokens: 1
 action_dim: 2
-hidden: [256, 256]
+hidden: ${oc.select:sac_size.hidden,[256,256]}  # rl_scale's sac_size (smoke: 32/32)
 gamma: 0.98
 tau: 0.005
 actor_lr: 1.0e-4
@@ -15,5 +15,5 @@ critic_lr: 3.0e-4
 alpha_lr: 3.0e-4
 init_log_alpha: -3.0
 target_entropy: null  # null: -action_dim
-batch_size: 256
+batch_size: ${oc.select:sac_size.batch_size,256}
 policy_every: 1       # actor and temperature updates per critic update (SB3: 1; CleanRL: 2)

@@ -1,0 +1,1 @@
+"""Hydra config folders of drivelab-dreamer (the drivelab.conf entry point adds them)."""

@@ -1,0 +1,28 @@
+# Think2Drive's bricks ablation (Li et al. 2024, Fig. 3; docs/results-think2drive.md): the
+# Dreamer with every brick (brick=all), and with one removed per job (brick/: termination-
+# priority replay, resetting, the steering cost, scenario sampling), one seed each; the
+# figure is the training success rate against env steps, one curve per job.
+#   make dreamer-bricks SCALE=small   # the sweep, then results/think2drive/bricks.{png,csv}
+# Each job trains for dreamer.bricks_budget_s (small: 15 minutes: 5 jobs in about 80 minutes),
+# one at a time (the make target passes hydra.launcher.n_jobs=1).
+defaults:
+  - rl
+  - brick: all
+  - _self_
+  - override /experiment: think2drive/dreamer
+  - override hydra/launcher: joblib_cores
+
+task_name: think2drive_bricks
+torch_threads: 1
+evaluate: false    # the figure reads the training curves (csv/metrics.csv)
+rl:
+  time_budget_s: ${dreamer.bricks_budget_s}
+
+hydra:
+  mode: MULTIRUN
+  sweep:
+    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/think2drive_bricks-${scale_name}
+    subdir: ${hydra:runtime.choices.brick}
+  sweeper:
+    params:
+      brick: all,no_priority,no_reset,no_steer_cost,no_sampling

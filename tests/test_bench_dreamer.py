@@ -1,0 +1,37 @@
+"""bench/dreamer.py: drivelab's side of the Dreamer benchmark times real gradient steps."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from bench.dreamer import build, drivelab_steps
+
+TINY = dict(deter=16, stoch=4, classes=4, hidden=16, units=16, layers=1, multiplier=4)
+
+
+def test_timed_steps_train_every_part():
+    parts = build(TINY, channels=6, bev=16, previous=2, batch=2, seq=6)
+    enc, planner = parts[0], parts[1]
+    before = {n: p.detach().clone() for n, p in planner.named_parameters()}
+    enc_before = [p.detach().clone() for p in enc.parameters()]
+    times = drivelab_steps(parts, 2)
+    assert len(times["step"]) == 2 and all(t > 0 for t in times["step"])
+    assert all(
+        w + a <= s + 1e-9
+        for w, a, s in zip(times["world_model"], times["actor_critic"], times["step"], strict=True)
+    )
+    moved = {
+        n.split(".")[0] for n, p in planner.named_parameters() if not torch.equal(p, before[n])
+    }
+    assert {"rssm", "heads", "actor", "critic", "slow_critic"} <= moved
+    assert any(not torch.equal(a, b) for a, b in zip(enc.parameters(), enc_before, strict=True))
+
+
+@pytest.mark.slow
+def test_side_by_side_with_sheeprl_reports_a_ratio():
+    pytest.importorskip("sheeprl")
+    from bench.dreamer import side_by_side
+
+    out = side_by_side(steps=1, rounds=1, channels=6, sheeprl=True)
+    assert out["ratio"] > 0 and len(out["sheeprl_steps"]) == 1 and len(out["drivelab_steps"]) == 1
