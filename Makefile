@@ -192,7 +192,7 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4|stf_predictor|stf_sac|think2drive SCALE=...)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_students SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
 bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl
