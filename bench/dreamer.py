@@ -115,23 +115,11 @@ def drivelab_steps(parts, steps: int) -> dict[str, list[float]]:
     enc, planner, opts, batch, features = parts
     out: dict[str, list[float]] = {"step": [], "world_model": [], "actor_critic": []}
     backward = torch.Tensor.backward
-    for _ in range(steps):
+    for _ in range(steps):  # DreamerPlanner.update's two halves, timed apart
         t0 = time.perf_counter()
-        wm, roll, _ = planner.world_model_loss(batch, features)
-        planner._step(opts["model"], wm, backward, planner.clips["model"])
+        roll, _ = planner.train_world_model(batch, features, opts["model"], backward)
         t1 = time.perf_counter()
-        feats, acts = planner.imagine(
-            roll["h"].detach().flatten(0, 1), roll["z"].detach().flatten(0, 1)
-        )
-        start = 1.0 - batch["terminal"].flatten().float()
-        actor, critic, _ = planner.behaviour_losses(feats, acts, start)
-        planner._step(opts["actor"], actor, backward, planner.clips["actor"])
-        planner._step(opts["critic"], critic, backward, planner.clips["critic"])
-        with torch.no_grad():
-            for p, q in zip(
-                planner.slow_critic.parameters(), planner.critic.parameters(), strict=True
-            ):
-                p.lerp_(q, planner.slow_rate)
+        planner.train_behaviour(roll, batch["terminal"], opts, backward)
         t2 = time.perf_counter()
         out["step"].append(t2 - t0)
         out["world_model"].append(t1 - t0)

@@ -134,7 +134,6 @@ class DreamerPlanner(RecurrentActingPlanner):
             unimix=unimix,
         )
         self.rssm = RSSM(**self._rssm_args)
-        feat = self.rssm.feat_dim
         self.actor = self._make_actor()
         self.critic = self._make_critic()
         self.slow_critic = self._make_critic().requires_grad_(False)
@@ -144,7 +143,6 @@ class DreamerPlanner(RecurrentActingPlanner):
         self.retnorm = ReturnNorm(decay=return_decay)
         self.register_buffer("bins", bins(num_bins), persistent=False)
         self.register_buffer("grad_steps", torch.zeros((), dtype=torch.long))
-        self.feat_dim = feat
 
     # ------------------------------------------------------------------ parts
     def _make_actor(self) -> nn.Module:
@@ -307,25 +305,39 @@ class DreamerPlanner(RecurrentActingPlanner):
         }
         return actor, critic, logs
 
-    def update(
-        self, batch: dict[str, Any], features: Any, optimizers: dict[str, Any], backward: Any
-    ) -> dict[str, Tensor]:
+    def train_world_model(
+        self, batch: dict[str, Any], features: Any, opt: Any, backward: Any
+    ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Step 1 of :meth:`update`: Eq. 4 and one model optimiser step; (rollout, logs)."""
         wm, roll, logs = self.world_model_loss(batch, features)
-        self._step(optimizers["model"], wm, backward, self.clips["model"])
-        h = roll["h"].detach().flatten(0, 1)
-        z = roll["z"].detach().flatten(0, 1)
-        feats, acts = self.imagine(h, z)
-        start_cont = 1.0 - batch["terminal"].flatten().float()
-        actor, critic, more = self.behaviour_losses(feats, acts, start_cont)
+        self._step(opt, wm, backward, self.clips["model"])
+        return roll, logs
+
+    def train_behaviour(
+        self, roll: dict[str, Tensor], terminal: Tensor, optimizers: dict[str, Any], backward: Any
+    ) -> dict[str, Tensor]:
+        """Steps 2-3 of :meth:`update`: imagine from every posterior state, one actor and one
+        critic step, the slow critic's EMA; the logs."""
+        feats, acts = self.imagine(
+            roll["h"].detach().flatten(0, 1), roll["z"].detach().flatten(0, 1)
+        )
+        actor, critic, logs = self.behaviour_losses(feats, acts, 1.0 - terminal.flatten().float())
         self._step(optimizers["actor"], actor, backward, self.clips["actor"])
         self._step(optimizers["critic"], critic, backward, self.clips["critic"])
         with torch.no_grad():
             for p, q in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
                 p.lerp_(q, self.slow_rate)
+        logs.update(actor_loss=actor.detach(), critic_loss=critic.detach())
+        return logs
+
+    def update(
+        self, batch: dict[str, Any], features: Any, optimizers: dict[str, Any], backward: Any
+    ) -> dict[str, Tensor]:
+        roll, logs = self.train_world_model(batch, features, optimizers["model"], backward)
+        logs.update(self.train_behaviour(roll, batch["terminal"], optimizers, backward))
         self.grad_steps += 1
         if self.reset_every and int(self.grad_steps) % self.reset_every == 0:
             self.reset_weights(optimizers)
-        logs.update(more, actor_loss=actor.detach(), critic_loss=critic.detach())
         return logs
 
     @staticmethod
@@ -339,16 +351,16 @@ class DreamerPlanner(RecurrentActingPlanner):
     def reset_weights(self, optimizers: dict[str, Any] | None = None) -> None:
         """Think2Drive's resetting brick: fresh weights for ``reset_parts`` (the model part:
         the RSSM and the heads, not the encoder) and no stale Adam moments for them."""
-        fresh: dict[str, tuple[nn.Module, nn.Module]] = {
-            "actor": (self.actor, self._make_actor()),
-            "critic": (self.critic, self._make_critic()),
-            "model": (self.rssm, RSSM(**self._rssm_args)),
+        fresh = {
+            "actor": (self.actor, self._make_actor),
+            "critic": (self.critic, self._make_critic),
+            "model": (self.rssm, lambda: RSSM(**self._rssm_args)),
         }
         reset: list[nn.Module] = []
         with torch.no_grad():
-            for part in self.reset_parts:
-                module, new = fresh[part]
-                module.load_state_dict(new.state_dict())
+            for part in self.reset_parts:  # only the named parts are built afresh
+                module, make = fresh[part]
+                module.load_state_dict(make().state_dict())
                 reset.append(module)
                 if part == "critic":
                     self.slow_critic.load_state_dict(self.critic.state_dict())
