@@ -10,10 +10,13 @@ forward, losses, the finite-loss check, ``zero_grad``, backward, ``clip_grad_nor
 - ``defaults``: the trainer config, the callbacks of conf/callbacks/default.yaml (progress
   bar, checkpoints, LR monitor) and the CSV logger (wandb, the other default logger, is left
   out: it starts a service process and writes only every ``log_every_n_steps``);
-- ``progress_10_per_s``: the defaults with the progress bar redrawn at most 10 times a
-  second (``RichProgressBar(refresh_rate=10)``; the config keeps Lightning's 100);
+- ``progress_100_per_s``: the defaults with Lightning's own ``RichProgressBar`` as Lightning
+  configures it: updated at every batch, redrawn up to 100 times a second (the config's
+  :class:`drivelab.training.progress.RichProgressBar` updates at most 4 times a second);
 - ``no_progress_bar``: the defaults without the progress bar;
 - ``log_every_50``: the defaults with ``trainer.log_every_n_steps=50``;
+- ``log_every_step``: the defaults with ``trainer.log_every_n_steps=1`` (every sample, every
+  step: what per-step ``self.log`` calls cost);
 - ``bare``: no progress bar, callbacks or logger (``self.log`` still runs);
 - ``bare_no_log``: ``bare`` with the module's ``self.log`` a no-op (what logging costs).
 
@@ -44,9 +47,10 @@ import torch
 
 VARIANTS = (
     "defaults",
-    "progress_10_per_s",
+    "progress_100_per_s",
     "no_progress_bar",
     "log_every_50",
+    "log_every_step",
     "bare",
     "bare_no_log",
 )
@@ -150,17 +154,27 @@ def _trainer(cfg, variant: str, steps: int, root: Path, extra: list, profiler=No
     callbacks: list = list(extra)
     loggers: list = []
     kwargs: dict[str, Any] = {}
-    if variant in ("defaults", "progress_10_per_s", "no_progress_bar", "log_every_50"):
+    if variant in (
+        "defaults",
+        "progress_100_per_s",
+        "no_progress_bar",
+        "log_every_50",
+        "log_every_step",
+    ):
         for name, node in (cfg.get("callbacks") or {}).items():
             if name == "progress" and variant == "no_progress_bar":
                 continue
-            every = {"refresh_rate": 10} if name == "progress" and "10_per_s" in variant else {}
-            callbacks.append(instantiate(node, **every))
+            if name == "progress" and variant == "progress_100_per_s":
+                from lightning.pytorch.callbacks import RichProgressBar
+
+                callbacks.append(RichProgressBar())  # Lightning's: refresh_rate 100
+                continue
+            callbacks.append(instantiate(node))
         loggers.append(instantiate(cfg.logger.csv, save_dir=str(root)))
     if variant in ("no_progress_bar", "bare", "bare_no_log"):
         kwargs["enable_progress_bar"] = False
-    if variant == "log_every_50":
-        kwargs["log_every_n_steps"] = 50
+    if variant.startswith("log_every_"):
+        kwargs["log_every_n_steps"] = 1 if variant == "log_every_step" else 50
     return instantiate(
         cfg.trainer,
         accelerator="cpu",

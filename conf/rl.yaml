@@ -57,5 +57,6 @@ callbacks:
     save_on_train_epoch_end: true
     enable_version_counter: false
     auto_insert_metric_name: false
-  progress:
-    _target_: lightning.pytorch.callbacks.RichProgressBar
+  progress:  # at most 4 updates a second (conf/callbacks/default.yaml says why)
+    _target_: drivelab.training.progress.RichProgressBar
+    refresh_rate: 4

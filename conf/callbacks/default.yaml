@@ -20,5 +20,8 @@ last:  # last.ckpt: the latest state at every epoch end (a killed run resumes fr
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch
-progress:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+progress:  # Lightning's Rich bar, updated and redrawn at most 4 times a second (Rich's own
+  # default): Lightning's per-batch updates and up to 100 redraws a second cost about 5 % of a
+  # `small` CPU step (drivelab.training.progress, docs/performance.md)
+  _target_: drivelab.training.progress.RichProgressBar
+  refresh_rate: 4

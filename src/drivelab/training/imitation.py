@@ -60,56 +60,81 @@ class ImitationModule(L.LightningModule):
         self, batch: dict[str, torch.Tensor], stage: str, batch_idx: int | None = None
     ) -> torch.Tensor:
         """Loss and logs. Validation logs every metric as an epoch mean over its windows. In
-        training the loss and its terms are logged every step (epoch means), the trajectory
-        metrics, frames per window and the components' diagnostics only every
-        ``trainer.log_every_n_steps`` steps as samples: each ``self.log`` call costs Lightning
-        ~0.5 ms of Python on a CPU (it re-walks the metric's state), a few % of a step."""
+        training the loss and its terms are summed here every step and logged as epoch
+        means once, at the epoch's end (:meth:`on_train_epoch_end`); every
+        ``trainer.log_every_n_steps`` steps the loss (``train/loss_step``, in the progress
+        bar) and, straight to the loggers (:meth:`_log_samples`), the trajectory metrics,
+        frames per window and the components' diagnostics. Each ``self.log`` call costs
+        Lightning about 0.5 ms of Python on a CPU (it re-walks the metric's state), and each
+        key it holds a little at every batch end: per-step calls cost 5 % of a `small` step
+        (docs/performance.md)."""
         outputs = self.model(batch)
         total, terms = self.losses(batch, outputs)
         bs = batch["waypoints"].shape[0]  # windows (window and chunk batches alike)
         train = stage == "train"
         if train:
             self._check_finite(total, terms, batch_idx)
-        # epoch means are synchronised across DDP ranks (weighted by windows), so
-        # metrics.json holds the whole val split's numbers; a no-op on one process. The
-        # training loss is also logged per step, and a synced per-step value would cost an
-        # all-reduce every batch: it stays this rank's (its terms sync at the epoch's end)
-        self.log(
-            f"{stage}/loss",
-            total,
-            prog_bar=True,
-            batch_size=bs,
-            on_epoch=True,
-            on_step=train,
-            sync_dist=not train,
-        )
-        for name, value in terms.items():
-            self.log(
-                f"{stage}/{name}",
-                value,
-                batch_size=bs,
-                on_epoch=True,
-                on_step=False,
-                sync_dist=True,
-            )
-        if train and not self._logs_this_step():
-            return total
-        sampled = dict(batch_size=bs, on_epoch=not train, on_step=train, sync_dist=not train)
+            self._accumulate(total, terms, bs)
+            if not self._logs_this_step():
+                return total
+            self.log("train/loss_step", total, prog_bar=True, on_step=True, on_epoch=False)
+        else:  # epoch means, synchronised across DDP ranks (weighted by windows)
+            self.log("val/loss", total, prog_bar=True, batch_size=bs, sync_dist=True)
+            for name, value in terms.items():
+                self.log(f"val/{name}", value, batch_size=bs, sync_dist=True)
         # frames the encoder ran on per window: K1 + 1 for window batches of history models,
         # about 1 + the data's non-window frames for chunk batches (drivelab.data.chunks)
-        self.log(f"{stage}/frames_per_window", outputs["frames_encoded"] / bs, **sampled)
+        metrics = {"frames_per_window": outputs["frames_encoded"] / bs}
         if outputs.get("waypoints") is not None:
-            for name, value in trajectory_metrics(
-                outputs["waypoints"].detach(), batch["waypoints"]
-            ).items():
-                self.log(f"{stage}/{name}", value, prog_bar=not train and name == "ade", **sampled)
-        if train:  # a component's own diagnostics (e.g. E-MoE's memory diversity)
-            for kind in ("encoder", "temporal", "planner"):
-                stats = getattr(getattr(self.model, kind), "training_stats", None)
-                if callable(stats):
-                    for name, value in stats().items():
-                        self.log(f"{kind}/{name}", value, on_step=True, on_epoch=False)
+            metrics.update(trajectory_metrics(outputs["waypoints"].detach(), batch["waypoints"]))
+        if not train:
+            for name, value in metrics.items():
+                self.log(
+                    f"val/{name}", value, prog_bar=name == "ade", batch_size=bs, sync_dist=True
+                )
+            return total
+        samples = {f"train/{name}": value for name, value in metrics.items()}
+        for kind in ("encoder", "temporal", "planner"):  # a component's own diagnostics
+            stats = getattr(getattr(self.model, kind), "training_stats", None)
+            if callable(stats):
+                samples.update({f"{kind}/{name}": value for name, value in stats().items()})
+        self._log_samples(samples)
         return total
+
+    def on_train_epoch_start(self) -> None:
+        self._epoch_sums: dict[str, torch.Tensor] = {}
+        self._epoch_windows = 0
+
+    def _accumulate(self, total: torch.Tensor, terms: dict[str, torch.Tensor], bs: int) -> None:
+        """Window-weighted sums of this epoch's loss and terms (tensor adds, no host sync)."""
+        sums = getattr(self, "_epoch_sums", None)
+        if sums is None:  # a step outside fit's epoch hooks
+            self.on_train_epoch_start()
+            sums = self._epoch_sums
+        for name, value in (("loss", total), *terms.items()):
+            value = value.detach() * bs
+            sums[name] = sums[name] + value if name in sums else value
+        self._epoch_windows += int(bs)
+
+    def on_train_epoch_end(self) -> None:
+        """The epoch means: ``train/loss_epoch`` and ``train/<term>``, weighted by windows and
+        synchronised across DDP ranks (Lightning sums value x windows and windows over them)."""
+        n = int(getattr(self, "_epoch_windows", 0))
+        for name, total in (getattr(self, "_epoch_sums", None) or {}).items():
+            key = "train/loss_epoch" if name == "loss" else f"train/{name}"
+            self.log(key, total / n, batch_size=n, prog_bar=name == "loss", sync_dist=True)
+
+    def _log_samples(self, samples: dict[str, Any]) -> None:
+        """A logging step's training samples, straight to the loggers (rank 0 writes), as
+        Lightning writes on_step values. Not through ``self.log``: Lightning walks every key
+        ever logged there at every batch end (its ``_ResultCollection.metrics``), so each
+        sampled key would cost every step, not only the logging ones."""
+        if self._trainer is None or not self.loggers:
+            return
+        row = {k: float(v) for k, v in samples.items()}
+        row["epoch"] = self.current_epoch
+        for logger in self.loggers:
+            logger.log_metrics(row, step=self.global_step)
 
     def _logs_this_step(self) -> bool:
         """Whether Lightning writes this training step's on_step values (every
