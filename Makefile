@@ -18,7 +18,7 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -134,13 +134,18 @@ OXAV_TARGET = '$${paths.data_dir}/oxav-target-$${scale_name}'
 oxav-vocab: ## DiffusionLTF's trajectory vocabulary from the training split (EXPERIMENT=oxav/diffusion_ltf or oxav/mixture)
 	$(PY) -m drivelab_oxav.vocab experiment=$(or $(EXPERIMENT),oxav/diffusion_ltf) scale=$(SCALE) $(ARGS)
 
-oxav-table2: ## Open X-AV Table 2: LTF, DiffusionLTF, ensembling N=1,2,5,10 (one checkpoint); FDE, trust-region score, DS, SR; 3 seeds
+# an Open X-AV study on the expert data: collect, raters, vocabulary, references, sweep, report
+define oxav_planners
 	$(PY) -m drivelab.collect scale=$(SCALE)
 	$(PY) -m drivelab.raters scale=$(SCALE)
 	$(PY) -m drivelab_oxav.vocab experiment=oxav/diffusion_ltf scale=$(SCALE)
-	$(call references,oxav_table2)
-	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name oxav_table2 scale=$(SCALE) $(ARGS); \
-	  status=$$?; $(PY) -m drivelab.report sweeps/oxav_table2.yaml --scale $(SCALE); exit $$status
+	$(call references,$(1))
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name $(1) scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/$(1).yaml --scale $(SCALE); exit $$status
+endef
+
+oxav-table2: ## Open X-AV Table 2: LTF, DiffusionLTF, ensembling N=1,2,5,10 (one checkpoint); FDE, trust-region score, DS, SR; 3 seeds
+	$(call oxav_planners,oxav_table2)
 
 define oxav_mixture
 	$(PY) -m drivelab.data.mixture collect scale=$(SCALE)
@@ -155,6 +160,9 @@ oxav-table3: ## Open X-AV Table 3: every subset of the auxiliary sources in pre-
 
 oxav-table4: ## Open X-AV Table 4: which auxiliary sources continue in post-training (pre-trained on all); 3 post seeds
 	$(call oxav_mixture,oxav_table4)
+
+oxav-past-states: ## Open X-AV Table 5 row 5: DiffusionLTF with and without past states as status tokens; FDE, trust-region score, DS, SR; 3 seeds
+	$(call oxav_planners,oxav_past_states)
 
 # STF-SAC's prediction tables (plugin drivelab-stf; docs/results-stf.md): 4 predictors x 3
 # seeds on the expert data's neighbour tracks, one job per core (~20 min at small on 2 cores)
@@ -192,7 +200,7 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_students SCALE=...)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_students SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
 bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl

@@ -203,7 +203,16 @@ def test_chunk_batch_holds_the_windows_of_window_batching(root):
     order = [lookup[(e, int(t))] for e, _, _, ts in chunks.chunks for t in ts]
     assert sorted(order) == list(range(len(windows)))
     ref = default_collate([windows[i] for i in order])
-    for key in ("ego", "goal", "waypoints", "waypoint_mask", "action", "history_mask"):
+    for key in (
+        "ego",
+        "goal",
+        "waypoints",
+        "waypoint_mask",
+        "action",
+        "history_mask",
+        "ego_past",
+        "ego_past_mask",
+    ):
         assert torch.equal(batch[key], ref[key]), key
     assert batch["chunk"]["image"].dtype == torch.uint8  # stored frames, a quarter the memory
     frames = batch["chunk"]["image"].flatten(0, 1).float() / 255.0

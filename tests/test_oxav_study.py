@@ -150,3 +150,38 @@ def test_a_mixture_study_pretrains_once_and_post_trains_from_it(root):
     table = pd.read_csv(root / "results" / "oxav_table3" / "table.csv")
     assert table["n_seeds"].tolist() == [2, 0, 0, 0, 0, 0, 0, 2]
     assert "ds_mean" not in table.columns and not table["tr_mean"].iloc[[0, -1]].isna().any()
+
+
+@pytest.mark.slow  # ~2 min on 2 cores
+def test_past_states_study_trains_both_rows_and_reports_their_contrast(root):
+    """sweeps/oxav_past_states.yaml at smoke, one seed: the row with past states reads them
+    (its checkpoint's planner has the two extra status tokens), both drive and report."""
+    import torch
+
+    _cli(
+        root,
+        "-m",
+        "drivelab.pipeline",
+        "--config-dir",
+        str(REPO / "sweeps"),
+        "--config-name",
+        "oxav_past_states",
+        "scale=smoke",
+        "seed=0",
+        "eval.episodes_per_scenario=1",
+        "logger=csv",
+    )
+    runs = root / "outputs" / "sweeps" / "oxav_past_states-smoke"
+    results = {p.parent.parent.name: read_json(p) for p in runs.rglob("result.json")}
+    assert sorted(results) == ["past_0", "past_4"]
+    for r in results.values():
+        assert r["overall"]["episodes"] == 9
+        assert r["openloop"]["overall"]["fde"] >= 0
+    ckpt = torch.load(runs / "past_4" / "seed_0" / "checkpoints" / "last.ckpt", weights_only=True)
+    assert any("status.past_xy" in k for k in ckpt["state_dict"])
+    assert ckpt["hyper_parameters"]["model"]["planner"]["past_states"] == 4
+    report = run_report(REPO / "sweeps/oxav_past_states.yaml", runs, root)
+    assert report.returncode == 0, report.stderr[-3000:]
+    table = pd.read_csv(root / "results" / "oxav_past_states" / "table.csv")
+    assert table["method"].tolist() == ["DiffusionLTF", "DiffusionLTF + past states"]
+    assert table["n_seeds"].tolist() == [1, 1] and "paper_rfs" in table.columns

@@ -18,7 +18,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivelab.data.schema import EGO_FIELDS, SENSORS, WAYPOINT_STEPS, ego_goal_vectors
+from drivelab.data.labels import past_states, past_steps
+from drivelab.data.schema import (
+    EGO_FIELDS,
+    PAST_STATES,
+    SENSORS,
+    WAYPOINT_STEPS,
+    ego_goal_vectors,
+)
 from drivelab.sim.base import world_to_ego
 
 
@@ -36,6 +43,10 @@ def model_inputs(
     image = torch.from_numpy(np.ascontiguousarray(record[field])).float().div_(255.0)
     ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"], ego_inputs)
     return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
+
+
+#: the planner inputs besides image, ego and goal that the closed loop provides (Planner.reads)
+PAST_FIELDS = ("ego_past", "ego_past_mask")
 
 
 class ModelAgent:
@@ -66,6 +77,11 @@ class ModelAgent:
 
     ``torch_threads`` (1; None leaves torch's setting): threads for the encode/plan calls,
     restored afterwards; measured on 2 cores, 1 thread is faster (bench/closed_loop.py).
+
+    Past states (a planner that ``reads`` ``ego_past``, e.g. LTF with ``past_states``): the
+    agent remembers its own pose and speed at every step of the episode it may still need
+    and gives the planner ``ego_past`` at steps t - 5k by the training windows' rule
+    (:func:`drivelab.data.labels.past_states`), masked before the episode start.
 
     Batching: :meth:`act_batch` steps several agents that share one model (one per env, the
     lockstep evaluation of drivelab.eval.rollout) with one encode and one plan call for all;
@@ -109,6 +125,14 @@ class ModelAgent:
             else any((r + self.stride * i) % self.plan_every == 0 for i in lags)
             for r in range(self.plan_every)
         ]
+        #: the planner's other inputs (Planner.reads): the past states are the ones the loop has
+        self.reads = tuple(getattr(self.model.planner, "reads", ()))
+        unknown = [k for k in self.reads if k not in PAST_FIELDS]
+        if unknown:
+            raise ValueError(
+                f"the planner reads {unknown}; in closed loop the agent provides only "
+                f"{list(PAST_FIELDS)} besides the image, ego and goal."
+            )
         self.state: torch.Tensor | None = None  # the recurrent state after the last frame
         #: (step, tokens [1,N,d]) of the encoded frames a later plan still reads, oldest first
         self.features: deque[tuple[int, torch.Tensor]] = deque()
@@ -118,6 +142,7 @@ class ModelAgent:
 
     def reset(self, env: Any = None) -> None:
         self.features.clear()
+        self.trail: dict[int, tuple[np.ndarray, float]] = {}  # step -> (pose [3], speed m/s)
         self.state = None  # the next frame is an episode's first: the state starts afresh
         self.controller.reset()
         self.t, self.plan_step = 0, 0
@@ -126,6 +151,35 @@ class ModelAgent:
         self.plan_world: np.ndarray | None = None  # [H+1,2] world p_0, w_1..w_H (P > 1)
         self.waypoints: np.ndarray | None = None  # [H,2] handed to the PID this step
         self.extras: dict[str, np.ndarray] = {}
+
+    def _remember(self, env: Any, record: dict[str, np.ndarray]) -> None:
+        """This step's pose and speed, for the past states of later plans (kept 5P steps)."""
+        xy, heading = self.ego_pose(env, record)
+        self.trail[self.t] = (np.array([xy[0], xy[1], heading]), float(record["ego"][0]))
+        self.trail.pop(self.t - WAYPOINT_STEPS * PAST_STATES - 1, None)
+
+    def _past(self) -> tuple[np.ndarray, np.ndarray]:
+        """``ego_past [P,3]`` and its mask at this step (the training windows' rule)."""
+        steps = past_steps(self.t)
+        mask = np.array([int(s) in self.trail for s in steps])
+        poses = np.zeros((len(steps), 3))
+        speeds = np.zeros(len(steps))
+        for i, s in enumerate(steps):
+            if mask[i]:
+                poses[i], speeds[i] = self.trail[int(s)]
+        return past_states(poses, speeds, mask, self.trail[self.t][0]), mask
+
+    @staticmethod
+    def _planner_extra(agents: Sequence[ModelAgent], plans: Sequence[int]) -> dict[str, Any]:
+        """The planner's ``reads`` for the agents that plan this step, batched."""
+        if not agents[0].reads:
+            return {}
+        rows = [agents[j]._past() for j in plans]
+        extra = {
+            "ego_past": torch.from_numpy(np.stack([p for p, _ in rows])),
+            "ego_past_mask": torch.from_numpy(np.stack([m for _, m in rows])),
+        }
+        return {k: extra[k] for k in agents[0].reads}
 
     def _history(self, t: int, current: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Features of frames t - stride*K1 ... t - stride (oldest first) and their mask."""
@@ -179,7 +233,7 @@ class ModelAgent:
             history, mask = hist[0]
         else:
             history, mask = torch.cat([h for h, _ in hist]), torch.cat([m for _, m in hist])
-        out = model.plan(tokens, history, mask, goal, ego)
+        out = model.plan(tokens, history, mask, goal, ego, ModelAgent._planner_extra(agents, plans))
         ModelAgent._store_plans(agents, plans, out["waypoints"], out["planner"], out["temporal"])
 
     @staticmethod
@@ -221,7 +275,8 @@ class ModelAgent:
         if not plans:
             return
         idx = torch.tensor(plans)
-        p_out = model.planner(out.context[idx], goal[idx], ego[idx])
+        extra = ModelAgent._planner_extra(agents, plans)
+        p_out = model.planner(out.context[idx], goal[idx], ego[idx], **extra)
         info = {  # the module's per-agent info, for the agents that plan
             k: v[idx]
             for k, v in out.info.items()
@@ -293,8 +348,10 @@ class ModelAgent:
                 "act_batch: the agents must share one model (build them from "
                 "the same module); act() drives agents with different models."
             )
-        for a in agents:
+        for a, env, rec in zip(agents, envs, records, strict=True):
             a.planned = a.plan_waypoints is None or a.t % a.plan_every == 0
+            if a.reads:
+                a._remember(env, rec)
         busy = [j for j, a in enumerate(agents) if a.planned or a.needed[a.t % a.plan_every]]
         if busy:
             threads = torch.get_num_threads()

@@ -217,7 +217,7 @@ def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dic
     """A zero chunk batch (:data:`drivelab.data.schema.CHUNK_FIELDS`) of the data's shapes:
     ``chunks`` chunks of ``length`` frames from an episode start, one window at each chunk's
     last frame, for dry runs of recurrent models (BEV included, as ``data.source.bev``)."""
-    from drivelab.data.schema import BEV_CHANNELS
+    from drivelab.data.schema import BEV_CHANNELS, PAST_STATES
 
     c, n, h, w = chunks, length, *spec.image_size
     steps = torch.arange(n).repeat(c, 1) * spec.stride
@@ -250,6 +250,8 @@ def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dic
         "action": torch.zeros(c, 2),
         "waypoints": torch.zeros(c, spec.horizon, 2),
         "waypoint_mask": torch.ones(c, spec.horizon, dtype=torch.bool),
+        "ego_past": torch.zeros(c, PAST_STATES, 3),
+        "ego_past_mask": torch.ones(c, PAST_STATES, dtype=torch.bool),
     }
 
 

@@ -153,6 +153,11 @@ class Planner(nn.Module, ABC):
     horizon: int
     produces: ClassVar[str] = "waypoints"
     requires: ClassVar[tuple[str, ...]] = ()  # as TemporalModule.requires
+    #: window fields it reads besides context, goal and ego, passed as keyword arguments of
+    #: those names (an instance may set it from its arguments): ``("ego_past",
+    #: "ego_past_mask")``, the past states (WINDOW_FIELDS) every data source and the
+    #: closed-loop agent provide
+    reads: tuple[str, ...] = ()
 
     @abstractmethod
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
@@ -319,6 +324,8 @@ class DataSpec:
 
     def example_batch(self, batch_size: int = 2) -> dict[str, Tensor]:
         """A zero batch of the right shapes, for dry runs of a composed model."""
+        from drivelab.data.schema import PAST_STATES
+
         h, w = self.image_size
         k = self.history
         return {
@@ -329,4 +336,6 @@ class DataSpec:
             "history_ego": torch.zeros(batch_size, k, self.ego_dim),
             "history_mask": torch.ones(batch_size, k, dtype=torch.bool),
             "waypoints": torch.zeros(batch_size, self.horizon, 2),
+            "ego_past": torch.zeros(batch_size, PAST_STATES, 3),
+            "ego_past_mask": torch.ones(batch_size, PAST_STATES, dtype=torch.bool),
         }

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from drivelab.compose import _plain, build_component, check_widths, dry_run
+from drivelab.compose import _label, _plain, build_component, check_widths, dry_run
 from drivelab.contracts import DataSpec, Encoder, Planner, TemporalModule
 from drivelab.errors import CompositionError
 
@@ -152,7 +152,7 @@ class DrivingModel(nn.Module):
         chunk = {**chunk, "window": window.view(c, length)}
         t_out = self.temporal.forward_sequence(table.unflatten(0, (c, length)), chunk, self.encoder)
         context = t_out.context.flatten(0, 1)[batch["window_index"]]
-        p_out = self.planner(context, batch["goal"], batch["ego"])
+        p_out = self.planner(context, batch["goal"], batch["ego"], **self.planner_inputs(batch))
         return {
             "waypoints": p_out.waypoints,
             "actions": p_out.actions,
@@ -171,12 +171,33 @@ class DrivingModel(nn.Module):
             if callable(hook):
                 hook(progress)
 
+    def planner_inputs(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        """The window fields the planner reads besides goal and ego (``Planner.reads``)."""
+        reads = tuple(getattr(self.planner, "reads", ()))
+        missing = [k for k in reads if k not in batch]
+        if missing:
+            from drivelab.errors import DataError
+
+            raise DataError(
+                f"{_label('planner', self.planner)} reads {missing}, which this batch lacks "
+                f"(it holds {sorted(batch)}): every window source of drivelab.data provides "
+                f"them; a custom source must add them (drivelab.data.schema.WINDOW_FIELDS)."
+            )
+        return {k: batch[k] for k in reads}
+
     def plan(
-        self, current: Tensor, history: Tensor, history_mask: Tensor, goal: Tensor, ego: Tensor
+        self,
+        current: Tensor,
+        history: Tensor,
+        history_mask: Tensor,
+        goal: Tensor,
+        ego: Tensor,
+        extra: Mapping[str, Tensor] | None = None,
     ) -> dict[str, Any]:
-        """Temporal fusion then planning; returns the outputs dict the losses read."""
+        """Temporal fusion then planning; returns the outputs dict the losses read.
+        ``extra``: the planner's other inputs (:meth:`planner_inputs`)."""
         t_out = self.temporal(current, history, history_mask)
-        p_out = self.planner(t_out.context, goal, ego)
+        p_out = self.planner(t_out.context, goal, ego, **(extra or {}))
         return {
             "waypoints": p_out.waypoints,
             "actions": p_out.actions,
@@ -198,7 +219,8 @@ class DrivingModel(nn.Module):
         mask = batch["history_mask"]
         if history.shape[1] == 0:
             mask = mask[:, :0]
-        out = self.plan(current, history, mask, batch["goal"], batch["ego"])
+        extra = self.planner_inputs(batch)
+        out = self.plan(current, history, mask, batch["goal"], batch["ego"], extra)
         out["frames_encoded"] = frames
         return out
 

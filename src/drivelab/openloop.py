@@ -53,7 +53,16 @@ from drivelab.training.runinfo import write_json_atomic
 log = logging.getLogger("drivelab.openloop")
 AGENTS = ("checkpoint", "constant_velocity")
 #: window fields the model reads (the neighbour futures are for the metrics only)
-MODEL_KEYS = ("image", "ego", "goal", "history_image", "history_ego", "history_mask")
+MODEL_KEYS = (
+    "image",
+    "ego",
+    "goal",
+    "history_image",
+    "history_ego",
+    "history_mask",
+    "ego_past",
+    "ego_past_mask",
+)
 
 
 def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
@@ -135,7 +144,7 @@ def _device(name: str) -> torch.device:
 
 
 def _inputs(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: batch[k].to(device) for k in MODEL_KEYS}
+    return {k: batch[k].to(device) for k in MODEL_KEYS if k in batch}
 
 
 @torch.no_grad()

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from drivelab.data.labels import waypoint_labels
+from drivelab.data.labels import episode_past_states, waypoint_labels
 from drivelab.data.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, WAYPOINT_STEPS
 from drivelab.errors import DataError
 
@@ -166,6 +166,9 @@ class EpisodeChunks(Dataset):
         out["history_pos"] = np.where(hmask, (hist - first) // self.step, -1)
         out["history_mask"] = hmask
         out["waypoints"], out["waypoint_mask"] = self._window_labels(small["pose"], ts)
+        past = [episode_past_states(small["pose"], small["ego"], int(t)) for t in ts]
+        out["ego_past"] = np.stack([p for p, _ in past])
+        out["ego_past_mask"] = np.stack([m for _, m in past])
         return out
 
     def _window_labels(self, pose: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -237,6 +240,8 @@ def collate_chunks(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "history_mask": torch.from_numpy(np.concatenate([it["history_mask"] for it in items])),
         "waypoints": torch.from_numpy(np.concatenate([it["waypoints"] for it in items])),
         "waypoint_mask": torch.from_numpy(np.concatenate([it["waypoint_mask"] for it in items])),
+        "ego_past": torch.from_numpy(np.concatenate([it["ego_past"] for it in items])),
+        "ego_past_mask": torch.from_numpy(np.concatenate([it["ego_past_mask"] for it in items])),
     }
     for name in ("ego", "goal", "action"):  # the window's own step, as window batches carry
         batch[name] = chunk[name].flatten(0, 1)[w_index]

@@ -42,7 +42,7 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
-from drivelab.data.labels import waypoint_labels  # noqa: F401  (re-exported)
+from drivelab.data.labels import episode_past_states, waypoint_labels  # noqa: F401
 from drivelab.data.manifest import Manifest
 from drivelab.data.schema import (
     EGO_DIM,
@@ -421,6 +421,7 @@ class EpisodeWindows(Dataset):
             small["ego"][t], small["command"][t], small["goal_xy"][t], spec.ego_inputs
         )
         future, waypoints, waypoint_mask = waypoint_labels(small["pose"], t, spec.horizon)
+        past, past_mask = episode_past_states(small["pose"], small["ego"], t)
         window = {
             "image": torch.from_numpy(frames[-1]).float().div_(255.0),
             "ego": torch.from_numpy(ego),
@@ -431,6 +432,8 @@ class EpisodeWindows(Dataset):
             "waypoints": torch.from_numpy(waypoints),
             "waypoint_mask": torch.from_numpy(waypoint_mask),
             "action": torch.from_numpy(small["action"][t].copy()),
+            "ego_past": torch.from_numpy(past),
+            "ego_past_mask": torch.from_numpy(past_mask),
         }
         if self.neighbours:
             window.update(self._neighbour_futures(small, t, future, waypoint_mask))

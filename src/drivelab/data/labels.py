@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivelab.data.schema import WAYPOINT_STEPS
+from drivelab.data.schema import EGO_SCALE, PAST_SCALE, PAST_STATES, WAYPOINT_STEPS
 from drivelab.sim.base import world_to_ego
 
 
@@ -22,3 +22,33 @@ def waypoint_labels(
         pose[future[waypoint_mask], :2], pose[t, :2], float(pose[t, 2])
     )
     return future, waypoints, waypoint_mask
+
+
+def past_steps(t: int) -> np.ndarray:
+    """Steps ``t - 5k``, k = P..1 (oldest first): the past states' steps (2 Hz)."""
+    return t - WAYPOINT_STEPS * np.arange(PAST_STATES, 0, -1)
+
+
+def past_states(
+    poses: np.ndarray, speeds: np.ndarray, mask: np.ndarray, origin: np.ndarray
+) -> np.ndarray:
+    """``ego_past [P,3]``: the poses ``[P,3]`` (world x, y, heading) and speeds ``[P]`` (m/s)
+    at :func:`past_steps`, real where ``mask``, as (x, y) in the ego frame of ``origin``
+    (x, y, heading) / PAST_SCALE and speed / EGO_SCALE[0]; zeros where not real. The one rule
+    of the training windows and the closed-loop agent."""
+    out = np.zeros((PAST_STATES, 3), dtype=np.float32)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.any():
+        xy = world_to_ego(np.asarray(poses)[mask, :2], np.asarray(origin)[:2], float(origin[2]))
+        out[mask, :2] = xy / np.float32(PAST_SCALE)
+        out[mask, 2] = np.asarray(speeds, dtype=np.float32)[mask] / np.float32(EGO_SCALE[0])
+    return out
+
+
+def episode_past_states(pose: np.ndarray, ego: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """``ego_past [P,3]`` and its mask at step ``t`` of an episode's ``pose [T,3]`` and raw
+    ``ego [T,5]`` (speed first): :func:`past_states` at :func:`past_steps` ``(t)``."""
+    steps = past_steps(t)
+    mask = steps >= 0
+    safe = np.maximum(steps, 0)
+    return past_states(pose[safe], ego[safe, 0], mask, pose[t]), mask

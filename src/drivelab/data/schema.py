@@ -20,6 +20,13 @@ WINDOW_FIELDS: dict[str, tuple[str, str]] = {
     "history_ego": ("[K1,E]", "float32"),
     "history_mask": ("[K1] True where the frame is real, False where padded", "bool"),
     "waypoints": ("[H,2] future ego positions in the current ego frame", "float32"),
+    "ego_past": (
+        "[P,3] the ego's past states at steps t - 5k, k = P..1 (2 Hz, oldest first): "
+        "(x, y) in the current ego frame / PAST_SCALE and speed / EGO_SCALE[0]; zeros before "
+        "the episode start",
+        "float32",
+    ),
+    "ego_past_mask": ("[P] True where the past state is real (after the episode start)", "bool"),
 }
 
 #: The sequence interface (``data.batching=chunks``, :mod:`drivelab.data.chunks`): a batch is C
@@ -74,12 +81,19 @@ CHUNK_WINDOW_FIELDS: dict[str, tuple[str, str]] = {
     "waypoints": ("[W,H,2]", "float32"),
     "waypoint_mask": ("[W,H]", "bool"),
     "action": ("[W,2]", "float32"),
+    "ego_past": ("[W,P,3] (WINDOW_FIELDS)", "float32"),
+    "ego_past_mask": ("[W,P]", "bool"),
 }
 
 SIM_HZ = 10  # simulation and control steps per second
 CONTROL_DT = 1.0 / SIM_HZ  # s per control step
 WAYPOINT_DT = 0.5  # s between future waypoints (2 Hz, TEX-Drive Sec. 4.1)
 WAYPOINT_STEPS = round(WAYPOINT_DT * SIM_HZ)  # control steps between waypoints
+#: past states every window carries (``ego_past``): P = 4 at the waypoints' 2 Hz, 2 s back
+#: (Open X-AV Table 5 row 5, "past speeds and past positions as status tokens"; the paper
+#: gives no count); positions divided by PAST_SCALE (m), as the goal's GOAL_SCALE
+PAST_STATES = 4
+PAST_SCALE = 30.0
 
 #: Neighbour tracks for trajectory prediction (STF-SAC Sec. 3.1.1: 10 input and 10 output
 #: steps of (x, y, vx, vy) relative to the target vehicle): one sample every TRACK_STEPS

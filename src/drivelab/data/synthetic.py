@@ -19,7 +19,16 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
-from drivelab.data.schema import COMMANDS, CONTROL_DT, EGO_DIM, GOAL_DIM, WAYPOINT_DT
+from drivelab.data.schema import (
+    COMMANDS,
+    CONTROL_DT,
+    EGO_DIM,
+    EGO_SCALE,
+    GOAL_DIM,
+    PAST_SCALE,
+    PAST_STATES,
+    WAYPOINT_DT,
+)
 
 VIEW_M = 40.0  # metres ahead covered by the image (and +-VIEW_M/2 sideways)
 GOAL_DISTANCE = 30.0  # m along the route where the goal point sits
@@ -155,6 +164,11 @@ class SyntheticWindows(Dataset):
             hist_img[i] = self._render(kappa, s_past, s_lead)
             hist_ego[i] = self._ego(rng, v_past, kappa, a)
             mask[i] = True
+        # the past states (2 Hz, oldest first) on the same road and motion, every one real
+        taus = WAYPOINT_DT * np.arange(PAST_STATES, 0, -1)
+        v_back = np.maximum(v - a * taus, 0.0)
+        px, py, _ = _arc(kappa, -(v_back * taus + 0.5 * a * taus**2))
+        past = np.stack([px / PAST_SCALE, py / PAST_SCALE, v_back / EGO_SCALE[0]], -1)
         image = self._render(kappa, 0.0, gap)
         gx, gy, _ = _arc(kappa, np.asarray(GOAL_DISTANCE))
         goal = np.zeros(GOAL_DIM, dtype=np.float32)
@@ -168,6 +182,8 @@ class SyntheticWindows(Dataset):
             "history_ego": torch.from_numpy(hist_ego),
             "history_mask": torch.from_numpy(mask),
             "waypoints": torch.from_numpy(waypoints),
+            "ego_past": torch.from_numpy(past.astype(np.float32)),
+            "ego_past_mask": torch.ones(PAST_STATES, dtype=torch.bool),
         }
 
     @staticmethod

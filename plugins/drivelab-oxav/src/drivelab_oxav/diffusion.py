@@ -209,6 +209,7 @@ class DiffusionLTFPlanner(Planner):
         ltf_scale: float = 10.0,
         inference_noise: str = "fixed",
         noise_seed: int = 0,
+        past_states: int = 0,
     ):
         super().__init__()
         self.in_dim, self.goal_dim, self.ego_dim, self.horizon = in_dim, goal_dim, ego_dim, horizon
@@ -239,8 +240,9 @@ class DiffusionLTFPlanner(Planner):
             ltf_blend=ltf_blend,
         )
         self.status = StatusContext(
-            in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None
+            in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None, past_states
         )
+        self.reads = ("ego_past", "ego_past_mask") if past_states else ()
         self.denoiser = TrajectoryDenoiser(
             in_dim, horizon, heads, encoder_layers, decoder_layers, mlp_ratio, dropout
         )
@@ -377,8 +379,15 @@ class DiffusionLTFPlanner(Planner):
                 noisy = self.scheduler.step(x0, t, noisy, eta=0.0).prev_sample
         return x0, logits, start, torch.full((b,), self.timesteps[-1], dtype=torch.long)
 
-    def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
-        keys = self.status(context, goal, ego)
+    def forward(
+        self,
+        context: Tensor,
+        goal: Tensor,
+        ego: Tensor,
+        ego_past: Tensor | None = None,
+        ego_past_mask: Tensor | None = None,
+    ) -> PlannerOutput:
+        keys = self.status(context, goal, ego, ego_past, ego_past_mask)
         b = keys.shape[0]
         if self.training:
             if not bool(self.anchors_loaded):

@@ -64,13 +64,23 @@ class LTFPlanner(Planner):
         mlp_ratio: float = 2.0,
         dropout: float = 0.0,
         scale: float = 10.0,
+        past_states: int = 0,
     ):
         super().__init__()
         self.in_dim, self.goal_dim, self.ego_dim, self.horizon = in_dim, goal_dim, ego_dim, horizon
         self.status = StatusContext(
-            in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None
+            in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None, past_states
         )
+        self.reads = ("ego_past", "ego_past_mask") if past_states else ()
         self.head = LTFHead(in_dim, horizon, heads, layers, mlp_ratio, dropout, scale)
 
-    def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
-        return PlannerOutput(waypoints=self.head(self.status(context, goal, ego)))
+    def forward(
+        self,
+        context: Tensor,
+        goal: Tensor,
+        ego: Tensor,
+        ego_past: Tensor | None = None,
+        ego_past_mask: Tensor | None = None,
+    ) -> PlannerOutput:
+        keys = self.status(context, goal, ego, ego_past, ego_past_mask)
+        return PlannerOutput(waypoints=self.head(keys))

@@ -30,3 +30,5 @@ ltf_layers: 2
 ltf_scale: 10.0
 inference_noise: fixed # fixed (a seeded draw: deterministic closed loop) | random
 noise_seed: 0
+past_states: 0         # Table 5 row 5: P > 0 adds past positions and past speeds (the P most
+                       # recent 2 Hz past states, up to 4) as two status tokens; Tables 2-4: 0

@@ -12,3 +12,5 @@ layers: 2
 mlp_ratio: 2.0
 dropout: 0.0
 scale: 10.0            # metres per output unit
+past_states: 0         # Table 5 row 5: P > 0 adds past positions and past speeds (the P most
+                       # recent 2 Hz past states, up to 4) as two status tokens; Tables 2-4: 0
