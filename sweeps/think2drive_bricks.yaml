@@ -3,8 +3,10 @@
 # priority replay, resetting, the steering cost, scenario sampling), one seed each; the
 # figure is the training success rate against env steps, one curve per job.
 #   make dreamer-bricks SCALE=small   # the sweep, then results/think2drive/bricks.{png,csv}
-# Each job trains for dreamer.bricks_budget_s (small: 15 minutes: 5 jobs in about 80 minutes),
-# one at a time (the make target passes hydra.launcher.n_jobs=1).
+# Each job trains for dreamer.bricks_env_steps (small: 10,000, about 15 minutes alone: 5 jobs
+# in about 80 minutes), one at a time (the make target passes hydra.launcher.n_jobs=1). The
+# budget counts env steps, not seconds, so the curves compare bricks at equal experience
+# whatever else shares the machine (Fig. 3's x axis is steps).
 defaults:
   - rl
   - brick: all
@@ -16,7 +18,8 @@ task_name: think2drive_bricks
 torch_threads: 1
 evaluate: false    # the figure reads the training curves (csv/metrics.csv)
 rl:
-  time_budget_s: ${dreamer.bricks_budget_s}
+  env_steps: ${dreamer.bricks_env_steps}
+  time_budget_s: null
 
 hydra:
   mode: MULTIRUN

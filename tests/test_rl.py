@@ -221,3 +221,5 @@ def test_sigkilled_run_resumes_with_its_replay(tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["resumed"] and metrics["env_steps"] == 720
     assert torch.load(replay, weights_only=True)["size"] == 720
+    # the rate is over both parts' training time, not the resumed part's wall time alone
+    assert metrics["env_steps_per_s"] == pytest.approx(720 / metrics["train_seconds"], rel=0.02)

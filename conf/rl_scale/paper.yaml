@@ -31,7 +31,7 @@ dreamer:  # experiment=think2drive for a GPU: DreamerV3's "large" world model, T
   critic_lr: 3.0e-5
   reset_every: 0
   episodes: 100          # evaluation episodes per scenario
-  bricks_budget_s: null    # sweeps/think2drive_bricks.yaml: seconds per job
+  bricks_env_steps: 500000    # sweeps/think2drive_bricks.yaml: env steps per job (a quarter of the run)
   bricks_reset_every: 20000  # brick=all: gradient steps between actor resets
   sac_learning_starts: 1000
   reset_parts: [actor]

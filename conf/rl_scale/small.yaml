@@ -33,7 +33,7 @@ dreamer:  # experiment=think2drive: 30 minutes of training on 2 cores (docs/thin
   critic_lr: 3.0e-4
   reset_every: 0          # a reset within ~2,000 steps undoes the run: the bricks study's own
   episodes: 20          # evaluation episodes per scenario
-  bricks_budget_s: 900    # sweeps/think2drive_bricks.yaml: seconds per job
+  bricks_env_steps: 10000    # sweeps/think2drive_bricks.yaml: env steps per job (~15 min alone)
   bricks_reset_every: 500  # brick=all: gradient steps between actor resets
   sac_learning_starts: 1000
   reset_parts: [actor]

@@ -42,7 +42,7 @@ dreamer:  # experiment=think2drive's sizes and budgets (docs/think2drive.md)
   critic_lr: 3.0e-5
   reset_every: 0
   episodes: 1          # evaluation episodes per scenario
-  bricks_budget_s: null    # sweeps/think2drive_bricks.yaml: seconds per job
+  bricks_env_steps: 200    # sweeps/think2drive_bricks.yaml: env steps per job
   bricks_reset_every: 4  # brick=all: gradient steps between actor resets
   sac_learning_starts: 40
   reset_parts: [actor]

@@ -166,8 +166,9 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         "train/episode_return": mean("return"),
         "train/episode_success": mean("success"),
         "train/episode_crash": mean("crash"),
-        "wall_time_s": round(wall, 3),
-        "env_steps_per_s": round(module.env_steps / max(wall, 1e-9), 2),
+        "wall_time_s": round(wall, 3),  # this process's (a resumed run's last part)
+        # over the training time of every part: a resumed run's wall time is its last part's
+        "env_steps_per_s": round(module.env_steps / max(module.train_seconds(), 1e-9), 2),
         "resumed": ckpt_path is not None,
     }
 
