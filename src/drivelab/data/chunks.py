@@ -166,9 +166,9 @@ class EpisodeChunks(Dataset):
         out["history_pos"] = np.where(hmask, (hist - first) // self.step, -1)
         out["history_mask"] = hmask
         out["waypoints"], out["waypoint_mask"] = self._window_labels(small["pose"], ts)
-        past = [episode_past_states(small["pose"], small["ego"], int(t)) for t in ts]
-        out["ego_past"] = np.stack([p for p, _ in past])
-        out["ego_past_mask"] = np.stack([m for _, m in past])
+        out["ego_past"], out["ego_past_mask"] = episode_past_states(
+            small["pose"], small["ego"], np.asarray(ts)
+        )
         return out
 
     def _window_labels(self, pose: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -32,23 +32,34 @@ def past_steps(t: int) -> np.ndarray:
 def past_states(
     poses: np.ndarray, speeds: np.ndarray, mask: np.ndarray, origin: np.ndarray
 ) -> np.ndarray:
-    """``ego_past [P,3]``: the poses ``[P,3]`` (world x, y, heading) and speeds ``[P]`` (m/s)
-    at :func:`past_steps`, real where ``mask``, as (x, y) in the ego frame of ``origin``
-    (x, y, heading) / PAST_SCALE and speed / EGO_SCALE[0]; zeros where not real. The one rule
-    of the training windows and the closed-loop agent."""
-    out = np.zeros((PAST_STATES, 3), dtype=np.float32)
-    mask = np.asarray(mask, dtype=bool)
-    if mask.any():
-        xy = world_to_ego(np.asarray(poses)[mask, :2], np.asarray(origin)[:2], float(origin[2]))
-        out[mask, :2] = xy / np.float32(PAST_SCALE)
-        out[mask, 2] = np.asarray(speeds, dtype=np.float32)[mask] / np.float32(EGO_SCALE[0])
-    return out
+    """``ego_past [..., P, 3]``: the poses ``[..., P, 3]`` (world x, y, heading) and speeds
+    ``[..., P]`` (m/s) at :func:`past_steps`, real where ``mask``, as (x, y) in the ego frame
+    of ``origin [..., 3]`` / PAST_SCALE and speed / EGO_SCALE[0]; zeros where not real. The
+    one rule of the training windows and the closed-loop agent (vectorised over windows)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
+    d = poses[..., :2] - origin[..., None, :2]
+    c, s = np.cos(origin[..., 2])[..., None], np.sin(origin[..., 2])[..., None]
+    # sim.base.world_to_ego (x forward, y left), one origin per window
+    out = np.stack(
+        [
+            (c * d[..., 0] + s * d[..., 1]) / PAST_SCALE,
+            (s * d[..., 0] - c * d[..., 1]) / PAST_SCALE,
+            np.asarray(speeds, dtype=np.float64) / EGO_SCALE[0],
+        ],
+        -1,
+    )
+    return np.where(np.asarray(mask, dtype=bool)[..., None], out, 0.0).astype(np.float32)
 
 
-def episode_past_states(pose: np.ndarray, ego: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
-    """``ego_past [P,3]`` and its mask at step ``t`` of an episode's ``pose [T,3]`` and raw
-    ``ego [T,5]`` (speed first): :func:`past_states` at :func:`past_steps` ``(t)``."""
-    steps = past_steps(t)
+def episode_past_states(
+    pose: np.ndarray, ego: np.ndarray, ts: int | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``ego_past`` and its mask at step(s) ``ts`` of an episode's ``pose [T,3]`` and raw
+    ``ego [T,5]`` (speed first): :func:`past_states` at :func:`past_steps` ``(t)``;
+    ``[P,3]`` for one step, ``[W,P,3]`` for an array of W steps."""
+    ts = np.asarray(ts)
+    steps = ts[..., None] - WAYPOINT_STEPS * np.arange(PAST_STATES, 0, -1)
     mask = steps >= 0
     safe = np.maximum(steps, 0)
-    return past_states(pose[safe], ego[safe, 0], mask, pose[t]), mask
+    return past_states(pose[safe], ego[safe, 0], mask, pose[ts]), mask
