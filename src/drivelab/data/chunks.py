@@ -240,9 +240,10 @@ def collate_chunks(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "history_mask": torch.from_numpy(np.concatenate([it["history_mask"] for it in items])),
         "waypoints": torch.from_numpy(np.concatenate([it["waypoints"] for it in items])),
         "waypoint_mask": torch.from_numpy(np.concatenate([it["waypoint_mask"] for it in items])),
-        "ego_past": torch.from_numpy(np.concatenate([it["ego_past"] for it in items])),
-        "ego_past_mask": torch.from_numpy(np.concatenate([it["ego_past_mask"] for it in items])),
     }
+    for name in ("ego_past", "ego_past_mask"):  # every drivelab chunk source has them
+        if name in items[0]:
+            batch[name] = torch.from_numpy(np.concatenate([it[name] for it in items]))
     for name in ("ego", "goal", "action"):  # the window's own step, as window batches carry
         batch[name] = chunk[name].flatten(0, 1)[w_index]
     return batch
