@@ -21,6 +21,7 @@ import torch
 from drivelab.data.labels import past_states, past_steps
 from drivelab.data.schema import (
     EGO_FIELDS,
+    PAST_FIELDS,
     PAST_STATES,
     SENSORS,
     WAYPOINT_STEPS,
@@ -43,10 +44,6 @@ def model_inputs(
     image = torch.from_numpy(np.ascontiguousarray(record[field])).float().div_(255.0)
     ego, goal = ego_goal_vectors(record["ego"], record["command"], record["goal_xy"], ego_inputs)
     return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
-
-
-#: the planner inputs besides image, ego and goal that the closed loop provides (Planner.reads)
-PAST_FIELDS = ("ego_past", "ego_past_mask")
 
 
 class ModelAgent:
@@ -125,7 +122,7 @@ class ModelAgent:
             else any((r + self.stride * i) % self.plan_every == 0 for i in lags)
             for r in range(self.plan_every)
         ]
-        #: the planner's other inputs (Planner.reads): the past states are the ones the loop has
+        #: the planner's other inputs (Planner.reads): the loop has the past states (PAST_FIELDS)
         self.reads = tuple(getattr(self.model.planner, "reads", ()))
         unknown = [k for k in self.reads if k not in PAST_FIELDS]
         if unknown:
@@ -175,9 +172,10 @@ class ModelAgent:
         if not agents[0].reads:
             return {}
         rows = [agents[j]._past() for j in plans]
+        past, mask = PAST_FIELDS
         extra = {
-            "ego_past": torch.from_numpy(np.stack([p for p, _ in rows])),
-            "ego_past_mask": torch.from_numpy(np.stack([m for _, m in rows])),
+            past: torch.from_numpy(np.stack([p for p, _ in rows])),
+            mask: torch.from_numpy(np.stack([m for _, m in rows])),
         }
         return {k: extra[k] for k in agents[0].reads}
 

@@ -47,6 +47,7 @@ from omegaconf import DictConfig
 
 from drivelab.checks import check_config
 from drivelab.cli import hydra_entry
+from drivelab.data.schema import PAST_FIELDS
 from drivelab.errors import DataError, DrivelabError
 from drivelab.training.runinfo import write_json_atomic
 
@@ -60,8 +61,7 @@ MODEL_KEYS = (
     "history_image",
     "history_ego",
     "history_mask",
-    "ego_past",
-    "ego_past_mask",
+    *PAST_FIELDS,
 )
 
 

@@ -35,7 +35,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from drivelab.data.labels import episode_past_states, waypoint_labels
-from drivelab.data.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, WAYPOINT_STEPS
+from drivelab.data.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, PAST_FIELDS, WAYPOINT_STEPS
 from drivelab.errors import DataError
 
 #: per-step fields every chunk carries beside its frames (CHUNK_FIELDS)
@@ -241,7 +241,7 @@ def collate_chunks(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "waypoints": torch.from_numpy(np.concatenate([it["waypoints"] for it in items])),
         "waypoint_mask": torch.from_numpy(np.concatenate([it["waypoint_mask"] for it in items])),
     }
-    for name in ("ego_past", "ego_past_mask"):  # every drivelab chunk source has them
+    for name in PAST_FIELDS:  # every drivelab chunk source has them
         if name in items[0]:
             batch[name] = torch.from_numpy(np.concatenate([it[name] for it in items]))
     for name in ("ego", "goal", "action"):  # the window's own step, as window batches carry

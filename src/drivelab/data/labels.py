@@ -24,9 +24,10 @@ def waypoint_labels(
     return future, waypoints, waypoint_mask
 
 
-def past_steps(t: int) -> np.ndarray:
-    """Steps ``t - 5k``, k = P..1 (oldest first): the past states' steps (2 Hz)."""
-    return t - WAYPOINT_STEPS * np.arange(PAST_STATES, 0, -1)
+def past_steps(t: int | np.ndarray) -> np.ndarray:
+    """Steps ``t - 5k``, k = P..1 (oldest first): the past states' steps (2 Hz); ``[P]`` for
+    one step, ``[W,P]`` for W steps."""
+    return np.asarray(t)[..., None] - WAYPOINT_STEPS * np.arange(PAST_STATES, 0, -1)
 
 
 def past_states(
@@ -59,7 +60,7 @@ def episode_past_states(
     ``ego [T,5]`` (speed first): :func:`past_states` at :func:`past_steps` ``(t)``;
     ``[P,3]`` for one step, ``[W,P,3]`` for an array of W steps."""
     ts = np.asarray(ts)
-    steps = ts[..., None] - WAYPOINT_STEPS * np.arange(PAST_STATES, 0, -1)
+    steps = past_steps(ts)
     mask = steps >= 0
     safe = np.maximum(steps, 0)
     return past_states(pose[safe], ego[safe, 0], mask, pose[ts]), mask

@@ -94,6 +94,8 @@ WAYPOINT_STEPS = round(WAYPOINT_DT * SIM_HZ)  # control steps between waypoints
 #: gives no count); positions divided by PAST_SCALE (m), as the goal's GOAL_SCALE
 PAST_STATES = 4
 PAST_SCALE = 30.0
+#: the window fields holding them (what a planner with past states lists in Planner.reads)
+PAST_FIELDS = ("ego_past", "ego_past_mask")
 
 #: Neighbour tracks for trajectory prediction (STF-SAC Sec. 3.1.1: 10 input and 10 output
 #: steps of (x, y, vx, vy) relative to the target vehicle): one sample every TRACK_STEPS

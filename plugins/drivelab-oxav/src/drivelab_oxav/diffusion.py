@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Planner, PlannerOutput
+from drivelab.data.schema import PAST_FIELDS
 from drivelab.errors import CompositionError, DataError
 from drivelab_oxav.ensemble import GROUP_SCORES, ensemble
 from drivelab_oxav.ltf import LTFHead
@@ -242,7 +243,7 @@ class DiffusionLTFPlanner(Planner):
         self.status = StatusContext(
             in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None, past_states
         )
-        self.reads = ("ego_past", "ego_past_mask") if past_states else ()
+        self.reads = PAST_FIELDS if past_states else ()
         self.denoiser = TrajectoryDenoiser(
             in_dim, horizon, heads, encoder_layers, decoder_layers, mlp_ratio, dropout
         )

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Planner, PlannerOutput
+from drivelab.data.schema import PAST_FIELDS
 from drivelab_oxav.status import StatusContext
 
 
@@ -71,7 +72,7 @@ class LTFPlanner(Planner):
         self.status = StatusContext(
             in_dim, goal_dim, ego_dim, token_grid**2 if token_grid else None, past_states
         )
-        self.reads = ("ego_past", "ego_past_mask") if past_states else ()
+        self.reads = PAST_FIELDS if past_states else ()
         self.head = LTFHead(in_dim, horizon, heads, layers, mlp_ratio, dropout, scale)
 
     def forward(
