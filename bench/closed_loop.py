@@ -30,7 +30,7 @@ SCENARIOS = ["overtake", "hard_brake", "main_road_merge", "speed_limit"]
 def _warm(barrier: Any = None) -> None:
     """Import the collector and build each scenario once (a worker's start-up cost); the
     barrier holds every worker here until all have arrived, so each warms exactly once."""
-    from drivelab.collect import _collect_one  # noqa: F401 - the import is the warm-up
+    from drivelab.commands.collect import _collect_one  # noqa: F401 - the import is the warm-up
     from drivelab.sim.suite import make_env
 
     for scenario in SCENARIOS:
@@ -74,7 +74,7 @@ def collection_throughput(workers: int, episodes: int, root: Path) -> dict[str, 
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    from drivelab.collect import _collect_one
+    from drivelab.commands.collect import _collect_one
 
     jobs = [(SCENARIOS[i % len(SCENARIOS)], 50_000 + i) for i in range(episodes)]
     settings = {"recorder": {"image_size": 64}}
@@ -339,8 +339,8 @@ def cold_cost(repeats: int = 200) -> dict[str, Any]:
 def eval_throughput(episodes: int, workers: int) -> dict[str, float]:
     from hydra.core.hydra_config import HydraConfig
 
+    from drivelab.commands.evaluate import eval_settings, evaluate
     from drivelab.config import compose
-    from drivelab.evaluate import eval_settings, evaluate
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose(

@@ -483,7 +483,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         shapes["bev"] = [args.channels, args.image, args.image]
     if args.vector > 0:
         shapes["state"] = [args.vector]
-    from drivelab.cli import report_and_exit
+    from drivelab.config.cli import report_and_exit
 
     try:
         res = sheeprl_grad_steps_per_s(

@@ -229,7 +229,7 @@ def run(
     profile: bool = True,
 ) -> dict[str, Any]:
     """Interleaved rounds of the plain loop and each Lightning variant; see the module doc."""
-    from drivelab.train import _quiet_lightning
+    from drivelab.commands.train import _quiet_lightning
 
     if warmup >= steps - 1:
         raise ValueError(f"--warmup {warmup} leaves no timed step of --steps {steps}")

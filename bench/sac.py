@@ -31,9 +31,10 @@ pauses left out), evaluation and start-up excluded: over the step loop
 (``env_steps_per_s``, first step to last) and over the learning phase after
 ``learning_starts`` (``learning_steps_per_s``); medians over seeds.
 
-Every trained policy is then driven by drivelab's evaluator (:func:`drivelab.evaluate.evaluate`)
-on the same episodes (``--episodes`` per scenario from seed ``--first-seed``): drivelab's
-checkpoint as ``checkpoint``, SB3's zip through the evaluator's ``factory`` agent
+Every trained policy is then driven by drivelab's evaluator
+(:func:`drivelab.commands.evaluate.evaluate`) on the same episodes (``--episodes`` per scenario from
+seed ``--first-seed``): drivelab's checkpoint as ``checkpoint``, SB3's zip through the evaluator's
+``factory`` agent
 (:func:`sb3_agent`: :class:`SB3Agent` mirrors :class:`drivelab.agent.PolicyAgent`). Per side:
 success / crash / overtime rates, driving score, average reward; between sides, the paired
 per-episode differences (same scenario and seed) with a 95% bootstrap interval
@@ -475,12 +476,12 @@ def evaluate_side(
     out_dir: Path,
 ) -> dict[str, Any]:
     """One trained policy through drivelab's evaluator, with the settings
-    :func:`drivelab.rl.run.eval_settings` gives drivelab's run config ``cfg`` (both sides:
+    :func:`drivelab.commands.rl.eval_settings` gives drivelab's run config ``cfg`` (both sides:
     same controller, lockstep batches and env overrides); the report's overall rates and the
-    per-episode records (:func:`drivelab.report.episode_records` + reward)."""
-    from drivelab import evaluate as ev
-    from drivelab.report import episode_records
-    from drivelab.rl.run import eval_settings
+    per-episode records (:func:`drivelab.commands.report.episode_records` + reward)."""
+    from drivelab.commands import evaluate as ev
+    from drivelab.commands.report import episode_records
+    from drivelab.commands.rl import eval_settings
 
     if side == "drivelab":
         settings, kind = eval_settings(cfg, run["ckpt"]), "checkpoint"
@@ -600,7 +601,7 @@ def machine() -> dict[str, Any]:
     import stable_baselines3
     import torch
 
-    from drivelab.training.runinfo import git_revision
+    from drivelab.runs import git_revision
 
     return {
         "platform": platform.platform(),

@@ -3,7 +3,7 @@
 #   on the val split.
 defaults:
   - raters   # the training config + the rater settings (for trust_region.compute_references)
-  - /drivelab_schema/openloop@openloop  # its typed schema (drivelab.config_schema)
+  - /drivelab_schema/openloop@openloop  # its typed schema (drivelab.config.schema)
   - _self_
 
 task_name: openloop

@@ -3,7 +3,7 @@
 #   written to <data.root>/raters/references.npz + raters.json (reused while they match).
 defaults:
   - train
-  - /drivelab_schema/raters@raters  # its typed schema (drivelab.config_schema)
+  - /drivelab_schema/raters@raters  # its typed schema (drivelab.config.schema)
   - _self_
 
 task_name: raters

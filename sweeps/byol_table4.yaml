@@ -1,5 +1,5 @@
 # BYOL-Drive Table 4 (component ablation) on the front camera: 4 rows x 3 seeds, each job =
-# train + closed-loop evaluation (drivelab.pipeline), one result.json per job; then a linear
+# train + closed-loop evaluation (drivelab.commands.pipeline), one result.json per job; then a linear
 # probe of each job's frozen state (probe.json) and Fig. 6 from the full model.
 #   make byol-ablation SCALE=small     # = collection + references + the sweep + probes + report
 #   python -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=small windows_budget=51200

@@ -23,7 +23,7 @@ eval:
   gifs_per_scenario: 0
   openloop: true
   # inference variants of the same checkpoint (planner set_inference), each scored like the
-  # model; a planner without them (ltf) ignores the list (drivelab.pipeline)
+  # model; a planner without them (ltf) ignores the list (drivelab.commands.pipeline)
   variants:
     n1: {proposals: 1, ltf_blend: 0.5}
     n2: {proposals: 2, ltf_blend: 0.5}

@@ -4,7 +4,7 @@
 #   make oxav-table4 SCALE=small    # = collect the sources, raters, the sweep, the report
 #   python -m drivelab.pipeline --config-dir sweeps --config-name oxav_table4 scale=small
 #   python -m drivelab.report sweeps/oxav_table4.yaml --scale small
-# Shared pre-trainings are cached under outputs/stages/ (drivelab.stages): Tables 3 and 4 share
+# Shared pre-trainings are cached under outputs/stages/ (drivelab.commands.stages): Tables 3 and 4 share
 # the all-sources one; a re-run skips finished stages and jobs, a killed stage resumes.
 # Sources (synth ~ CARLA, plan ~ NAVSIM, percep ~ WOD-P, target ~ WOD-E2E): docs/multi-source.md.
 defaults:

@@ -1,5 +1,5 @@
 # TEX-Drive Table 4 (and Tables 2, 3, Fig. 4 from the same runs): the seven rows x 3 seeds,
-# each job = train + closed-loop evaluation (drivelab.pipeline), one result.json per job.
+# each job = train + closed-loop evaluation (drivelab.commands.pipeline), one result.json per job.
 #   make ablation SCALE=small        # = the three commands below
 #   python -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=small
 #   python -m drivelab.report sweeps/tex_table4.yaml --scale small

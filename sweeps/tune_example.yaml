@@ -1,5 +1,5 @@
 # Hyper-parameter search with Optuna (pip install -e ".[tune]"): each trial trains one model
-# and returns its final validation metric (`objective`, drivelab.train); the TPE sampler
+# and returns its final validation metric (`objective`, drivelab.commands.train); the TPE sampler
 # picks the next trials from the finished ones. The best trial's values and metric land in
 # <sweep dir>/optimization_results.yaml (best_params, best_value); each trial's run dir
 # <sweep dir>/<trial>/ holds its full config (.hydra/config.yaml) and metrics.json.
@@ -18,7 +18,7 @@ defaults:
 
 task_name: tune_example
 torch_threads: 1  # one thread per trial: the trials share the cores
-objective: val/loss  # what the trials return (drivelab.train.objective)
+objective: val/loss  # what the trials return (drivelab.commands.train.objective)
 
 hydra:
   mode: MULTIRUN

@@ -29,8 +29,8 @@ def _env() -> dict:
 
 
 def test_flat_state_is_the_vector_drivelabs_sac_reads(rl_cfg):
+    from drivelab.commands.rl import build_module
     from drivelab.rl.envs import DrivingEnv
-    from drivelab.rl.run import build_module
 
     cfg = rl_cfg(*sac.drivelab_overrides(_env(), 400, 0))
     module = build_module(cfg)
@@ -58,7 +58,7 @@ def test_flat_state_is_the_vector_drivelabs_sac_reads(rl_cfg):
 
 def test_both_sides_get_the_bench_hyper_parameters_and_the_same_networks(rl_cfg):
     pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
-    from drivelab.rl.run import build_module
+    from drivelab.commands.rl import build_module
 
     h = sac.HYPER
     cfg = rl_cfg(*sac.drivelab_overrides(_env(), 400, 0))

@@ -88,10 +88,10 @@ def test_the_full_model_trains_on_the_front_camera_and_drives_with_its_state(roo
 
 
 def test_a_bev_row_on_data_without_bev_fails_before_any_data_is_opened(tmp_path):
-    """The whole config is checked before data (drivelab.checks): the BEV head's and the
+    """The whole config is checked before data (drivelab.config.checks): the BEV head's and the
     world model's requirements are named with what to set, in one list."""
-    from drivelab.checks import ConfigError, check_config
     from drivelab.config import compose
+    from drivelab.config.checks import ConfigError, check_config
 
     cfg = compose(
         [

@@ -217,7 +217,7 @@ def test_recorder_renders_front_only_when_asked():
 
 def test_default_collection_config_is_unchanged():
     """The default collection's manifest fields are exactly what data/expert-* were made with."""
-    from drivelab.collect import _dataset_meta
+    from drivelab.commands.collect import _dataset_meta
     from drivelab.config import compose
 
     cfg = compose(["scale=smoke", "data=expert"])
@@ -242,7 +242,7 @@ def test_default_collection_config_is_unchanged():
 
 @pytest.fixture(scope="module")
 def datasets(tmp_path_factory) -> dict[str, Path]:
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
 
     tmp = tmp_path_factory.mktemp("front")
     roots = {}
@@ -271,7 +271,7 @@ def test_front_collection_stores_its_field_and_settings(datasets):
     np.testing.assert_array_equal(a["image"], b["image"])  # the top-down stream is unchanged
     assert not np.array_equal(b["front"][:, :, 16:], b["image"][:, :, 16:])
     with pytest.raises(DataError, match="collect.sensors"):  # one dataset, one sensor set
-        from drivelab.collect import collect
+        from drivelab.commands.collect import collect
 
         collect(_collect_cfg(datasets["plain"].parent, "plain", "+collect.sensors=[topdown,front]"))
 
@@ -426,7 +426,7 @@ def test_closed_loop_renders_the_checkpoints_camera():
 def test_the_front_config_groups_record_and_read_the_front_camera():
     """collect=front data=expert_front: the sensors and the camera in the collection's
     manifest fields, the front dataset's own directory and the model's sensor."""
-    from drivelab.collect import _dataset_meta
+    from drivelab.commands.collect import _dataset_meta
     from drivelab.config import compose
 
     cfg = compose(["scale=smoke", "collect=front", "data=expert_front", "paths.root_dir=/r"])

@@ -37,8 +37,8 @@ def policy(tmp_path_factory) -> Path:
     """checkpoints/last.ckpt of a smoke SAC run on overtake (60 env steps, a few dozen updates)."""
     from hydra.core.hydra_config import HydraConfig
 
+    from drivelab.commands.rl import fit
     from drivelab.config import compose
-    from drivelab.rl.run import fit
 
     tmp = tmp_path_factory.mktemp("sac")
     with pytest.MonkeyPatch.context() as mp:
@@ -73,7 +73,7 @@ def policy(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def data(policy, tmp_path_factory) -> dict[str, Path]:
     """Two datasets under one root: ``sac`` (the policy, 2 episodes), ``rule`` (1 episode)."""
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
 
     root = tmp_path_factory.mktemp("collect")
     collect(_cfg(root, "sac", "collect.episodes_per_scenario=2", *_checkpoint(policy)))
@@ -159,7 +159,7 @@ def test_stored_actions_are_the_policys_own(data):
 
 
 def test_a_resumed_collection_must_ask_for_the_same_expert(data, tmp_path):
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
 
     root = data["root"]
     again = collect(
@@ -189,7 +189,7 @@ def test_a_resumed_collection_must_ask_for_the_same_expert(data, tmp_path):
 def test_a_recurrent_agent_is_reset_each_episode_and_sees_its_camera(data, monkeypatch):
     """An agent that keeps a state per episode and needs an observation (the evaluator's
     contract): reset before each episode's first act, fed the top-down frame."""
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
     from drivelab.data.shards import read_episode
     from drivelab.eval import rollout
 
@@ -242,7 +242,7 @@ def test_a_recurrent_agent_is_reset_each_episode_and_sees_its_camera(data, monke
 def test_cli_refuses_a_bad_checkpoint_before_collecting(
     tmp_path, monkeypatch, capfd, args, message
 ):
-    from drivelab.collect import main
+    from drivelab.commands.collect import main
 
     (tmp_path / "bad.ckpt").write_bytes(b"not a checkpoint")
     args = tuple(
@@ -267,7 +267,7 @@ def test_an_imitation_checkpoint_is_refused(tmp_path):
     """expert=checkpoint drives a policy; an imitation model's checkpoint is named as such."""
     from omegaconf import OmegaConf
 
-    from drivelab.collect import expert_meta
+    from drivelab.commands.collect import expert_meta
     from drivelab.training.imitation import ImitationModule
 
     cfg = _cfg(tmp_path, "data")

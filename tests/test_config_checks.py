@@ -1,5 +1,5 @@
-"""The config is checked before any work starts (drivelab.checks, drivelab.config_schema,
-drivelab.cli): every problem at once, one paragraph, exit status 2, nothing started.
+"""The config is checked before any work starts (drivelab.config.checks, drivelab.config.schema,
+drivelab.config.cli): every problem at once, one paragraph, exit status 2, nothing started.
 
 Configs are composed in-process; the command line runs in-process too (``main()`` with
 ``sys.argv``), since what is tested is drivelab's handling, not the interpreter.
@@ -21,9 +21,9 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ValidationError
 
-from drivelab import checks, collect, evaluate, train
-from drivelab.checks import ConfigError, OutputDirError, check_config
-from drivelab.config import CONF_DIR, compose
+from drivelab.commands import collect, evaluate, train
+from drivelab.config import CONF_DIR, checks, compose
+from drivelab.config.checks import ConfigError, OutputDirError, check_config
 from drivelab.errors import CompositionError, UnknownPluginError
 from drivelab.sim.suite import SCENARIOS
 
@@ -197,7 +197,7 @@ def test_values_out_of_range_stop_the_command_before_any_worker(
 def test_the_schemas_keep_every_key_and_type_of_the_yaml():
     """A schema declares types only: the composed groups hold the YAML's keys, and each
     literal value keeps its Python type (an int stays an int: config hashes are unchanged)."""
-    from drivelab.config_schema import SCHEMAS
+    from drivelab.config.schema import SCHEMAS
 
     files = {
         "trainer": "trainer/default.yaml",

@@ -413,7 +413,7 @@ def test_controller_option_builds_the_pid(hydra_cfg, option):
 
 
 def test_collect_and_eval_nodes_follow_the_scale(hydra_cfg):
-    from drivelab.collect import planned_episodes
+    from drivelab.commands.collect import planned_episodes
     from drivelab.sim.suite import suite_names
 
     cfg = hydra_cfg()

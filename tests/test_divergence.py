@@ -29,7 +29,7 @@ def _smoke(run_dir: Path, *overrides: str):
 
 
 def _run_in_process(run_dir: Path, *overrides: str) -> DivergenceError:
-    from drivelab.train import run
+    from drivelab.commands.train import run
 
     with pytest.raises(DivergenceError) as info:
         run(_smoke(run_dir, *overrides), run_dir)
@@ -58,7 +58,7 @@ def test_an_overflowing_loss_weight_names_the_total_not_a_term(tmp_path):
 
 
 def test_non_finite_final_metrics_fail_the_run():
-    from drivelab.train import _check_finite_metrics
+    from drivelab.commands.train import _check_finite_metrics
 
     _check_finite_metrics({"val/loss": 1.0, "val/ade": 2.0})
     with pytest.raises(DivergenceError, match=r"val/ade = nan"):

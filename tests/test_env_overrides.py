@@ -25,7 +25,7 @@ def _cfg(*overrides: str, config_name: str = "train"):
 
 @pytest.fixture(scope="module")
 def default_settings():
-    from drivelab.evaluate import eval_settings
+    from drivelab.commands.evaluate import eval_settings
 
     return eval_settings(_cfg())
 
@@ -36,8 +36,8 @@ def test_default_config_declares_no_overrides(default_settings):
 
 
 def test_override_reaches_the_env_and_changes_the_scene(default_settings):
+    from drivelab.commands.evaluate import eval_settings
     from drivelab.eval.rollout import Episode
-    from drivelab.evaluate import eval_settings
 
     settings = eval_settings(
         _cfg(
@@ -84,8 +84,8 @@ def test_override_reaches_the_env_and_changes_the_scene(default_settings):
 
 
 def test_override_changes_the_episode_outcome(default_settings):
+    from drivelab.commands.evaluate import eval_settings
     from drivelab.eval.rollout import run_episode
-    from drivelab.evaluate import eval_settings
 
     easy = eval_settings(_cfg(*EASY_CUT_IN))
     default = run_episode("constant_velocity", "cut_in", SEED, default_settings)
@@ -143,14 +143,14 @@ def test_unknown_scenario_key_or_form_is_a_drivelab_error(overrides, expected):
 
 
 def test_eval_settings_validates_before_any_episode():
-    from drivelab.evaluate import eval_settings
+    from drivelab.commands.evaluate import eval_settings
 
     with pytest.raises(DrivelabError, match="Did you mean: cut_gap"):
         eval_settings(_cfg("+eval.env_overrides.cut_in.cut_gapp=[1.0,2.0]"))
 
 
 def test_a_value_the_scenario_cannot_use_fails_before_any_episode(default_settings, tmp_path):
-    from drivelab.evaluate import evaluate
+    from drivelab.commands.evaluate import evaluate
 
     settings = {**default_settings, "env_overrides": {"intersection": {"turn": "up"}}}
     with pytest.raises(
@@ -162,7 +162,7 @@ def test_a_value_the_scenario_cannot_use_fails_before_any_episode(default_settin
 
 
 def test_plain_cli_form_becomes_hydra_force_add():
-    from drivelab.cli import plain_env_overrides
+    from drivelab.config.cli import plain_env_overrides
 
     args = [
         "agent=expert",
@@ -188,9 +188,9 @@ def test_result_hash_follows_the_overrides(tmp_path):
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
+    from drivelab.commands.pipeline import result_hash
     from drivelab.config import compose
-    from drivelab.pipeline import result_hash
-    from drivelab.training.runinfo import config_hash
+    from drivelab.runs import config_hash
 
     def hashes(*overrides: str) -> tuple[str, str]:
         cfg = compose(
@@ -217,8 +217,8 @@ def test_result_hash_follows_the_overrides(tmp_path):
 
 
 def test_reference_rows_are_cached_per_override(default_settings, tmp_path, monkeypatch):
-    from drivelab import evaluate as ev
-    from drivelab import pipeline
+    from drivelab.commands import evaluate as ev
+    from drivelab.commands import pipeline
 
     calls = []
 

@@ -25,8 +25,8 @@ TIMING = {
 
 @pytest.fixture(scope="module")
 def settings():
+    from drivelab.commands.evaluate import eval_settings
     from drivelab.config import compose
-    from drivelab.evaluate import eval_settings
 
     return eval_settings(compose(["scale=smoke", "data=synthetic"]))
 
@@ -51,9 +51,9 @@ def same(a, b, rel: float = 0.0, path: str = "eval.json") -> None:
 def test_merged_shards_equal_one_process(settings, tmp_path):
     """Two shards written as ``drivelab.evaluate eval.shard=I/2`` writes them, merged, against
     one process over the same episodes: the metrics, the episode list and the GIFs."""
+    from drivelab.commands.evaluate import evaluate, merge, part_name
     from drivelab.data.manifest import ShardSpec
-    from drivelab.evaluate import evaluate, merge, part_name
-    from drivelab.training.runinfo import write_json_atomic
+    from drivelab.runs import write_json_atomic
 
     one = evaluate(
         "constant_velocity",
@@ -91,10 +91,10 @@ def test_merged_shards_equal_one_process(settings, tmp_path):
 
 
 def test_merge_names_the_missing_shard_and_writes_nothing(settings, tmp_path):
+    from drivelab.commands.evaluate import evaluate, merge, part_name
     from drivelab.data.manifest import ShardSpec
     from drivelab.errors import DrivelabError
-    from drivelab.evaluate import evaluate, merge, part_name
-    from drivelab.training.runinfo import write_json_atomic
+    from drivelab.runs import write_json_atomic
 
     part = evaluate(
         "constant_velocity",
@@ -130,7 +130,7 @@ def test_merge_names_the_missing_shard_and_writes_nothing(settings, tmp_path):
 
 def test_eval_json_does_not_depend_on_batch_envs(settings):
     """The constant-velocity planner has no weights: batching cannot even round."""
-    from drivelab.evaluate import evaluate
+    from drivelab.commands.evaluate import evaluate
 
     reports = [
         evaluate(
@@ -153,8 +153,8 @@ def test_eval_json_does_not_depend_on_workers_or_batch_envs(smoke_run: Path):
     """A trained model, one process one episode at a time against 2 worker processes with
     3 episodes in lockstep: the same report up to float rounding (measured: route completion
     within 1e-8 for the default model and KTP + E-MoE at smoke)."""
+    from drivelab.commands.evaluate import eval_settings, evaluate
     from drivelab.config import compose
-    from drivelab.evaluate import eval_settings, evaluate
 
     settings = eval_settings(
         compose(["scale=smoke", "data=synthetic"]), str(smoke_run / "checkpoints" / "last.ckpt")

@@ -88,7 +88,7 @@ def test_resume_from_the_first_epoch_checkpoint_gives_the_uninterrupted_numbers(
     """In-process: run A keeps each epoch's checkpoint; run B starts from A's first one as
     its last.ckpt (where a run killed in its second epoch resumes) and must end where A did.
     Checked to fail with the old once-seeded shuffling and without the RNG states."""
-    from drivelab.train import run
+    from drivelab.commands.train import run
 
     every = tmp_path / "a" / "every"
     keep_each_epoch = [  # a second ModelCheckpoint (mode differs: its own state key)

@@ -12,8 +12,8 @@ from drivelab.eval.gifs import PLAN, ROUTE, SCENE, TEXT, GifRecorder, draw, extr
 
 @pytest.fixture(scope="module")
 def settings():
+    from drivelab.commands.evaluate import eval_settings
     from drivelab.config import compose
-    from drivelab.evaluate import eval_settings
 
     return eval_settings(compose(["scale=smoke", "data=synthetic"]))
 
@@ -146,8 +146,8 @@ def test_expert_agent_gets_its_own_future_as_the_expert_waypoints(monkeypatch):
 def test_each_scenario_gets_its_first_and_worst_gif_and_gifs_change_no_episode(settings, tmp_path):
     from PIL import Image
 
+    from drivelab.commands.evaluate import evaluate
     from drivelab.eval.metrics import episode_driving_score
-    from drivelab.evaluate import evaluate
 
     with_gifs = evaluate(
         "constant_velocity", settings, ["hard_brake"], 3, 100_000, 1, tmp_path, gifs_per_scenario=1

@@ -16,9 +16,9 @@ import pytest
 import yaml
 from clirun import cli_runner
 
-from drivelab import collect, evaluate, openloop, pipeline, raters, train
-from drivelab.cli import hydra_argv
+from drivelab.commands import collect, evaluate, openloop, pipeline, raters, train
 from drivelab.config import SWEEPS_DIR
+from drivelab.config.cli import hydra_argv
 
 from conftest import read_json, run_cli
 
@@ -36,12 +36,12 @@ def _vocab_main() -> None:
 
 
 def _rl_main() -> None:
-    from drivelab.rl import run
+    from drivelab.commands import rl as run
 
     run.main()
 
 
-#: every drivelab command built on drivelab.cli.hydra_entry, and a line its config shows
+#: every drivelab command built on drivelab.config.cli.hydra_entry, and a line its config shows
 COMMANDS: dict[str, tuple[Callable[[], None], str]] = {
     "train": (train.main, "task_name: train"),
     "pipeline": (pipeline.main, "task_name: train"),

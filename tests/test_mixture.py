@@ -403,7 +403,7 @@ def _collect_cfg(tmp_path: Path, name: str, *overrides: str):
 
 
 def test_collection_camera_changes_frames_not_driving_and_is_in_the_manifest(tmp_path):
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
     from drivelab.data.shards import read_episode
 
     cfgs = {
@@ -435,9 +435,9 @@ def test_collection_camera_changes_frames_not_driving_and_is_in_the_manifest(tmp
 
 
 def test_evaluation_never_sees_the_collection_camera(tmp_path):
-    """Evaluation builds its recorder from collect.recorder (drivelab.evaluate.eval_settings)
-    and its envs from eval.env_overrides, where ``scaling`` is a fixed key: the camera is in
-    neither."""
+    """Evaluation builds its recorder from collect.recorder
+    (drivelab.commands.evaluate.eval_settings) and its envs from eval.env_overrides, where
+    ``scaling`` is a fixed key: the camera is in neither."""
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import FIXED_KEYS
 
@@ -452,7 +452,7 @@ def test_evaluation_never_sees_the_collection_camera(tmp_path):
 
 
 def test_mixture_config_plans_disjoint_per_source_collections(tmp_path):
-    from drivelab.collect import planned_episodes
+    from drivelab.commands.collect import planned_episodes
     from drivelab.config import compose
     from drivelab.sim.suite import suite_names
 

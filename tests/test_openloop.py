@@ -130,7 +130,7 @@ def test_prediction_through_a_logged_car_collides_and_one_lane_over_does_not(tmp
         lambda s, pose: parallel_and_blocking(pose, blocked=True),
     )
     windows = EpisodeSource(tmp_path, spec(), neighbours=True).dataset("val")
-    from drivelab.openloop import _neighbour_boxes
+    from drivelab.commands.openloop import _neighbour_boxes
 
     batch = torch.utils.data.default_collate([windows[i] for i in (25, 5)])
     boxes = _neighbour_boxes(batch)  # [2, H, M, 6]
@@ -165,9 +165,9 @@ def cli_dataset(root: Path) -> None:
 
 
 def test_constant_velocity_on_a_constant_velocity_log_has_zero_l2(tmp_path):
+    from drivelab.commands.openloop import build_module, predict, score, val_windows
     from drivelab.config import compose
     from drivelab.data.schema import WAYPOINT_DT
-    from drivelab.openloop import build_module, predict, score, val_windows
 
     cli_dataset(tmp_path)
     cfg = compose(
@@ -251,8 +251,8 @@ def test_openloop_cli_writes_the_documented_json(tmp_path):
 
 
 def test_openloop_errors_say_what_to_do(tmp_path):
+    from drivelab.commands.openloop import build_module, val_windows
     from drivelab.config import compose
-    from drivelab.openloop import build_module, val_windows
 
     cfg = compose(
         ["agent=constant_velocity", "scale=smoke", f"data.root={tmp_path}/none"],

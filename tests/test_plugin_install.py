@@ -77,7 +77,7 @@ def _plugin_rows(cwd: Path, env: dict[str, str] | None = None) -> list[dict]:
         return json.loads(proc.stdout)
     except json.JSONDecodeError:
         pytest.fail(
-            f"drivelab.plugins --json printed no JSON (exit {proc.returncode}):\n"
+            f"drivelab.commands.plugins --json printed no JSON (exit {proc.returncode}):\n"
             f"{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
         )
 

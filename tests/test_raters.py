@@ -1,4 +1,4 @@
-"""Rater references (drivelab.raters) on a tiny real expert dataset, and the trust-region
+"""Rater references (drivelab.commands.raters) on a tiny real expert dataset, and the trust-region
 score in ``python -m drivelab.openloop`` end to end."""
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ def config(root: Path, *extra: str, name: str = "raters"):
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     """A 3-episode overtake dataset (real expert, collection noise on) with references."""
-    from drivelab.collect import collect
-    from drivelab.raters import build_references
+    from drivelab.commands.collect import collect
+    from drivelab.commands.raters import build_references
 
     root = tmp_path_factory.mktemp("raters")
     collect(config(root))
@@ -50,7 +50,7 @@ def data_root(root: Path) -> Path:
 
 
 def replay_to(record, step: int, noise: dict):
-    """TEST: drive an episode the way drivelab.collect does, up to ``step``; the env."""
+    """TEST: drive an episode the way drivelab.commands.collect does, up to ``step``; the env."""
     from drivelab.sim.expert import make_expert
     from drivelab.sim.noise import ActionNoise
     from drivelab.sim.suite import make_env
@@ -67,10 +67,10 @@ def replay_to(record, step: int, noise: dict):
 
 
 def test_references_hold_the_logged_trajectory_and_safe_candidates(dataset):
+    from drivelab.commands.raters import CANDIDATE, LOGGED, paths, sha256_of
     from drivelab.data.episodes import waypoint_labels
     from drivelab.data.manifest import Manifest
     from drivelab.data.shards import open_shard
-    from drivelab.raters import CANDIDATE, LOGGED, paths, sha256_of
     from drivelab.sim.base import world_to_ego
     from drivelab.sim.expert_search import route_follow_action
 
@@ -139,11 +139,11 @@ def test_references_hold_the_logged_trajectory_and_safe_candidates(dataset):
 def test_a_second_run_is_cached_and_new_settings_rebuild(dataset, caplog):
     import logging
 
-    from drivelab.raters import build_references, paths
+    from drivelab.commands.raters import build_references, paths
 
     npz, _ = paths(data_root(dataset))
     before = npz.stat().st_mtime_ns
-    with caplog.at_level(logging.INFO, logger="drivelab.raters"):
+    with caplog.at_level(logging.INFO, logger="drivelab.commands.raters"):
         info = build_references(config(dataset))
     assert "cached" in caplog.text and npz.stat().st_mtime_ns == before
     assert info["counts"]["frames"] > 0
@@ -156,8 +156,8 @@ def test_a_second_run_is_cached_and_new_settings_rebuild(dataset, caplog):
 
 
 def test_a_changed_manifest_or_simulation_raises_a_data_error(dataset, tmp_path):
+    from drivelab.commands.raters import annotate_episode, load_references, paths, settings_of
     from drivelab.data.manifest import Manifest
-    from drivelab.raters import annotate_episode, load_references, paths, settings_of
 
     root = tmp_path / "data" / "expert-smoke"
     shutil.copytree(data_root(dataset), root)
@@ -169,7 +169,7 @@ def test_a_changed_manifest_or_simulation_raises_a_data_error(dataset, tmp_path)
         load_references(paths(root)[0], manifest_path)
     assert "sha256" in str(err.value)
     # openloop refuses the stale references too
-    from drivelab.openloop import build_module, trust_region, val_windows
+    from drivelab.commands.openloop import build_module, trust_region, val_windows
 
     cfg = config(tmp_path, "agent=constant_velocity", name="openloop")
     module = build_module("constant_velocity", cfg, None)
@@ -192,8 +192,8 @@ def test_openloop_without_references_reports_null_and_can_build_them(dataset, tm
 
     import torch
 
-    from drivelab.openloop import build_module, trust_region, val_windows
-    from drivelab.raters import paths
+    from drivelab.commands.openloop import build_module, trust_region, val_windows
+    from drivelab.commands.raters import paths
 
     root = tmp_path / "data" / "expert-smoke"
     shutil.copytree(data_root(dataset), root)
@@ -202,7 +202,7 @@ def test_openloop_without_references_reports_null_and_can_build_them(dataset, tm
     module = build_module("constant_velocity", cfg, None)
     spec = asdict(module.spec)
     windows = val_windows(cfg, spec)
-    with caplog.at_level(logging.INFO, logger="drivelab.openloop"):
+    with caplog.at_level(logging.INFO, logger="drivelab.commands.openloop"):
         assert trust_region(cfg, module, windows, spec, 16, torch.device("cpu")) is None
     assert "python -m drivelab.raters" in caplog.text
     cfg = config(

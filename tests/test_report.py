@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from drivelab.commands.report import report
 from drivelab.errors import DrivelabError
 from drivelab.eval.routing import normalised_entropy, run_lengths, specialization
-from drivelab.report import report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -181,8 +181,8 @@ def test_specialization_metrics_follow_their_definitions():
 
 def test_result_hash_follows_evaluation_settings_but_not_bookkeeping():
     """A finished sweep job is skipped only if training AND evaluation settings are the same."""
+    from drivelab.commands.pipeline import result_hash
     from drivelab.config import compose
-    from drivelab.pipeline import result_hash
 
     def h(*overrides: str) -> str:
         return result_hash(
@@ -409,8 +409,8 @@ def test_k2k3_curves_pair_against_the_full_models_point(tmp_path):
 
 
 def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_path):
+    from drivelab.commands.report import episode_records
     from drivelab.eval.metrics import aggregate, episode_driving_score
-    from drivelab.report import episode_records
 
     def summary(i: int, **kw) -> dict:
         return {
@@ -515,7 +515,7 @@ def test_table4_contrasts_pair_one_component_against_another(tmp_path):
 
 
 def test_a_contrast_without_both_sides_is_an_error(tmp_path):
-    from drivelab.report import contrasts
+    from drivelab.commands.report import contrasts
 
     with pytest.raises(DrivelabError, match="needs `a` and `b`"):
         contrasts([], {"contrasts": [{"a": {"experiment": "x"}}]})

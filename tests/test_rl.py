@@ -141,7 +141,7 @@ def test_width_mismatch_names_both_sides():
     ],
 )
 def test_cli_errors_before_training(tmp_path, monkeypatch, capfd, override, message):
-    from drivelab.rl.run import main
+    from drivelab.commands.rl import main
 
     with cli_runner(monkeypatch, capfd) as run:
         code, out = run(main, *SMOKE, f"hydra.run.dir={tmp_path / 'run'}", override)

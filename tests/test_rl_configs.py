@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from drivelab.commands.rl import build_module, rl_problems
 from drivelab.config import CONF_DIR
-from drivelab.rl.run import build_module, rl_problems
 
 
 def options(group: str) -> list[str]:

@@ -12,8 +12,8 @@ TIMING = ("wall_time", "agent_cpu_s", "sim_cpu_s")
 
 @pytest.fixture(scope="module")
 def settings():
+    from drivelab.commands.evaluate import eval_settings
     from drivelab.config import compose
-    from drivelab.evaluate import eval_settings
 
     return eval_settings(compose(["scale=smoke", "data=synthetic"]))
 
@@ -56,7 +56,7 @@ def test_lockstep_episodes_equal_the_episodes_driven_alone(settings):
 
 
 def test_evaluate_reports_the_agent_cost_and_keeps_all_episodes(settings, tmp_path):
-    from drivelab.evaluate import evaluate
+    from drivelab.commands.evaluate import evaluate
 
     report = evaluate(
         "constant_velocity",

@@ -63,8 +63,8 @@ class Constant:
 
 # ----------------------------------------------------------------------------- the suite
 def test_default_suite_is_still_the_nine_and_stf_names_validate():
-    from drivelab.checks import unknown_scenarios
-    from drivelab.collect import planned_episodes
+    from drivelab.commands.collect import planned_episodes
+    from drivelab.config.checks import unknown_scenarios
 
     assert suite.suite_names() == NINE
     assert all(not suite.SCENARIOS[n].suite for n in NAMES)

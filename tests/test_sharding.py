@@ -41,7 +41,7 @@ def test_shard_spec_splits_every_episode_once_in_a_stable_order():
 
 
 def _collect(root: Path, *overrides: str) -> dict:
-    from drivelab.collect import collect
+    from drivelab.commands.collect import collect
     from drivelab.config import compose
 
     return collect(

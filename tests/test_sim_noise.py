@@ -60,7 +60,7 @@ def test_episode_fraction_and_off_switch():
 
 def test_collected_episode_stores_expert_actions_and_flags_noise():
     """A real episode with noise: perturbed steps are flagged, the expert still succeeds."""
-    from drivelab.collect import run_episode
+    from drivelab.commands.collect import run_episode
 
     noise = {
         "episode_fraction": 1.0,

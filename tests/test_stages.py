@@ -1,4 +1,5 @@
-"""Multi-stage training (drivelab.stages): overrides, shared stages, weights handed on, resume."""
+"""Multi-stage training (:mod:`drivelab.commands.stages`): overrides, shared stages, weights handed
+on, resume."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from drivelab.commands.stages import run_stages, stage_config, stage_names
 from drivelab.config import compose
 from drivelab.errors import CompositionError
-from drivelab.stages import run_stages, stage_config, stage_names
 
 
 def _cfg(tmp_path: Path, **stages):

@@ -508,7 +508,7 @@ def test_cli_runs_a_job_and_reports_bad_data_in_one_paragraph(tmp_path):
 
 
 def test_study_report_puts_the_papers_numbers_beside_ours(tmp_path):
-    from drivelab.report import report
+    from drivelab.commands.report import report
 
     runs = tmp_path / "runs"
     for i, name in enumerate(NAMES):

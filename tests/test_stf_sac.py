@@ -94,7 +94,7 @@ def test_stf_sac_trains_with_forecasts_and_its_checkpoint_carries_the_predictor(
 def test_a_missing_predictor_checkpoint_is_named_before_training(tmp_path, monkeypatch, capfd):
     from clirun import cli_runner
 
-    from drivelab.rl.run import main
+    from drivelab.commands.rl import main
 
     with cli_runner(monkeypatch, capfd) as run:
         code, out = run(

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from drivelab.report import report
+from drivelab.commands.report import report
 
 from conftest import read_json, run_cli
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 from clirun import cli_runner
 
-from drivelab.checks import ConfigError
+from drivelab.config.checks import ConfigError
 from drivelab.rl.buffer import SequenceReplay
 
 SMOKE = ("experiment=think2drive/dreamer", "scale=smoke", "logger=csv", "workers=1")
@@ -75,7 +75,7 @@ def test_sequence_replay_state_roundtrip_and_small_capacity_error():
 
 
 def test_a_bev_dreamer_on_an_env_without_bev_is_refused(tmp_path, monkeypatch, capfd):
-    from drivelab.rl.run import main
+    from drivelab.commands.rl import main
 
     with cli_runner(monkeypatch, capfd) as run:
         code, out = run(main, *SMOKE, "env=straight", f"hydra.run.dir={tmp_path / 'run'}")
@@ -95,7 +95,7 @@ def test_a_bev_dreamer_on_an_env_without_bev_is_refused(tmp_path, monkeypatch, c
 def test_bad_dreamer_arguments_exit_2_before_training(
     tmp_path, monkeypatch, capfd, override, message
 ):
-    from drivelab.rl.run import main
+    from drivelab.commands.rl import main
 
     with cli_runner(monkeypatch, capfd) as run:
         code, out = run(main, *SMOKE, f"hydra.run.dir={tmp_path / 'run'}", override)
@@ -156,7 +156,7 @@ def test_policy_agent_keeps_one_belief_per_episode(tmp_path):
     from drivelab.training.reinforcement import ReinforcementModule
 
     cfg = compose(["experiment=think2drive/dreamer", "scale=smoke"], config_name="rl")
-    from drivelab.rl.run import build_module
+    from drivelab.commands.rl import build_module
 
     module = build_module(cfg)
     assert isinstance(module, ReinforcementModule) and module.sequences

@@ -1,4 +1,4 @@
-"""Hyper-parameter search: hydra/sweeper=optuna over drivelab.train, whose return value is
+"""Hyper-parameter search: hydra/sweeper=optuna over drivelab.commands.train, whose return value is
 the validation metric the sweep names (``objective``)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
+from drivelab.commands.train import objective
 from drivelab.errors import CompositionError
-from drivelab.train import objective
 
 from conftest import REPO, read_json
 

@@ -1,4 +1,4 @@
-checkpoint:  # best.ckpt: the lowest val/loss so far (what drivelab.pipeline evaluates)
+checkpoint:  # best.ckpt: the lowest val/loss so far (what drivelab.commands.pipeline evaluates)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: best

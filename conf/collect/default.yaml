@@ -1,5 +1,5 @@
 # Expert demonstrations (python -m drivelab.collect): episodes per scenario come from scale.
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/collect@_here_
   - _self_
 scenarios: null            # null: every scenario of drivelab.sim.suite.SCENARIOS

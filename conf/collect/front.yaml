@@ -1,7 +1,7 @@
 # Collection that also records the forward pinhole camera (docs/sensors.md; the field
 # `front`, beside the top-down `image`), for data=expert_front. The camera's arguments are
 # drivelab.sim.camera.FrontCamera's; its size follows the recorder's image size.
-defaults:  # the typed schema (drivelab.config_schema)
+defaults:  # the typed schema (drivelab.config.schema)
   - default
   - /drivelab_schema/collect_front@_here_
   - _self_

@@ -2,7 +2,7 @@
 # TEX-Drive Sec. 4.1 quotes TransFuser's gains (longitudinal 5.0/0.5/1.0, lateral 0.75/0.75/0.3,
 # buffer 40, throttle <= 0.75, brake 0.4, brake ratio 1.1); these are their adaptation to
 # highway-env's units, each change documented and measured in drivelab/sim/control.py.
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/controller@_here_
   - _self_
 long_kp: 0.25            # TransFuser 5.0 / 20: highway-env applies acceleration with no lag

@@ -1,6 +1,6 @@
 # Expert driving collected from the highway-env scenario suite (`make collect`), served as
 # training windows from one HDF5 shard per episode (drivelab.data.episodes).
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/data_expert@_here_
   - _self_
 _target_: drivelab.data.DrivingDataModule

@@ -1,7 +1,7 @@
 # Open X-AV's dataset mixture (Sec. 2.2, 3.2, Table 1): four expert datasets that differ in
 # camera and in auxiliary labels, one of them the target (drivelab.data.mixture,
 # docs/multi-source.md). Collect them with `python -m drivelab.data.mixture collect scale=...`.
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/data_mixture@_here_
   - _self_
 _target_: drivelab.data.DrivingDataModule

@@ -1,5 +1,5 @@
 # TEST DATA generated in code (drivelab.data.synthetic): the real schema, not expert driving.
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/data_synthetic@_here_
   - _self_
 _target_: drivelab.data.DrivingDataModule

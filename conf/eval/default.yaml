@@ -1,5 +1,5 @@
 # Closed-loop evaluation (python -m drivelab.evaluate, and the last step of make train).
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/eval@_here_
   - _self_
 scenarios: null            # null: the whole suite
@@ -21,12 +21,12 @@ env_overrides: {}          # evaluation only (collection never reads it): highwa
                            #     eval.env_overrides.traffic_light.vehicles_count=10
                            # (keys: src/drivelab/sim/scenarios/*.py default_config; a range
                            # [lo, hi] stays a list of 2; drivelab's commands pass this plain
-                           # form to Hydra as ++eval.env_overrides..., drivelab.cli). An unknown scenario
+                           # form to Hydra as ++eval.env_overrides..., drivelab.config.cli). An unknown scenario
                            # or key exits 2 naming the valid ones; eval.json records the
                            # overrides (env_overrides). highway-env keys a scenario inherits
                            # but does not read (vehicles_density) change nothing.
 closed_loop: true          # make train / sweeps: drive the suite after training
-openloop: false            # also score the val split open-loop (drivelab.openloop: FDE, the
+openloop: false            # also score the val split open-loop (drivelab.commands.openloop: FDE, the
                            # trust-region score), into result.json's `openloop`
 variants: {}               # name -> planner_overrides: the same checkpoint scored once more per
                            # entry, into result.json variants.<name> (sweeps/oxav_table2.yaml)

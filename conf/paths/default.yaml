@@ -1,5 +1,5 @@
 # Where things go. DRIVELAB_ROOT overrides the project root (default: the directory you run from).
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/paths@_here_
   - _self_
 root_dir: ${oc.env:DRIVELAB_ROOT,${hydra:runtime.cwd}}

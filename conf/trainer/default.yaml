@@ -1,4 +1,4 @@
-defaults:  # the typed schema (drivelab.config_schema): a wrong type fails before any work
+defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
   - /drivelab_schema/trainer@_here_
   - _self_
 _target_: lightning.Trainer

@@ -85,7 +85,7 @@ def check_arguments(
     """Unknown or missing constructor arguments -> one error naming plugin and argument.
 
     ``where``: the config node, for a node that is not a model component (``trainer``,
-    ``callbacks.checkpoint``: :mod:`drivelab.checks`); its listing of accepted arguments is
+    ``callbacks.checkpoint``: :mod:`drivelab.config.checks`); its listing of accepted arguments is
     cut to the closest ones when the callable takes many (``lightning.Trainer``).
     """
     try:

@@ -98,7 +98,7 @@ class TemporalModule(nn.Module, ABC):
     recurrent: ClassVar[bool] = False
     #: What a component reads beyond the window fields: ``"chunk"`` (chunk batches),
     #: ``"bev"`` (``data.source.bev``). Checked against the data config before any data is
-    #: opened (:func:`drivelab.checks.model_problems`); losses may declare it too.
+    #: opened (:func:`drivelab.config.checks.model_problems`); losses may declare it too.
     requires: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod

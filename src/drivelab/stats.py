@@ -1,4 +1,4 @@
-"""Interval statistics for the study reports (:mod:`drivelab.report`), without scipy.
+"""Interval statistics for the study reports (:mod:`drivelab.commands.report`), without scipy.
 
 - :func:`t_quantile` / :func:`mean_ci`: Student-t interval of a mean over training seeds,
   ``mean +- t_{1-a/2, n-1} * s / sqrt(n)`` with ``s`` the ddof-1 std; NaN below two values.

@@ -27,7 +27,7 @@ setup: []              # shell lines in the batch script before srun, e.g.
 # Lightning's SLURM environment (the job runs under srun, so Lightning detects SLURM) handles
 # it: it saves hpc_ckpt_<n>.ckpt in the run dir and calls `scontrol requeue`; the requeued
 # job runs the same sweep job again, which resumes from the newer of that checkpoint and
-# checkpoints/last.ckpt (drivelab.train; docs/scaling.md). submitit's own requeue
+# checkpoints/last.ckpt (drivelab.commands.train; docs/scaling.md). submitit's own requeue
 # (max_num_timeout, on SIGUSR2) stays off, so only Lightning requeues.
 max_num_timeout: 0
 additional_parameters:

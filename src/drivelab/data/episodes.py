@@ -19,7 +19,7 @@ episode start); ``waypoints[k]`` = ego position at ``t + 5(k+1)`` (2 Hz) in the 
 of ``t`` (x forward, y left), with ``waypoint_mask`` False past the episode's end; ``action`` = the
 expert's action at ``t``; ``bev`` (if asked) = the 6-channel BEV / 255.
 
-With ``neighbours=True`` (open-loop evaluation, :mod:`drivelab.openloop`) a window also
+With ``neighbours=True`` (open-loop evaluation, :mod:`drivelab.commands.openloop`) a window also
 carries the logged neighbours at the waypoint times ``t + 5(k+1)``, in the ego frame of
 ``t``: ``neighbours_xy [M,H,2]`` (row ``m`` of the neighbour log at that step),
 ``neighbours_mask [M,H]`` (present and inside the episode), ``neighbours_heading [M,H]``

@@ -40,7 +40,7 @@ import drivelab
 from drivelab.data.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 from drivelab.data.shards import RECOLLECT, SCHEMA_VERSION, ShardInfo, verify_shard
 from drivelab.errors import DataError, DrivelabError
-from drivelab.training.runinfo import write_json_atomic
+from drivelab.runs import write_json_atomic
 
 MANIFEST_NAME = "manifest.json"
 #: where the part manifests of a sharded collection live, below the dataset root

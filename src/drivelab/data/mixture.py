@@ -702,7 +702,7 @@ class MixtureSource:
 
 
 def source_collect_config(cfg: Any, name: str) -> Any:
-    """The ``drivelab.collect.collect`` config of source ``name`` of ``cfg.data.source``:
+    """The ``drivelab.commands.collect.collect`` config of source ``name`` of ``cfg.data.source``:
     ``data.root`` its root, ``collect`` the main config's with the source's ``scenarios``,
     ``episodes_per_scenario`` (an int, or ``{scale_name: int}``), ``first_seed``,
     ``camera`` and ``val_fraction`` (default: collect.val_fraction), and
@@ -746,13 +746,13 @@ def source_collect_config(cfg: Any, name: str) -> Any:
 
 def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, dict]:
     """Collect every source of ``cfg.data.source`` (``names``, else ``data.source.use``, else
-    all) that is missing or incomplete into its root, with :func:`drivelab.collect.collect`
+    all) that is missing or incomplete into its root, with :func:`drivelab.commands.collect.collect`
     (which resumes and skips what is on disk); returns name -> collection summary."""
     import logging
 
     from omegaconf import OmegaConf
 
-    from drivelab.collect import collect, planned_episodes, print_summary
+    from drivelab.commands.collect import collect, planned_episodes, print_summary
     from drivelab.sim.suite import suite_names
 
     log = logging.getLogger("drivelab.data.mixture")
@@ -808,7 +808,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     defaults = ["task_name=collect_mixture"]
     if not any(a.startswith("data=") for a in args):
         defaults.append("data=mixture")
-    from drivelab.cli import hydra_entry
+    from drivelab.config.cli import hydra_entry
 
     sys.argv = [sys.argv[0], *args]
     hydra_entry(_collect_task, overrides=defaults)()

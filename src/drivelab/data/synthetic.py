@@ -6,7 +6,8 @@ is the ego path along the road over the horizon, slowing behind the leader with 
 car-following rule. It is rendered top-down into three channels (drivable area, lane centre,
 vehicles), so a model has to read the image (curvature, leader gap) and the history (leader's
 closing speed) to predict it. Every window is a pure function of ``(seed, index)``: runs repeat
-exactly and memory stays flat. The real expert data comes from highway-env (``drivelab.collect``).
+exactly and memory stays flat. The real expert data comes from highway-env
+(``python -m drivelab.collect``).
 """
 
 from __future__ import annotations

@@ -320,7 +320,7 @@ class GifRecorder:
         from PIL import Image
 
         from drivelab.eval.metrics import episode_driving_score, episode_outcome
-        from drivelab.training.runinfo import write_atomic
+        from drivelab.runs import write_atomic
 
         self._flush(final=True)
         blobs = list(self.blobs)

@@ -42,7 +42,7 @@ values, e.g. ST-P3's (1.33 + 2.11 + 2.90) / 3 = 2.11 in Table 5. The collision t
 2 m) at every predicted waypoint, heading along the predicted motion, and each logged
 neighbour's box (its logged length and heading; width 2 m, the log has none) at the same
 time; two oriented rectangles collide when no separating axis exists (touching counts).
-:mod:`drivelab.openloop` runs these over the validation split.
+:mod:`drivelab.commands.openloop` runs these over the validation split.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Open-loop trust-region score in the spirit of WOD-E2E's Rater Feedback Score (RFS).
 
 Each frame has R rater reference trajectories with quality scores in [0, 10]
-(:mod:`drivelab.raters`). A prediction inside both trust regions of a reference -- at the
+(:mod:`drivelab.commands.raters`). A prediction inside both trust regions of a reference -- at the
 middle (waypoint ``H//2 - 1``, 1.0 s) and at the end (waypoint ``H - 1``, 2.0 s) of the
 horizon -- receives that reference's quality; outside, the quality decays exponentially
 with the normalised distance, down to a floor. The frame score is the best over its

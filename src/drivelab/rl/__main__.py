@@ -1,6 +1,6 @@
-"""``python -m drivelab.rl``: :mod:`drivelab.rl.run`."""
+"""``python -m drivelab.rl``: :mod:`drivelab.commands.rl`."""
 
-from drivelab.rl.run import main
+from drivelab.commands.rl import main
 
 if __name__ == "__main__":
     main()

@@ -283,7 +283,7 @@ def _task(cfg: Any) -> Path:
 
 
 def main() -> None:
-    from drivelab.cli import hydra_entry
+    from drivelab.config.cli import hydra_entry
 
     hydra_entry(_task, config_name="train", overrides=["+oxav_vocab=default"])()
 

@@ -29,7 +29,7 @@ def time_jobs(runs: Path, warmup: int = 50, repeats: int = 500) -> list[Path]:
     """Write ``timing.json`` in every job folder under ``runs`` that has a checkpoint and a
     measurement scene; returns those files."""
     from drivelab.checkpoint import load_predictor
-    from drivelab.training.runinfo import write_json_atomic
+    from drivelab.runs import write_json_atomic
 
     jobs = sorted(p.parent.parent for p in runs.rglob(CHECKPOINT.split("/")[-1]))
     jobs = [j for j in jobs if (j / CHECKPOINT).is_file() and (j / MEASURE_SCENE).is_file()]

@@ -521,8 +521,8 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     import lightning as L
 
     from drivelab.checkpoint import load_predictor
+    from drivelab.commands.train import _quiet_lightning
     from drivelab.compose import build_component
-    from drivelab.train import _quiet_lightning
 
     started = time.perf_counter()
     _quiet_lightning()
@@ -574,7 +574,7 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         "measure_nodes": int(one[1].sum()),
         "test": test,
         "val": val,
-        # the reference row of the report (a result.json variant: drivelab.report's rows
+        # the reference row of the report (a result.json variant: drivelab.commands.report's rows
         # with `variant: constant_velocity` read it in place of the job's own scores)
         "variants": {"constant_velocity": {"test": cv}},
         "train": summary,
@@ -589,8 +589,8 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
     """The Hydra task: skip a finished job, else train and write status.json / result.json."""
     from hydra.core.hydra_config import HydraConfig
 
-    from drivelab.pipeline import _swept
-    from drivelab.training.runinfo import git_revision, read_json, write_json_atomic
+    from drivelab.commands.pipeline import _swept
+    from drivelab.runs import git_revision, read_json, write_json_atomic
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     status = run_dir / "status.json"
@@ -652,7 +652,7 @@ def main() -> None:
     names one itself, as a sweep does: ``--config-dir sweeps --config-name stf_predictor``)."""
     import sys
 
-    from drivelab.cli import hydra_entry
+    from drivelab.config.cli import hydra_entry
 
     argv = sys.argv[1:]
     if not any(a in ("--config-dir", "-cd") or a.startswith("--config-dir=") for a in argv):

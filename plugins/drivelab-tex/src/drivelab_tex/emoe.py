@@ -113,7 +113,7 @@ class ExperienceMoEPlanner(TexPlannerBase):
     """
 
     #: an expert no sample of a batch routes to gets no gradient in that step: DDP must look
-    #: for unused parameters (drivelab.train picks the strategy's find_unused variant)
+    #: for unused parameters (drivelab.commands.train picks the strategy's find_unused variant)
     ddp_find_unused_parameters = True
 
     def __init__(

@@ -20,8 +20,8 @@ variants of a study reuse one pre-training, as Open X-AV Sec. 3.2 does ("a singl
 pre-training and three seeds for post-training"). A file lock makes concurrent jobs wait
 for one shared stage instead of training it twice. A stage whose ``metrics.json`` matches
 its hash is skipped; a killed stage resumes from its ``last.ckpt``
-(:func:`drivelab.train.run`). ``init_from`` hands the previous stage's ``last.ckpt`` (the
-end of its schedule) to :func:`drivelab.train.fit` as ``init_from``: weights only, a fresh
+(:func:`drivelab.commands.train.run`). ``init_from`` hands the previous stage's ``last.ckpt`` (the
+end of its schedule) to :func:`drivelab.commands.train.fit` as ``init_from``: weights only, a fresh
 optimiser and schedule.
 """
 
@@ -38,7 +38,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from drivelab.errors import CompositionError
-from drivelab.training.runinfo import NON_RESULT_KEYS, read_json
+from drivelab.runs import NON_RESULT_KEYS, read_json
 
 log = logging.getLogger("drivelab.stages")
 STAGE_KEYS = ("overrides", "shared", "init_from")
@@ -81,7 +81,7 @@ def stage_config(cfg: DictConfig, name: str, run_dir: Path) -> DictConfig:
         OmegaConf.update(out, key, value, merge=False)
     out.paths.output_dir = str(stage_dir(cfg, name, out, run_dir))
     # resolved, without the stage inputs: the stage's config hash is then the same in every
-    # job that shares it (drivelab.train checks it before resuming)
+    # job that shares it (drivelab.commands.train checks it before resuming)
     resolved = OmegaConf.to_container(out, resolve=True)
     assert isinstance(resolved, dict)
     for key in cfg.get("stage_inputs") or []:
@@ -125,7 +125,7 @@ def _locked(path: Path):
 def run_stages(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Train every stage in order; returns ``{stage: {"dir", "metrics"}}`` (the last stage's
     checkpoints are what the pipeline evaluates)."""
-    from drivelab import train as tr
+    from drivelab.commands import train as tr
 
     done: dict[str, Any] = {}
     for name in stage_names(cfg):
@@ -137,7 +137,7 @@ def run_stages(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             OmegaConf.update(scfg, "init_from", str(init), force_add=True)
         with _locked(sdir.with_name(sdir.name + ".lock")):
             metrics = read_json(sdir / "metrics.json")
-            from drivelab.training.runinfo import config_hash
+            from drivelab.runs import config_hash
 
             if metrics and metrics.get("config_hash") == config_hash(scfg):
                 log.info("stage %s: done in %s, skipping", name, sdir)

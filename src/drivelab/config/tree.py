@@ -21,7 +21,7 @@ from drivelab import registry
 from drivelab.errors import PluginImportError
 
 #: The repository's config tree (drivelab is installed from its checkout: `make setup`).
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 SWEEPS_DIR = CONF_DIR.parent / "sweeps"
 
 
@@ -159,8 +159,8 @@ def calc(expression: str) -> int | float:
 
 def register_resolvers() -> None:
     """Register drivelab's resolvers and the core groups' typed schemas (Hydra's
-    ConfigStore: :mod:`drivelab.config_schema`) once per process (idempotent)."""
-    from drivelab import config_schema
+    ConfigStore: :mod:`drivelab.config.schema`) once per process (idempotent)."""
+    from drivelab.config import schema as config_schema
 
     config_schema.register()
     if not OmegaConf.has_resolver("drivelab_cpus"):

@@ -6,7 +6,7 @@ collects every problem it finds and raises them together, as one paragraph:
 
 * **ranges** (:data:`RULES`, the one place for them): ``workers >= 1``, ``episodes`` null or
   ``>= 1``, ``collect.episodes_per_scenario >= 1``, ``trainer.max_epochs``, ... Types are
-  Hydra's job (the structured schemas of :mod:`drivelab.config_schema` reject
+  Hydra's job (the structured schemas of :mod:`drivelab.config.schema` reject
   ``trainer.max_epochs=abc`` while composing); the top-level keys have no schema and are
   type-checked here;
 * **the model**: plugin names, their arguments (each plugin's signature), widths and losses,
@@ -219,22 +219,22 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "collect_mixture": ("root", "collect", "scenarios", "outputs"),
     "openloop": ("root", "data", "openloop", "outputs"),
     "raters": ("root", "collect", "raters", "outputs"),
-    # drivelab.rl: the policy, scenarios and replay are checked by drivelab.rl.run.rl_problems
+    # drivelab.rl: the policy, scenarios and replay are checked by drivelab.commands.rl.rl_problems
     "rl": ("root", "outputs"),
     "generic": ("root",),
 }
 #: the module of a command's Hydra task -> its command
 COMMAND_OF_MODULE = {
-    "drivelab.train": "train",
-    "drivelab.pipeline": "pipeline",
-    "drivelab.evaluate": "evaluate",
-    "drivelab.collect": "collect",
+    "drivelab.commands.train": "train",
+    "drivelab.commands.pipeline": "pipeline",
+    "drivelab.commands.evaluate": "evaluate",
+    "drivelab.commands.collect": "collect",
     "drivelab.data.mixture": "collect_mixture",
-    "drivelab.openloop": "openloop",
-    "drivelab.raters": "raters",
-    "drivelab.rl.run": "rl",
+    "drivelab.commands.openloop": "openloop",
+    "drivelab.commands.raters": "raters",
+    "drivelab.commands.rl": "rl",
 }
-#: commands whose task function calls :func:`check_config` itself (drivelab.cli checks the
+#: commands whose task function calls :func:`check_config` itself (drivelab.config.cli checks the
 #: others before their task runs)
 SELF_CHECKING = frozenset({"train", "pipeline", "evaluate", "collect", "openloop", "raters", "rl"})
 
@@ -651,7 +651,7 @@ def check_config(
     """Raise every problem of ``cfg`` for ``command`` (a key of :data:`COMMANDS`) at once.
 
     ``run_dir``: the command's output dir (default: Hydra's run dir, when in a Hydra job);
-    ``extra``: problems found already (by drivelab.cli while composing). One problem is
+    ``extra``: problems found already (by drivelab.config.cli while composing). One problem is
     raised as it is (an UnknownPluginError stays one); several as one :class:`ConfigError`
     listing them. Checks that passed are remembered for the process (a pipeline's training
     step does not build the model twice to check it); the output dirs are checked each time.

@@ -34,7 +34,7 @@ NON_RESULT_KEYS = (
     "ckpt",
     "episodes",
     "report",
-)  # a sweep file's report: section is read by drivelab.report only
+)  # a sweep file's report: section is read by drivelab.commands.report only
 
 
 def is_rank_zero() -> bool:
@@ -58,7 +58,7 @@ def config_hash(cfg: DictConfig) -> str:
 
 def git_revision(path: Path | None = None) -> str:
     """``git rev-parse HEAD`` of drivelab's checkout, ``+dirty`` if tracked files changed."""
-    where = path or Path(__file__).resolve().parents[3]
+    where = path or Path(__file__).resolve().parents[2]
     try:
         rev = subprocess.run(
             ["git", "-C", str(where), "rev-parse", "HEAD"],

@@ -1,7 +1,7 @@
 """``python -m drivelab.rl [hydra overrides]``: train an acting planner in the suite, then
 drive it through the evaluator.
 
-The run dir gets what ``drivelab.train`` writes (``status.json`` at once,
+The run dir gets what ``drivelab.commands.train`` writes (``status.json`` at once,
 ``checkpoints/last.ckpt`` every epoch, ``metrics.json`` only on success; wandb offline + CSV)
 plus ``checkpoints/replay.pt`` (the replay, for resuming), and with ``evaluate=true`` (default)
 ``eval.json`` (the evaluator's report on ``eval.scenarios``, default the training
@@ -20,9 +20,9 @@ from typing import Any
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from drivelab.cli import hydra_entry
+from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DrivelabError
-from drivelab.training.runinfo import config_hash, git_revision, read_json, write_json_atomic
+from drivelab.runs import config_hash, git_revision, read_json, write_json_atomic
 
 log = logging.getLogger("drivelab.rl")
 
@@ -80,7 +80,7 @@ def build_module(cfg: DictConfig):
 def rl_problems(cfg: DictConfig) -> list[DrivelabError]:
     """Everything checkable before an env starts: scenarios, the policy against the state,
     the replay against the batch."""
-    from drivelab.checks import ConfigError, unknown_scenarios
+    from drivelab.config.checks import ConfigError, unknown_scenarios
 
     problems: list[DrivelabError] = list(unknown_scenarios(cfg.env.scenarios, "env.scenarios"))
     if cfg.eval.get("scenarios"):
@@ -109,7 +109,7 @@ def rl_problems(cfg: DictConfig) -> list[DrivelabError]:
 
 
 def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
-    """What :func:`drivelab.evaluate.evaluate` needs to drive an RL checkpoint."""
+    """What :func:`drivelab.commands.evaluate.evaluate` needs to drive an RL checkpoint."""
     from drivelab.data.schema import EGO_DIM, GOAL_DIM
     from drivelab.sim.suite import check_env_overrides
 
@@ -128,7 +128,7 @@ def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
 
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build, train (resuming), return the metrics.json content."""
-    from drivelab.train import (
+    from drivelab.commands.train import (
         _instantiate,
         callbacks_and_loggers,
         finish_loggers,
@@ -174,7 +174,7 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
 
 def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
-    from drivelab import evaluate as ev
+    from drivelab.commands import evaluate as ev
 
     scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else list(cfg.env.scenarios)
     report = ev.evaluate(
@@ -194,8 +194,8 @@ def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any
 
 
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
-    from drivelab.pipeline import _swept
-    from drivelab.report import episode_records
+    from drivelab.commands.pipeline import _swept
+    from drivelab.commands.report import episode_records
 
     metrics = read_json(run_dir / "metrics.json") or {}
     result = {
@@ -222,7 +222,7 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
 
 def run(cfg: DictConfig) -> dict[str, Any] | None:
     """The Hydra task: check, train (resuming), evaluate, write the run dir's files."""
-    from drivelab.checks import check_config, raise_all
+    from drivelab.config.checks import check_config, raise_all
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     status_path = run_dir / "status.json"

@@ -6,15 +6,15 @@ Hydra's own flags, and for turning errors into one paragraph and exit status 2.
   config folders join the overrides themselves (:func:`hydra_argv`), not the end of the line
   where a flag may stand.
 * **Config errors while composing** (a wrong type against a schema of
-  :mod:`drivelab.config_schema`, a misspelt key, an unknown config option) are reported in
+  :mod:`drivelab.config.schema`, a misspelt key, an unknown config option) are reported in
   drivelab's words: a did-you-mean over the node's keys, and for a plugin node
   (``model.temporal.decy=0.5``) the plugin's own argument check, as ``+model.temporal.decy``
   gets. The failing override is then left out and the config composed again, so that every
-  bad override and every problem :mod:`drivelab.checks` finds is listed at once, before
+  bad override and every problem :mod:`drivelab.config.checks` finds is listed at once, before
   anything runs or is written. Hydra offers no hook into composition errors, so this wraps
   ``Hydra.compose_config`` (hydra-core 1.3, pinned in pyproject.toml) while the command runs.
 * **A run dir Hydra cannot create or write** (read-only, a file in the way, disk full)
-  becomes an :class:`~drivelab.checks.OutputDirError` paragraph instead of a traceback.
+  becomes an :class:`~drivelab.config.checks.OutputDirError` paragraph instead of a traceback.
 * **Each error is printed once**: in a single run the console copy of a log line that
   repeats the error being raised is dropped (the log file keeps it); in a multirun each
   failed job logs its error once and the end says that a job failed, without repeating it.
@@ -159,7 +159,7 @@ def _missing_key(exc: BaseException, line: str) -> DrivelabError:
     """``Could not override 'a.b'``: the plugin's argument check, or a did-you-mean."""
     from omegaconf import DictConfig as _Dict
 
-    from drivelab.checks import ConfigError
+    from drivelab.config.checks import ConfigError
 
     cause = exc.__cause__
     key = str(getattr(cause, "key", "") or "")
@@ -191,15 +191,15 @@ def _missing_key(exc: BaseException, line: str) -> DrivelabError:
 
 def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
     """``Error merging override trainer.max_epochs=abc``: what the schema's field takes."""
-    from drivelab.checks import ConfigError
-    from drivelab.config_schema import describe_type
+    from drivelab.config.checks import ConfigError
+    from drivelab.config.schema import describe_type
 
     full = str(getattr(cause, "full_key", "") or "")
     want = describe_type(getattr(cause, "object_type", None), str(getattr(cause, "key", "")))
     if want and full:
         return ConfigError(
             f"{line}: {full} takes {want}, not {getattr(cause, 'value', '?')!r} "
-            f"(its type is in drivelab.config_schema)"
+            f"(its type is in drivelab.config.schema)"
         )
     detail = _one_line(str(cause or "")).split(" full_key:")[0]
     return ConfigError(f"{line}: {detail or 'not a valid value'}")
@@ -209,7 +209,7 @@ def _missing_option(
     exc: BaseException, overrides: Sequence[str]
 ) -> tuple[DrivelabError, str | None]:
     """``Could not find 'experiment/tex_drvie'``: the group's options, a did-you-mean."""
-    from drivelab.checks import ConfigError
+    from drivelab.config.checks import ConfigError
 
     text = str(exc)
     m = re.search(r"Could not find '([^']+)'", text)
@@ -245,7 +245,7 @@ def composition_problem(
     from hydra.errors import HydraException, MissingConfigException
     from omegaconf.errors import OmegaConfBaseException
 
-    from drivelab.checks import ConfigError
+    from drivelab.config.checks import ConfigError
 
     if isinstance(exc, DrivelabError):
         return exc, None
@@ -275,7 +275,7 @@ def composition_problem(
 @contextlib.contextmanager
 def _config_errors(command: str) -> Iterator[None]:
     """While Hydra composes a command's config: a failure becomes one paragraph that lists
-    every bad override and every problem :func:`drivelab.checks.config_problems` finds in
+    every bad override and every problem :func:`drivelab.config.checks.config_problems` finds in
     the config composed without them; exit status 2."""
     from hydra._internal.hydra import Hydra
 
@@ -325,7 +325,7 @@ def _config_errors(command: str) -> Iterator[None]:
                 line = again[1]
         if cfg is not None:
             problems += _more_problems(cfg, command)
-        from drivelab.checks import raise_all
+        from drivelab.config.checks import raise_all
 
         try:
             raise_all(problems)
@@ -341,10 +341,10 @@ def _config_errors(command: str) -> Iterator[None]:
 
 
 def _more_problems(cfg: DictConfig, command: str) -> list[DrivelabError]:
-    """The checks of :mod:`drivelab.checks` on a config composed without the bad overrides."""
+    """The up-front checks on a config composed without the bad overrides."""
     from hydra.core.hydra_config import HydraConfig
 
-    from drivelab.checks import config_problems
+    from drivelab.config.checks import config_problems
 
     try:
         HydraConfig.instance().set_config(cfg)
@@ -358,10 +358,10 @@ def _more_problems(cfg: DictConfig, command: str) -> list[DrivelabError]:
 @contextlib.contextmanager
 def _run_dir_errors() -> Iterator[None]:
     """Hydra's own writes before the task (the run dir, ``.hydra/``, the log file) that fail
-    with an OSError: an :class:`~drivelab.checks.OutputDirError` paragraph, exit status 2."""
+    with an OSError: an :class:`~drivelab.config.checks.OutputDirError` paragraph, exit status 2."""
     import hydra._internal.hydra as hydra_internal
 
-    from drivelab.checks import OutputDirError
+    from drivelab.config.checks import OutputDirError
 
     original = hydra_internal.run_job
 
@@ -392,7 +392,7 @@ def _run_dir_errors() -> Iterator[None]:
 
 class _SameErrorOnce(logging.Filter):
     """On the console: in a single run, drops a log record that repeats the DrivelabError
-    being handled (drivelab.cli prints that error itself when it reaches the command line);
+    being handled (drivelab.config.cli prints that error itself when it reaches the command line);
     in a multirun, keeps it and notes that the job's error was shown."""
 
     def __init__(self, drop: bool):
@@ -473,11 +473,11 @@ def hydra_entry(
 
     ``overrides`` go before the user's (so the user's win). In a multirun the error is
     re-raised instead, so the launcher records the failed job and the others go on. The
-    task's command (:func:`drivelab.checks.command_of`) decides which up-front checks run;
-    a command whose task does not call :func:`drivelab.checks.check_config` itself is
+    task's command (:func:`drivelab.config.checks.command_of`) decides which up-front checks run;
+    a command whose task does not call :func:`drivelab.config.checks.check_config` itself is
     checked here before its task.
     """
-    from drivelab.checks import SELF_CHECKING, check_config, command_of
+    from drivelab.config.checks import SELF_CHECKING, check_config, command_of
 
     command = command_of(task)
 

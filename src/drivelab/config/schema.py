@@ -8,11 +8,11 @@ while composing: before any task starts. The schemas hold no values (every field
 same keys and values as without them (the config hashes of finished runs stay valid).
 
 Ranges (``episodes_per_scenario >= 1``, ``workers >= 1``) are not types: they live in
-:mod:`drivelab.checks`. Plugin nodes (``model.encoder`` / ``temporal`` / ``planner``,
+:mod:`drivelab.config.checks`. Plugin nodes (``model.encoder`` / ``temporal`` / ``planner``,
 ``model.losses``, ``eval.reference_planner``) stay open: a plugin checks its own arguments
 against its signature (:func:`drivelab.compose.check_arguments`). The top-level keys
 (``seed``, ``workers``, ``episodes``) have no schema, since experiments, sweeps and plugins
-add top-level keys of their own; :mod:`drivelab.checks` checks their types and ranges.
+add top-level keys of their own; :mod:`drivelab.config.checks` checks their types and ranges.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def _missing() -> Any:
 class TrainerSchema:
     """conf/trainer/: the keys drivelab's YAMLs set. Open: any other ``lightning.Trainer``
     argument may be added (scale=small adds ``val_check_interval``); a misspelt one is
-    caught by the signature check of :mod:`drivelab.checks`."""
+    caught by the signature check of :mod:`drivelab.config.checks`."""
 
     _target_: str = _missing()
     accelerator: str = _missing()

@@ -1,0 +1,517 @@
+"""``python -m drivelab.collect [scale=...] [workers=N] [data.root=DIR]``: expert demonstrations.
+
+Runs the privileged expert through every scenario of the suite in ``workers`` processes
+(default: the machine's cores), one episode per task, and writes one HDF5 shard per
+episode plus ``manifest.json`` under ``data.root``. Shards are written atomically by the
+workers; only the main process writes the manifest, after every finished episode, so a
+killed collection started again resumes with no duplicated or missing episode, and a
+shard that is truncated or corrupt is detected, named and collected again.
+
+``collect.shard=I/N`` collects every N-th planned episode (from the I-th) into the same
+``data.root`` and records them in its own part manifest (``parts/manifest-I-of-N.json``),
+so shards in other processes or on other machines never write one file; a multirun over
+``collect.shard=0/N,...,N-1/N`` on any launcher, then ``merge=true`` (same arguments,
+no shard) writes ``manifest.json``, or names the shards whose episodes are missing
+(docs/sharding.md).
+
+``collect.camera`` (absent or null: the default camera) gives a dataset its own sensor, the
+camera gap of Open X-AV's mixed datasets: ``scaling`` (render zoom, px/m; null = base 2.5)
+goes to the scenario env's config, ``colour_gain`` / ``colour_offset`` (``[r, g, b]``) to the
+recorder (:func:`drivelab.sim.record.camera_settings`); the manifest's ``collection.camera``
+records it and a resumed collection must ask for the same one. It is not a key of
+conf/collect/default.yaml (adding one would change every run's config hash), so set it with
+``+collect.camera.scaling=3.5 '+collect.camera.colour_gain=[0.8,1.0,1.25]'``; the mixture
+collector (:mod:`drivelab.data.mixture`) sets it per source. Evaluation never reads it.
+
+``collect.sensors`` (absent: ``[topdown]``, the ``image`` field every dataset has) adds
+cameras: ``+collect.sensors=[topdown,front]`` also renders the forward pinhole camera
+(:class:`drivelab.sim.camera.FrontCamera`) into each shard's ``front`` field, with the camera
+arguments of ``+collect.front.<arg>=...`` (``size`` defaults to ``collect.recorder.image_size``,
+i.e. ``data.spec.image_size``). Like the camera, neither is a key of conf/collect/default.yaml,
+so the default collection and its manifest stay exactly what they were; a non-default
+collection records ``collection.sensors`` and ``collection.front`` (every camera argument) in
+the manifest, and a resumed one must ask for the same. Collect it into its own directory
+(docs/sensors.md): ``make collect SCALE=small ARGS="+collect.sensors=[topdown,front]
+data.root=data/expert-small-front"``.
+
+``expert=checkpoint ckpt=PATH`` (conf/expert/; default ``expert=rule``, the privileged
+rule-based expert) collects with a trained policy as the expert (Think2Drive Sec. 4.4): each
+worker loads the checkpoint once and drives every episode with the agent the evaluator builds
+for it (:func:`drivelab.eval.rollout.build_agent`), ``reset(env)`` at each episode start (a
+recurrent planner keeps no state from the previous episode), then ``act(env, record)`` per
+control step. The shards are the rule expert's format, field for field (``action``: the
+agent's action, before collection noise). The manifest's ``collection.expert`` records the
+checkpoint (:func:`expert_meta`: path, sha256, planner, the scenarios it trained on) and a
+resumed collection must ask for the same weights; ``expert=rule`` records nothing there, so the
+default manifest stays what it was. ``expert`` and ``ckpt`` are keys of this command only
+(not of conf/train.yaml: no training run's config hash changes).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from drivelab.config.checks import check_config
+from drivelab.config.cli import hydra_entry
+from drivelab.errors import DrivelabError
+
+log = logging.getLogger("drivelab.collect")
+
+
+def episode_id(scenario: str, seed: int) -> str:
+    return f"{scenario}-{seed:05d}"
+
+
+def planned_episodes(collect: dict[str, Any]) -> list[tuple[str, int]]:
+    """(scenario, seed) for every episode the config asks for, in a stable order."""
+    from drivelab.sim.suite import SCENARIOS, suite_names
+
+    names = collect.get("scenarios") or suite_names()
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        raise DrivelabError(
+            f"collect.scenarios names unknown scenarios {unknown}; the suite has "
+            f"{', '.join(SCENARIOS)}."
+        )
+    n = int(collect["episodes_per_scenario"])
+    first = int(collect.get("first_seed", 0))
+    return [(name, seed) for name in names for seed in range(first, first + n)]
+
+
+#: the ``expert`` options (conf/expert/)
+EXPERTS = ("rule", "checkpoint")
+
+
+def expert_meta(cfg: DictConfig) -> dict[str, Any] | None:
+    """The manifest's ``collection.expert``: None for the rule-based expert (``expert=rule``
+    or no ``expert`` key, as in the pipeline's collection), else the checkpoint's ``kind``,
+    ``ckpt`` (absolute path), ``sha256``, ``planner`` and the ``scenarios`` it trained on.
+    Loads the checkpoint, so a missing, unreadable or non-acting one fails here, in the main
+    process, before any worker starts."""
+    from drivelab.checkpoint import load_model
+    from drivelab.data.shards import sha256_file
+    from drivelab.errors import DataError
+
+    node = cfg.get("expert")
+    kind = str(node.get("kind", "rule")) if node is not None else "rule"
+    if kind not in EXPERTS:
+        raise DrivelabError(
+            f"expert.kind={kind} is unknown: use expert=rule (the privileged rule-based "
+            f"expert, the default) or expert=checkpoint ckpt=PATH (a trained policy)."
+        )
+    if kind == "rule":
+        if cfg.get("ckpt"):
+            raise DrivelabError(
+                f"ckpt={cfg.ckpt} is set but the expert is the rule-based one (expert=rule): "
+                f"add expert=checkpoint to collect with that checkpoint, or drop ckpt=."
+            )
+        return None
+    ckpt = node.get("ckpt")
+    if not ckpt:
+        raise DrivelabError(
+            "expert=checkpoint needs ckpt=PATH: a policy checkpoint from python -m drivelab.rl "
+            "(RUN/checkpoints/last.ckpt)."
+        )
+    path = Path(str(ckpt)).expanduser().resolve()
+    module = load_model(path)  # DataError: missing, truncated, not a drivelab checkpoint
+    if not getattr(module, "acts", False):
+        raise DataError(
+            f"ckpt={ckpt} is an imitation model (drivelab.train), not a policy: expert=checkpoint "
+            f"drives a policy trained by python -m drivelab.rl (RUN/checkpoints/last.ckpt). "
+            f"Evaluate an imitation model with python -m drivelab.evaluate agent=checkpoint."
+        )
+    hp = dict(getattr(module, "hparams", {}) or {})
+    scenarios = (hp.get("rl") or {}).get("scenarios")
+    return {
+        "kind": "checkpoint",
+        "ckpt": str(path),
+        "sha256": sha256_file(path),
+        "planner": ((hp.get("model") or {}).get("planner") or {}).get("name"),
+        "scenarios": list(scenarios) if scenarios is not None else None,
+    }
+
+
+def expert_agent(expert: dict[str, Any] | None, controller: dict[str, Any] | None = None) -> Any:
+    """The agent that drives one collection episode (``reset(env)``, then ``act(env,
+    record)``): the rule-based expert (:class:`drivelab.agent.ExpertAgent`, i.e.
+    ``make_expert``) for None, else the evaluator's agent for the checkpoint of
+    :func:`expert_meta` (its module cached per process: loaded once per worker)."""
+    from drivelab.agent import ExpertAgent
+
+    if expert is None:
+        return ExpertAgent()
+    from drivelab.eval.rollout import build_agent
+
+    return build_agent(
+        "checkpoint", {"controller": controller or {}, "ckpt": expert["ckpt"], "plan_every": 1}
+    )
+
+
+def _observer(agent: Any, recorder: dict[str, Any]) -> Any:
+    """``env -> record`` for ``agent.act``: what the evaluator gives it (its own camera from
+    :func:`drivelab.sim.record.sensor_recorder`, no BEV) if it needs an observation, else
+    ``{}`` (the expert and RL policies read the simulator)."""
+    import numpy as np
+
+    if not getattr(agent, "needs_observation", False):
+        return lambda env: {}
+    from drivelab.sim.record import StepRecorder, sensor_recorder
+
+    own = StepRecorder(**recorder, bev=False, **sensor_recorder(getattr(agent, "spec", None)))
+    no_action = np.zeros(2, np.float32)
+    return lambda env: own.record(env, no_action)
+
+
+def describe_expert(expert: dict[str, Any] | None) -> str:
+    """``collection.expert`` in words, for messages and logs."""
+    if expert is None:
+        return "the rule-based expert (expert=rule)"
+    return (
+        f"checkpoint {expert.get('ckpt')} (planner {expert.get('planner')}, sha256 "
+        f"{str(expert.get('sha256'))[:12]}, expert=checkpoint)"
+    )
+
+
+def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dict, dict]:
+    """Drive one expert episode and record every control step (runs in a worker)."""
+    import numpy as np
+
+    from drivelab.sim.noise import ActionNoise
+    from drivelab.sim.record import StepRecorder
+    from drivelab.sim.suite import SCENARIOS, make_env
+
+    started = time.perf_counter()
+    camera = settings.get("camera") or {}  # collect.camera, normalised (camera_settings)
+    scaling = camera.get("scaling")
+    env = make_env(scenario, config={"scaling": float(scaling)} if scaling is not None else None)
+    noise = ActionNoise(**(settings.get("noise") or {}))
+    noise.reset(scenario, seed)
+    try:
+        env.reset(seed=seed)
+        agent = expert_agent(settings.get("expert"), settings.get("controller"))
+        agent.reset(env)  # every episode: a recurrent planner starts from a fresh state
+        observe = _observer(agent, settings.get("recorder", {}))
+        recorder = StepRecorder(
+            **settings.get("recorder", {}),
+            colour_gain=camera.get("colour_gain"),
+            colour_offset=camera.get("colour_offset"),
+            sensors=settings.get("sensors") or ("topdown",),
+            front=settings.get("front"),
+        )
+        steps: list[dict[str, np.ndarray]] = []
+        info: dict[str, Any] = {}
+        total_reward = 0.0
+        while True:
+            action = np.asarray(agent.act(env, observe(env)), dtype=np.float32).reshape(2)
+            executed, perturbed = noise(action)
+            steps.append(recorder.record(env, action, perturbed))
+            _, reward, terminated, truncated, info = env.step(executed)
+            total_reward += float(reward)
+            if terminated or truncated:
+                break
+        status = info.get("drivelab", {})
+    finally:
+        env.close()
+    arrays = {key: np.stack([s[key] for s in steps]) for key in steps[0]}
+    outcome = {
+        k: status.get(k)
+        for k in (
+            "success",
+            "crashed",
+            "hit_static",
+            "timed_out",
+            "route_completion",
+            "red_light",
+            "speeding_steps",
+            "off_road_steps",
+        )
+    }
+    meta = {
+        "episode_id": episode_id(scenario, seed),
+        "scenario": scenario,
+        "ability": SCENARIOS[scenario].ability,
+        "seed": seed,
+        "length": len(steps),
+        "perturbed_steps": int(arrays["perturbed"].sum()),
+        "outcome": outcome,
+        "reward": total_reward,
+        "wall_time_s": round(time.perf_counter() - started, 3),
+    }
+    return arrays, meta
+
+
+def _collect_one(scenario: str, seed: int, root: str, settings: dict[str, Any]) -> dict:
+    """Worker task: run, write the shard atomically, return the manifest record."""
+    from drivelab.data.shards import write_episode
+
+    arrays, meta = run_episode(scenario, seed, settings)
+    info = write_episode(Path(root), meta["episode_id"], arrays, meta)
+    return {**meta, **asdict(info)}
+
+
+def collect(cfg: DictConfig) -> dict[str, Any]:
+    """Collect every planned episode that is not yet on disk (verified); return a summary."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from drivelab.data.manifest import Manifest, ShardSpec, find_parts, part_name
+    from drivelab.errors import DataError
+
+    c = OmegaConf.to_container(cfg.collect, resolve=True)
+    assert isinstance(c, dict)
+    root = Path(cfg.data.root)
+    planned = planned_episodes(c)
+    meta = _dataset_meta(cfg, c)
+    shard = ShardSpec.parse(c.get("shard"), "collect.shard")
+    if cfg.get("merge"):
+        if shard is not None:
+            raise DrivelabError(f"merge=true merges every shard; drop collect.shard={shard}.")
+        return merge(root, planned, meta)
+    if shard is not None:
+        planned = shard.take(planned)
+    elif find_parts(root):
+        log.warning(
+            "%s holds unmerged shard parts (%s): `python -m drivelab.collect "
+            "merge=true` merges them",
+            root,
+            ", ".join(find_parts(root).values()),
+        )
+    # the dataset's manifest; a shard reads it (episodes already there) but writes its own part
+    dataset = Manifest.load_or_create(root, **meta)
+    manifest = (
+        dataset if shard is None else Manifest.load_or_create(root, name=part_name(shard), **meta)
+    )
+    camera = meta["collection"].get("camera")
+    for m in {id(dataset): dataset, id(manifest): manifest}.values():
+        _check_same_sensors(m, meta["collection"])
+        _check_same_expert(m, meta["collection"].get("expert"))
+        if m.path.is_file() and (m.collection or {}).get("camera") != camera:
+            raise DataError(
+                f"{m.path} was collected with collect.camera="
+                f"{(m.collection or {}).get('camera')} (null: the default camera), this "
+                f"collection asks for collect.camera={camera}: collect into another data "
+                f"directory (data.root=...) rather than mixing two cameras in one dataset."
+            )
+    todo = manifest.missing([episode_id(s, seed) for s, seed in planned], deep=True)
+    if shard is not None:  # episodes the dataset's manifest already has are done
+        todo = dataset.missing(todo, deep=True)
+    todo_set = set(todo)
+    jobs = [(s, seed) for s, seed in planned if episode_id(s, seed) in todo_set]
+    workers = max(1, int(cfg.get("workers") or 1))
+    log.info(
+        "%s%d episodes planned, %d on disk, %d to collect with %d workers into %s",
+        f"shard {shard}: " if shard else "",
+        len(planned),
+        len(planned) - len(jobs),
+        len(jobs),
+        workers,
+        root,
+    )
+    expert = meta["collection"].get("expert")
+    if expert is not None:
+        log.info("the expert: %s", describe_expert(expert))
+    settings = {
+        "recorder": c.get("recorder", {}),
+        "noise": c.get("noise") or {},
+        "camera": camera,
+        "sensors": meta["collection"].get("sensors"),
+        "front": meta["collection"].get("front"),
+        "expert": expert,
+        "controller": OmegaConf.to_container(cfg.controller, resolve=True)
+        if cfg.get("controller") is not None
+        else None,
+    }
+    failures: list[str] = []
+    started = time.perf_counter()
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=False,
+    ) as progress:
+        task = progress.add_task(
+            f"collecting {'expert' if expert is None else expert['planner'] or 'policy'} episodes",
+            total=len(jobs),
+        )
+        if workers == 1:
+            for s, seed in jobs:
+                manifest.add(_collect_one(s, seed, str(root), settings))
+                manifest.save()
+                progress.advance(task)
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                futures = {
+                    pool.submit(_collect_one, s, seed, str(root), settings): (s, seed)
+                    for s, seed in jobs
+                }
+                for fut in as_completed(futures):
+                    s, seed = futures[fut]
+                    try:
+                        manifest.add(fut.result())
+                        manifest.save()
+                    except Exception as exc:  # noqa: BLE001 - one bad episode must not lose others
+                        failures.append(f"{episode_id(s, seed)}: {type(exc).__name__}: {exc}")
+                        log.error("episode %s failed: %s", episode_id(s, seed), exc)
+                    progress.advance(task)
+    summary = manifest.summary()
+    summary["collected_now"] = len(jobs) - len(failures)
+    summary["wall_time_s"] = round(time.perf_counter() - started, 2)
+    if shard is not None:
+        summary["shard"] = str(shard)
+        if not failures:
+            log.info(
+                "shard %s done (%s); once every shard is, `python -m drivelab.collect "
+                "merge=true` (same arguments) writes %s",
+                shard,
+                manifest.path,
+                dataset.path,
+            )
+    if failures:
+        raise DrivelabError(
+            f"{len(failures)} episode(s) failed to collect (the others are saved; run the same "
+            f"command again to retry them): " + "; ".join(failures[:5])
+        )
+    return summary
+
+
+def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> dict[str, Any]:
+    """``merge=true``: fold the shards' part manifests into ``manifest.json`` (every planned
+    episode must be on disk, else the missing shards are named and nothing is written)."""
+    from drivelab.data.manifest import merge_parts
+
+    manifest, parts = merge_parts(root, [episode_id(s, seed) for s, seed in planned], **meta)
+    log.info("merged %d shard part(s) into %s: %s", len(parts), manifest.path, manifest.describe())
+    return {**manifest.summary(), "merged_parts": parts}
+
+
+def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
+    """Dataset-level manifest fields; a resumed collection must match them."""
+    from drivelab.data.schema import DEFAULT_SENSORS
+    from drivelab.errors import DataError
+    from drivelab.sim.record import (
+        StepRecorder,
+        camera_settings,
+        collection_sensors,
+        front_settings,
+    )
+
+    recorder = StepRecorder(**c.get("recorder", {}))
+    collection = {
+        "scenarios": c.get("scenarios"),
+        "recorder": c.get("recorder"),
+        "noise": c.get("noise"),
+    }
+    camera = camera_settings(c.get("camera"))
+    if camera is not None:  # the default camera leaves the manifest as it always was
+        collection["camera"] = camera
+    sensors = collection_sensors(c.get("sensors"))
+    if sensors != DEFAULT_SENSORS:  # so do the default sensors (topdown only)
+        collection["sensors"] = list(sensors)
+        if "front" in sensors:
+            collection["front"] = front_settings(c.get("front"), recorder.image_size)
+    elif c.get("front"):
+        raise DataError(
+            f"collect.front={c.get('front')} is set but collect.sensors={list(sensors)} does "
+            f"not render the front camera: add +collect.sensors=[topdown,front]."
+        )
+    expert = expert_meta(cfg)
+    if expert is not None:  # the rule expert (expert=rule) leaves the manifest as it was too
+        collection["expert"] = expert
+    return {
+        "image_size": recorder.image_size,
+        "bev_size": recorder.bev_size,
+        "horizon": int(cfg.data.spec.horizon),
+        "val_fraction": float(c["val_fraction"]),
+        "collection": collection,
+    }
+
+
+def _check_same_sensors(manifest: Any, collection: dict[str, Any]) -> None:
+    """A resumed collection must render the sensors (and front camera) the dataset has."""
+    from drivelab.errors import DataError
+
+    if not manifest.path.is_file():
+        return
+    old = manifest.collection or {}
+    for key, default in (("sensors", None), ("front", None)):
+        if old.get(key, default) != collection.get(key, default):
+            raise DataError(
+                f"{manifest.path} was collected with collect.{key}={old.get(key)} (null: the "
+                f"default, top-down image only), this collection asks for collect.{key}="
+                f"{collection.get(key)}: collect into another data directory (data.root=...) "
+                f"rather than mixing sensors in one dataset."
+            )
+
+
+def _check_same_expert(manifest: Any, expert: dict[str, Any] | None) -> None:
+    """A resumed collection must drive the expert the dataset was made with: the same kind
+    and, for a checkpoint, the same weights (sha256; the file may have moved)."""
+    from drivelab.errors import DataError
+
+    if not manifest.path.is_file():
+        return
+    old = (manifest.collection or {}).get("expert")
+
+    def identity(e: dict[str, Any] | None) -> tuple[Any, ...]:
+        return ("rule",) if e is None else (e.get("kind"), e.get("sha256"))
+
+    if identity(old) != identity(expert):
+        raise DataError(
+            f"{manifest.path} was collected by {describe_expert(old)}, this collection asks "
+            f"for {describe_expert(expert)}: collect into another data directory "
+            f"(data.root=...) rather than mixing two experts in one dataset (to train on it "
+            f"as it is from make train / drivelab.pipeline, pass collect.in_pipeline=false)."
+        )
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="expert dataset")
+    for col in ("scenario", "episodes", "success", "train", "val", "frames"):
+        table.add_column(col, justify="right" if col != "scenario" else "left")
+    for name, row in summary.get("per_scenario", {}).items():
+        table.add_row(
+            name,
+            str(row["episodes"]),
+            f"{row['success_rate']:.0%}",
+            str(row["train"]),
+            str(row["val"]),
+            str(row["frames"]),
+        )
+    Console(stderr=True).print(table)
+
+
+def _task(cfg: DictConfig) -> None:
+    check_config(cfg, "collect")  # the whole config (episodes, scenarios), before any worker
+    print_summary(collect(cfg))
+
+
+# collect.shard and merge exist for this command only: keys in conf/ would change every
+# training run's config hash (conf/collect is part of it)
+# (expert, conf/expert/, and ckpt likewise: the pipeline's collection has neither, i.e. the
+# rule expert)
+main = hydra_entry(
+    _task,
+    overrides=[
+        "task_name=collect",
+        "+collect.shard=null",
+        "+merge=false",
+        "+expert=rule",
+        "+ckpt=null",
+    ],
+)
+
+
+if __name__ == "__main__":
+    main()

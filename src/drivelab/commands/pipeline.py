@@ -1,0 +1,423 @@
+"""``make train`` (``python -m drivelab.pipeline``): the main job, end to end.
+
+1. collect the expert dataset if it is absent or incomplete (``drivelab.commands.collect`` resumes);
+2. train the configured experiment (``drivelab.commands.train``: metrics.json, checkpoints);
+3. drive the best checkpoint closed-loop through the suite, beside the reference rows
+   (expert, waypoint oracle, constant velocity; cached per evaluation setting under the
+   data root, since they do not depend on the model);
+4. print DS, SR and per-ability success side by side and write ``eval.json`` in the run dir;
+5. write ``result.json``: the one file a study's report step reads (experiment, seed, the
+   swept values, closed-loop metrics, Table 3's specialisation metrics, validation metrics).
+
+``eval.references`` lists the reference rows (default expert and constant velocity; the
+waypoint oracle, the controller's ceiling, is the most expensive, ~11x a simulator step per
+step: ``eval.references=[expert,oracle,constant_velocity]`` or ``true`` adds it).
+In a sweep (``sweeps/``) every job is one pipeline run. ``eval.references=false`` skips the
+reference rows (the study computes them once); a job whose ``result.json`` matches its config
+hash (training, evaluation and controller settings) is skipped, and a killed one resumes from
+its ``last.ckpt``, so a study is re-runnable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from drivelab.config.cli import hydra_entry
+from drivelab.runs import config_hash, git_revision, read_json, write_json_atomic
+
+log = logging.getLogger("drivelab.pipeline")
+REFERENCES = ("expert", "oracle", "constant_velocity")
+#: eval keys newer than the studies' results, with their defaults (see result_hash)
+NEW_EVAL_DEFAULTS = {
+    "planner_overrides": {},
+    "closed_loop": True,
+    "openloop": False,
+    "variants": {},
+}
+
+
+def _uses_expert_data(cfg: DictConfig) -> bool:
+    return "root" in cfg.data and "EpisodeSource" in str(cfg.data.source.get("_target_", ""))
+
+
+def _reference(
+    kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: list[str], episodes: int
+) -> dict[str, Any]:
+    """A reference row, computed once per evaluation setting and cached under the data root."""
+    from drivelab.commands import evaluate as ev
+
+    key_src = {
+        "kind": kind,
+        "scenarios": scenarios,
+        "episodes": episodes,
+        "first_seed": int(cfg.eval.first_seed),
+        "controller": settings["controller"],
+        "recorder": settings["recorder"],
+        "spec": settings["spec"],
+        "plan_every": settings["plan_every"] if kind == "constant_velocity" else None,
+        "planner": settings["reference_model"]["planner"] if kind != "expert" else None,
+    }
+    overrides = {s: o for s, o in (settings.get("env_overrides") or {}).items() if s in scenarios}
+    if overrides:  # only then: the default-traffic rows keep the cache keys they had
+        key_src["env_overrides"] = overrides
+    key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
+    cache = Path(cfg.paths.data_dir) / "references" / f"{kind}-{key}.json"
+    cached = read_json(cache)
+    if cached is not None:
+        log.info("reference %s: cached %s", kind, cache)
+        return cached
+    report = ev.evaluate(
+        kind,
+        settings,
+        scenarios,
+        episodes,
+        int(cfg.eval.first_seed),
+        int(cfg.workers),
+        None,
+        gifs_per_scenario=0,
+        label=kind,
+    )
+    write_json_atomic(cache, report)
+    return report
+
+
+def reference_rows(value: Any) -> list[str]:
+    """``eval.references``: a list of reference agents, ``true`` (all of REFERENCES) or
+    ``false`` / empty (none)."""
+    from drivelab.errors import CompositionError
+
+    if value is True:
+        return list(REFERENCES)
+    if value in (False, None):
+        return []
+    names = [str(v) for v in value]
+    unknown = [n for n in names if n not in REFERENCES]
+    if unknown:
+        raise CompositionError(
+            f"eval.references names unknown agents {unknown}; choose from "
+            f"{list(REFERENCES)} (or true / false)."
+        )
+    return names
+
+
+def _swept(cfg: DictConfig) -> dict[str, Any]:
+    """The experiment choice and the command-line overrides of this job (its study coordinates)."""
+    hc = HydraConfig.get()
+    overrides = {}
+    for item in hc.overrides.task:
+        key, _, value = item.partition("=")
+        overrides[key.lstrip("+~")] = value
+    return {"experiment": hc.runtime.choices.get("experiment") or "default", "overrides": overrides}
+
+
+def result_hash(cfg: DictConfig) -> str:
+    """The training config hash plus the evaluation and controller settings: what a
+    ``result.json`` depends on (``config_hash`` leaves eval and controller out, because a
+    checkpoint does not depend on them)."""
+    from omegaconf import OmegaConf
+
+    extra = {
+        k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("eval", "controller") if k in cfg
+    }
+    # eval keys added later, at their defaults, leave earlier results' hashes unchanged
+    for key, default in NEW_EVAL_DEFAULTS.items():
+        if extra.get("eval", {}).get(key, default) == default:
+            extra.get("eval", {}).pop(key, None)
+    blob = json.dumps({"config": config_hash(cfg), **extra}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _openloop_summary(report: dict[str, Any] | None) -> dict[str, Any] | None:
+    """What result.json keeps of an open-loop report: overall and per-scenario metrics and
+    the trust-region score (no FPS, no per-frame arrays)."""
+    if not report:
+        return None
+    keep = ("overall", "per_scenario", "trust_region", "windows", "episodes", "dataset")
+    out = {k: report.get(k) for k in keep}
+    if isinstance(out.get("trust_region"), dict):
+        out["trust_region"] = {k: v for k, v in out["trust_region"].items() if k != "frames_scores"}
+    return out
+
+
+def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
+    """``result.json``: what a study's report reads from one job (see the module docstring),
+    and ``episodes``: one compact record per evaluated episode (scenario, evaluation seed,
+    driving_score, success, route_completion, crashed;
+    :func:`drivelab.commands.report.episode_records`, scored by :mod:`drivelab.eval.metrics`), which
+    the report pairs across rows."""
+    from drivelab.commands.report import episode_records
+    from drivelab.eval.routing import specialization_from_dir
+
+    metrics = read_json(run_dir / "metrics.json") or {}
+    result = {
+        **_swept(cfg),
+        "seed": int(cfg.seed),
+        "scale": str(cfg.get("scale_name", "")),
+        "temporal": str(cfg.model.temporal.name),
+        "planner": str(cfg.model.planner.name),
+        "overall": report.get("overall", {}),
+        "per_ability": report.get("per_ability", {}),
+        "per_scenario": report.get("per_scenario", {}),
+        "episodes": (
+            episode_records(report["episodes"]) if isinstance(report.get("episodes"), list) else []
+        ),
+        "openloop": _openloop_summary(report.get("openloop")),
+        "variants": {
+            name: {
+                "planner_overrides": v.get("planner_overrides"),
+                "overall": v.get("overall", {}),
+                "per_ability": v.get("per_ability", {}),
+                "per_scenario": v.get("per_scenario", {}),
+                "episodes": (
+                    episode_records(v["episodes"]) if isinstance(v.get("episodes"), list) else []
+                ),
+                "openloop": _openloop_summary(v.get("openloop")),
+            }
+            for name, v in (report.get("variants") or {}).items()
+        },
+        "stages": report.get("stages") or {},
+        "specialization": specialization_from_dir(run_dir / "eval" / "extras"),
+        "val": {k: v for k, v in metrics.items() if k.startswith("val/")},
+        "train_wall_time_s": metrics.get("wall_time_s"),
+        "train": {
+            k: metrics.get(k)
+            for k in (
+                "batching",
+                "epochs",
+                "steps",
+                "train_windows_per_epoch",
+                "train_windows_seen",
+                "train_windows_per_s",
+            )
+        },
+        "eval_wall_time_s": report.get("wall_time_s"),
+        # everything after training: closed and open loop, every variant, the references
+        "evaluation_wall_time_s": report.get("evaluation_wall_time_s"),
+        "config_hash": chash,
+        "result_hash": result_hash(cfg),
+        "git_rev": git_revision(),
+    }
+    write_json_atomic(run_dir / "result.json", result)
+    return result
+
+
+def prepare_plugins(cfg: DictConfig) -> None:
+    """Let each model component prepare what it reads before training: a plugin class with a
+    ``prepare(node, cfg)`` static method gets its config node and the job's config (the
+    diffusion planner builds its trajectory vocabulary from the training split there)."""
+    from omegaconf import OmegaConf
+
+    from drivelab import registry
+
+    for kind in ("encoder", "temporal", "planner"):
+        node = OmegaConf.to_container(cfg.model[kind], resolve=True)
+        factory = registry.get(registry.KIND_TO_GROUP[kind], node["name"])
+        prepare = getattr(factory, "prepare", None)
+        if callable(prepare):
+            prepare(node, cfg)
+
+
+def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
+    the val split of the training data's target dataset (drivelab.commands.openloop)."""
+    from drivelab.checkpoint import load_model
+    from drivelab.commands.openloop import openloop_report, target_config
+
+    module = load_model(ckpt, overrides)
+    return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
+
+
+def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
+    """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
+    from omegaconf import OmegaConf
+
+    from drivelab.checkpoint import load_model
+
+    node = cfg.eval.get("variants")
+    variants = OmegaConf.to_container(node, resolve=True) if node is not None else {}
+    if variants and not callable(getattr(load_model(ckpt).model.planner, "set_inference", None)):
+        log.info(
+            "eval.variants: planner %s has no inference arguments; skipping them",
+            cfg.model.planner.name,
+        )
+        return {}
+    return dict(variants)
+
+
+def evaluate_checkpoint(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
+    """The job's evaluation of its checkpoint: the closed loop (``eval.closed_loop``) beside
+    the reference rows, the open loop (``eval.openloop``), and each of ``eval.variants``
+    (the same checkpoint with other planner inference arguments, e.g. Open X-AV's N
+    proposals) the same way, under ``variants.<name>``."""
+    import time
+
+    from drivelab.commands import evaluate as ev
+    from drivelab.sim.suite import suite_names
+
+    started = time.perf_counter()
+    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else suite_names()
+    episodes = int(cfg.eval.episodes_per_scenario)
+    settings = ev.eval_settings(cfg, str(ckpt))
+    closed, opened = bool(cfg.eval.get("closed_loop", True)), bool(cfg.eval.get("openloop"))
+    label = f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})"
+
+    def drive(overrides: dict[str, Any], out: Path | None, name: str) -> dict[str, Any]:
+        return ev.evaluate(
+            "checkpoint",
+            {**settings, "planner_overrides": overrides},
+            scenarios,
+            episodes,
+            int(cfg.eval.first_seed),
+            int(cfg.workers),
+            out,
+            int(cfg.eval.gifs_per_scenario) if out else 0,
+            label=name,
+        )
+
+    report: dict[str, Any] = {"ckpt": str(ckpt)}
+    shown = []
+    if closed:
+        model = drive(settings["planner_overrides"], run_dir / "eval", label)
+        refs = {
+            k: _reference(k, cfg, settings, scenarios, episodes)
+            for k in reference_rows(cfg.eval.get("references", True))
+        }
+        report.update(model)
+        report["references"] = {
+            k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
+            for k, r in refs.items()
+        }
+        shown = [model, *refs.values()]
+    if opened:
+        report["openloop"] = _openloop(cfg, ckpt, settings["planner_overrides"])
+    variants = {}
+    for name, overrides in _variants(cfg, ckpt).items():
+        v: dict[str, Any] = {"planner_overrides": overrides}
+        if closed:
+            v.update(drive(overrides, None, f"{label} {name}"))
+            shown.append(v)
+        if opened:
+            v["openloop"] = _openloop(cfg, ckpt, overrides)
+        variants[name] = v
+    if variants:
+        report["variants"] = variants
+    if shown:
+        ev.print_report(shown)
+    report["evaluation_wall_time_s"] = round(time.perf_counter() - started, 2)
+    return report
+
+
+def main_job(cfg: DictConfig) -> dict[str, Any]:
+    """One job of a study: skipped when its ``result.json`` matches its config, else run;
+    a failure at any step leaves ``status.json`` failed (with the error), so that re-running
+    the study runs only the failed and the missing jobs again and ``drivelab.commands.report`` names
+    the ones still failing."""
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    chash = config_hash(cfg)
+    done = read_json(run_dir / "result.json")
+    if done and done.get("result_hash") == result_hash(cfg) and cfg.get("resume", True):
+        log.info("%s already holds result.json for this config: skipping", run_dir)
+        return done
+    if done:  # another config's (or resume=false): never left for the report if this one fails
+        (run_dir / "result.json").replace(run_dir / "result.previous.json")
+        log.info("%s: result.json of another config moved to result.previous.json", run_dir)
+    before = read_json(run_dir / "status.json")
+    try:
+        return _run_job(cfg, run_dir, chash)
+    except BaseException as exc:
+        status = read_json(run_dir / "status.json")
+        # train.run and run_stages record their own failures; the rest (collection,
+        # evaluation, a bad override found first) is recorded here
+        if status is None or status == before or status.get("status") != "failed":
+            write_json_atomic(
+                run_dir / "status.json",
+                {
+                    "status": "failed",
+                    "error": f"{type(exc).__name__}: {exc}",
+                    "error_type": type(exc).__name__,
+                },
+            )
+        raise
+
+
+def _run_job(cfg: DictConfig, run_dir: Path, chash: str) -> dict[str, Any]:
+    """Collect if needed, train (or run the stages), evaluate, write result.json."""
+    from drivelab.commands import train as tr
+    from drivelab.config.checks import check_config
+    from drivelab.sim.suite import check_env_overrides, probe_env_overrides
+
+    check_config(cfg, "pipeline")  # the whole config, before collection and training
+    # a bad evaluation override fails now, not after collection and training
+    probe_env_overrides(
+        check_env_overrides(cfg.eval.get("env_overrides")), int(cfg.eval.first_seed)
+    )
+    if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
+        log.info("collect.in_pipeline=false: using the dataset at %s as it is", cfg.data.root)
+    elif _uses_expert_data(cfg):
+        from drivelab.commands.collect import collect, print_summary
+
+        print_summary(collect(cfg))
+    elif "sources" in (cfg.data.get("source") or {}):  # several datasets (data=mixture)
+        if cfg.collect.get("in_pipeline", True):
+            from drivelab.data.mixture import collect_sources
+
+            collect_sources(cfg)
+    else:
+        log.warning(
+            "data=%s is not expert data: skipping collection", cfg.data.source.get("_target_")
+        )
+    prepare_plugins(cfg)
+    train_dir = run_dir
+    stages: dict[str, Any] = {}
+    if cfg.get(
+        "stages"
+    ):  # a multi-stage recipe (drivelab.commands.stages): the last stage is evaluated
+        from drivelab.commands.stages import run_stages
+
+        # the job's own status (its stages keep theirs in their dirs): the report finds it
+        write_json_atomic(run_dir / "status.json", {"status": "running", "config_hash": chash})
+        try:
+            stages = run_stages(cfg, run_dir)
+        except BaseException as exc:
+            write_json_atomic(
+                run_dir / "status.json",
+                {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "config_hash": chash},
+            )
+            raise
+        train_dir = Path(list(stages.values())[-1]["dir"])
+    else:
+        tr.run(cfg)  # exits non-zero itself on a config error
+    ckpt = train_dir / "checkpoints" / "best.ckpt"
+    if not ckpt.is_file():
+        ckpt = train_dir / "checkpoints" / "last.ckpt"
+    report = evaluate_checkpoint(cfg, ckpt, run_dir)
+    report["stages"] = {
+        name: {
+            "dir": s["dir"],
+            **{
+                k: s["metrics"].get(k)
+                for k in ("wall_time_s", "steps", "train_windows_seen", "val/loss")
+            },
+        }
+        for name, s in stages.items()
+    }
+    write_json_atomic(run_dir / "eval.json", report)
+    write_result(cfg, run_dir, report, chash)
+    if stages:
+        write_json_atomic(run_dir / "status.json", {"status": "succeeded", "config_hash": chash})
+    log.info("run dir: %s (checkpoint, metrics.json, eval.json, result.json)", run_dir)
+    return report
+
+
+main = hydra_entry(main_job)
+
+
+if __name__ == "__main__":
+    main()
