@@ -8,7 +8,8 @@ import torch
 from drivelab.config import compose
 from drivelab.contracts import DataSpec
 from drivelab.model import build_model
-from drivelab_tex.encoder import BasicBlock, PerceptionEncoder
+from drivelab.nn import BasicBlock
+from drivelab_tex.encoder import PerceptionEncoder
 
 
 def frames(b: int = 4, size: int = 32, seed: int = 0):

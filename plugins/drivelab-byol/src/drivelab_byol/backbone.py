@@ -1,5 +1,6 @@
-"""A ResNet-18-style image backbone (He et al. 2016: BasicBlocks, a stride-2 stem) written
-with torch.nn, since torchvision does not import beside torch 2.13 here.
+"""A ResNet-18-style image backbone (He et al. 2016: BasicBlocks, a stride-2 stem) from
+drivelab's shared block (:mod:`drivelab.nn`), since torchvision does not import beside torch
+2.13 here.
 
 BYOL-Drive uses ResNet-18 (Sec. 4.1.1, Table 2). Choices: GroupNorm instead of BatchNorm,
 so a frame's features do not depend on its batch (the paper trains at batch 8, the closed
@@ -12,32 +13,34 @@ too coarse to lift into a BEV grid. ``blocks=[2,2,2,2]``, ``widths=[64,128,256,5
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
+from typing import Any
 
 from torch import Tensor, nn
 
+from drivelab.nn import make_norm, resnet_stages
 
-def _norm(channels: int) -> nn.GroupNorm:
-    return nn.GroupNorm(min(8, channels), channels)
+#: the block parameter names of checkpoints written before the block moved to drivelab.nn
+#: (``layers.<i>.n1`` ...) -> the shared block's (``layers.<i>.norm1`` ...)
+_OLD_BLOCK_KEY = re.compile(r"^(layers\.\d+\.)(n1|n2|skip)\.")
+_NEW_BLOCK_NAME = {"n1": "norm1", "n2": "norm2", "skip": "shortcut"}
 
 
-class BasicBlock(nn.Module):
-    """Two 3x3 convolutions with a residual connection (1x1 projection when the shape changes)."""
+def _norm(channels: int) -> nn.Module:
+    return make_norm("group", channels, 8)
 
-    def __init__(self, cin: int, cout: int, stride: int = 1):
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.n1 = _norm(cout)
-        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-        self.n2 = _norm(cout)
-        self.act = nn.ReLU(inplace=True)
-        self.skip: nn.Module = nn.Identity()
-        if stride != 1 or cin != cout:
-            self.skip = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm(cout))
 
-    def forward(self, x: Tensor) -> Tensor:
-        y = self.act(self.n1(self.conv1(x)))
-        return self.act(self.n2(self.conv2(y)) + self.skip(x))
+def _rename_old_block_keys(
+    module: nn.Module, state_dict: dict[str, Any], prefix: str, *args: Any
+) -> None:
+    """Load-state-dict pre-hook: a checkpoint written with the old names loads unchanged."""
+    for key in [k for k in state_dict if k.startswith(prefix)]:
+        match = _OLD_BLOCK_KEY.match(key[len(prefix) :])
+        if match:
+            head, old = match.groups()
+            rest = key[len(prefix) + match.end() :]
+            state_dict[f"{prefix}{head}{_NEW_BLOCK_NAME[old]}.{rest}"] = state_dict.pop(key)
 
 
 class ResNetBackbone(nn.Module):
@@ -66,15 +69,11 @@ class ResNetBackbone(nn.Module):
             stem += [nn.Conv2d(widths[0], widths[0], 3, 2, 1, bias=False), _norm(widths[0])]
             stem.append(nn.ReLU(inplace=True))
         self.stem = nn.Sequential(*stem)
-        layers: list[nn.Module] = []
-        cin = widths[0]
-        for i, (w, n) in enumerate(zip(widths, blocks, strict=True)):
-            for j in range(int(n)):
-                layers.append(BasicBlock(cin, int(w), 2 if (i > 0 and j == 0) else 1))
-                cin = int(w)
-        self.layers = nn.Sequential(*layers)
-        self.out_channels = cin
+        stages = resnet_stages(int(widths[0]), widths, blocks, "group", 8)
+        self.layers = nn.Sequential(*stages)
+        self.out_channels = stages[-1].conv2.out_channels if stages else int(widths[0])
         self.reduction = stem_stride * 2 ** (len(widths) - 1)
+        self.register_load_state_dict_pre_hook(_rename_old_block_keys)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.layers(self.stem(x))

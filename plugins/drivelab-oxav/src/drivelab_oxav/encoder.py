@@ -14,13 +14,14 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Encoder
-from drivelab_tex.encoder import NORMS, BasicBlock, make_norm
+from drivelab.nn import NORMS, make_norm, resnet_stages
 
 
 class LatentTransFuserEncoder(Encoder):
-    """Image ResNet (BasicBlocks) -> ``image_grid^2`` tokens; ``bev_grid^2`` learned BEV latents
-    (the constant LiDAR input); ``fusion_layers`` of joint self-attention over [image; BEV]
-    (TransFuser's GPT fusion, torch's ``nn.TransformerEncoderLayer``) -> BEV tokens.
+    """Image ResNet (He et al. 2016's BasicBlocks, :mod:`drivelab.nn`) -> ``image_grid^2``
+    tokens; ``bev_grid^2`` learned BEV latents (the constant LiDAR input); ``fusion_layers``
+    of joint self-attention over [image; BEV] (TransFuser's GPT fusion, torch's
+    ``nn.TransformerEncoderLayer``) -> BEV tokens.
 
     The ego state is not fused here: LTF embeds its status inputs as separate context
     tokens in the planner (:mod:`drivelab_oxav.status`), so ``ego`` is only checked.
@@ -68,16 +69,10 @@ class LatentTransFuserEncoder(Encoder):
             make_norm(norm, widths[0], norm_groups),
             nn.ReLU(inplace=True),
         ]
-        prev = widths[0]
-        for s, (width, count) in enumerate(zip(widths, blocks, strict=True)):
-            for j in range(count):
-                layers.append(
-                    BasicBlock(prev, width, 2 if (s > 0 and j == 0) else 1, norm, norm_groups)
-                )
-                prev = width
+        layers += resnet_stages(widths[0], widths, blocks, norm, norm_groups)
         layers.append(nn.AdaptiveAvgPool2d(image_grid))
         self.backbone = nn.Sequential(*layers)
-        self.image_proj = nn.Linear(prev, out_dim)
+        self.image_proj = nn.Linear(widths[-1], out_dim)
         self.image_pos = nn.Parameter(torch.randn(1, image_grid**2, out_dim) * 0.02)
         #: the learned latent that replaces the LiDAR BEV branch (LTF), with its own position
         self.bev_latent = nn.Parameter(torch.randn(1, self.num_tokens, out_dim) * 0.02)

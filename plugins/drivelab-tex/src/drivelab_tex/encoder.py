@@ -14,44 +14,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from drivelab.contracts import Encoder
+from drivelab.nn import NORMS, make_norm, resnet_stages
 
-NORMS = ("group", "batch")
 FUSIONS = ("spatial", "queries")
-
-
-def _group_count(channels: int, groups: int) -> int:
-    """Largest divisor of ``channels`` that is <= ``groups`` (GroupNorm needs an exact split)."""
-    return max(g for g in range(1, min(groups, channels) + 1) if channels % g == 0)
-
-
-def make_norm(kind: str, channels: int, groups: int = 8) -> nn.Module:
-    if kind == "group":
-        return nn.GroupNorm(_group_count(channels, groups), channels)
-    if kind == "batch":
-        return nn.BatchNorm2d(channels)
-    raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
-
-
-class BasicBlock(nn.Module):
-    """ResNet-18 BasicBlock: two 3x3 convs + identity (or 1x1 projection) shortcut, ReLU."""
-
-    def __init__(self, cin: int, cout: int, stride: int, norm: str, groups: int):
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
-        self.norm1 = make_norm(norm, cout, groups)
-        self.conv2 = nn.Conv2d(cout, cout, 3, padding=1, bias=False)
-        self.norm2 = make_norm(norm, cout, groups)
-        self.relu = nn.ReLU(inplace=True)
-        self.shortcut: nn.Module = nn.Identity()
-        if stride != 1 or cin != cout:
-            self.shortcut = nn.Sequential(
-                nn.Conv2d(cin, cout, 1, stride=stride, bias=False), make_norm(norm, cout, groups)
-            )
-
-    def forward(self, x: Tensor) -> Tensor:
-        out = self.relu(self.norm1(self.conv1(x)))
-        out = self.norm2(self.conv2(out))
-        return self.relu(out + self.shortcut(x))
 
 
 class CrossAttention(nn.Module):
@@ -82,11 +47,12 @@ class CrossAttention(nn.Module):
 class PerceptionEncoder(Encoder):
     """F_vis (ResNet-18-style BasicBlocks) + F_mea (ego MLP) -> cross-attention -> F_t [B,N,d].
 
-    Image path: stem (3x3 conv, stride ``min(stem_stride, 2)``, plus a 3x3/2 max-pool when
-    ``stem_stride == 4``, as in ResNet), then one stage per entry of ``widths`` with
-    ``blocks[s]`` BasicBlocks (the first stage keeps the resolution, each later one halves
-    it), adaptive average pooling to ``token_grid`` x ``token_grid``, a linear map to d and a
-    learned position embedding: F_vis [B, g*g, d]. Measurement path: MLP(ego) -> F_mea [B,1,d].
+    Image path: stem (one conv of stride ``stem_stride`` and kernel ``max(3, stem_stride + 1)``,
+    so every pixel reaches it), then one stage per entry of ``widths`` with ``blocks[s]``
+    BasicBlocks (He et al. 2016; :func:`drivelab.nn.resnet_stages`: the first stage keeps the
+    resolution, each later one halves it), adaptive average pooling to ``token_grid`` x
+    ``token_grid``, a linear map to d and a learned position embedding: F_vis [B, g*g, d].
+    Measurement path: MLP(ego) -> F_mea [B,1,d].
 
     Fusion (the paper only says "cross-attention fusion"; ``fusion`` chooses the direction):
 
@@ -156,15 +122,10 @@ class PerceptionEncoder(Encoder):
             make_norm(norm, widths[0], norm_groups),
             nn.ReLU(inplace=True),
         ]
-        prev = widths[0]
-        for s, (width, count) in enumerate(zip(widths, blocks, strict=True)):
-            for j in range(count):
-                stride = 2 if (s > 0 and j == 0) else 1
-                layers.append(BasicBlock(prev, width, stride, norm, norm_groups))
-                prev = width
+        layers += resnet_stages(widths[0], widths, blocks, norm, norm_groups)
         layers.append(nn.AdaptiveAvgPool2d(token_grid))
         self.backbone = nn.Sequential(*layers)
-        self.vis_proj = nn.Linear(prev, out_dim)
+        self.vis_proj = nn.Linear(widths[-1], out_dim)
         self.pos = nn.Parameter(torch.randn(1, g2, out_dim) * 0.02)
         self.mea = nn.Sequential(
             nn.Linear(ego_dim, ego_hidden), nn.GELU(), nn.Linear(ego_hidden, out_dim)
