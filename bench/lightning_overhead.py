@@ -229,11 +229,11 @@ def run(
     profile: bool = True,
 ) -> dict[str, Any]:
     """Interleaved rounds of the plain loop and each Lightning variant; see the module doc."""
-    from drivelab.train import _quiet_lightning
+    from drivelab.train import quiet_lightning
 
     if warmup >= steps - 1:
         raise ValueError(f"--warmup {warmup} leaves no timed step of --steps {steps}")
-    _quiet_lightning()
+    quiet_lightning()
     # the bench runs without validation and with short rounds: Lightning's hints about
     # those (unmonitored val/loss, log interval, loader workers) say nothing here
     torch_threads = torch.get_num_threads()

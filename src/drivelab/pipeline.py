@@ -107,8 +107,9 @@ def reference_rows(value: Any) -> list[str]:
     return names
 
 
-def _swept(cfg: DictConfig) -> dict[str, Any]:
-    """The experiment choice and the command-line overrides of this job (its study coordinates)."""
+def study_coordinates(cfg: DictConfig) -> dict[str, Any]:
+    """The experiment choice and the command-line overrides of this job (its study coordinates),
+    as every ``result.json`` records them; public (docs/plugin-api.md) for plugins' commands."""
     hc = HydraConfig.get()
     overrides = {}
     for item in hc.overrides.task:
@@ -156,7 +157,7 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
 
     metrics = read_json(run_dir / "metrics.json") or {}
     result = {
-        **_swept(cfg),
+        **study_coordinates(cfg),
         "seed": int(cfg.seed),
         "scale": str(cfg.get("scale_name", "")),
         "temporal": str(cfg.model.temporal.name),

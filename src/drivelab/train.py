@@ -37,8 +37,9 @@ class _DropTips(logging.Filter):
         return "Tip:" not in record.getMessage()
 
 
-def _quiet_lightning() -> None:
-    """One copy of each Lightning log line: through Hydra's handlers (console + train.log)."""
+def quiet_lightning() -> None:
+    """One copy of each Lightning log line: through Hydra's handlers (console + train.log).
+    Public (docs/plugin-api.md): a plugin's own Lightning command calls it too."""
     import lightning  # noqa: F401 - its __init__ adds a console handler of its own
 
     logging.getLogger("lightning").handlers.clear()
@@ -179,7 +180,7 @@ def start_run(cfg: DictConfig) -> None:
     import lightning as L
     import torch
 
-    _quiet_lightning()
+    quiet_lightning()
     if cfg.get("torch_threads"):
         torch.set_num_threads(int(cfg.torch_threads))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)

@@ -194,12 +194,12 @@ def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any
 
 
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
-    from drivelab.pipeline import _swept
+    from drivelab.pipeline import study_coordinates
     from drivelab.report import episode_records
 
     metrics = read_json(run_dir / "metrics.json") or {}
     result = {
-        **_swept(cfg),
+        **study_coordinates(cfg),
         "seed": int(cfg.seed),
         "scale": str(cfg.get("scale_name", "")),
         "planner": str(cfg.model.planner.name),

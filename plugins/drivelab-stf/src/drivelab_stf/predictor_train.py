@@ -522,10 +522,10 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
     from drivelab.checkpoint import load_predictor
     from drivelab.compose import build_component
-    from drivelab.train import _quiet_lightning
+    from drivelab.train import quiet_lightning
 
     started = time.perf_counter()
-    _quiet_lightning()
+    quiet_lightning()
     if cfg.get("torch_threads"):
         torch.set_num_threads(int(cfg.torch_threads))
     tracks, fit = _plain(cfg.tracks), _plain(cfg.fit)
@@ -589,7 +589,7 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
     """The Hydra task: skip a finished job, else train and write status.json / result.json."""
     from hydra.core.hydra_config import HydraConfig
 
-    from drivelab.pipeline import _swept
+    from drivelab.pipeline import study_coordinates
     from drivelab.training.runinfo import git_revision, read_json, write_json_atomic
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -608,7 +608,7 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
             status, {"status": "failed", "error": error, "error_type": type(exc).__name__}
         )
         raise
-    swept = _swept(cfg)
+    swept = study_coordinates(cfg)
     name = str(cfg.predictor.name)
     result = {
         "experiment": f"stf_predictor/{name}",
