@@ -15,6 +15,23 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+#: what a plugin may import (docs/plugin-api.md); KIND_TO_BASE and DECLARED_WIDTHS are
+#: composition's own tables
+__all__ = [
+    "ActingPlanner",
+    "DataSpec",
+    "Encoder",
+    "Loss",
+    "OBSERVATION_FIELDS",
+    "Planner",
+    "PlannerOutput",
+    "RecurrentActingPlanner",
+    "RecurrentTemporalModule",
+    "TemporalModule",
+    "TemporalOutput",
+    "TrajectoryPredictor",
+]
+
 
 @dataclass
 class TemporalOutput:
