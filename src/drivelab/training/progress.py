@@ -32,12 +32,18 @@ class RichProgressBar(_RichProgressBar):
         return False
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if self.is_disabled:  # ranks other than 0 draw no bar
+            return
         if self._due(batch_idx, self.total_train_batches):
             super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
 
     def on_validation_batch_end(
         self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx: int = 0
     ) -> None:
+        # ranks other than 0 draw no bar, and their batch-start hook, which sets the
+        # dataloader index the total reads, returned early
+        if self.is_disabled:
+            return
         total = self.total_val_batches_current_dataloader
         if self._due(batch_idx, total):
             super().on_validation_batch_end(
