@@ -157,6 +157,20 @@ def test_a_wrong_type_on_the_command_line_is_one_paragraph_before_anything(cli, 
     assert not run_dir.exists() and not (tmp_path / "wandb").exists()  # nothing started
 
 
+def test_deleting_a_typed_field_says_what_can_be_deleted(cli, tmp_path):
+    """OmegaConf refuses ``~`` on a structured config's field; the error says so and names
+    the forms that work (its entries, its value), instead of a type error about None."""
+    run_dir = tmp_path / "run"
+    code, out = cli(train.main, "scale=smoke", "~eval.variants", f"hydra.run.dir={run_dir}")
+    assert code == 2, out[-3000:]
+    assert (
+        "drivelab: ConfigError: ~eval.variants: eval.variants is a field of drivelab's typed "
+        "config schema and cannot be deleted"
+    ) in out
+    assert "~eval.variants.<name>" in out and "not None" not in out
+    assert not run_dir.exists()
+
+
 @pytest.mark.parametrize(
     "command,overrides,needle",
     [

@@ -64,8 +64,10 @@ def test_table2_both_planners_train_drive_every_scenario_and_report(root):
         "seed=0",
         "eval.episodes_per_scenario=1",
         "logger=csv",
-        "~eval.variants",
-        "+eval.variants={n10: {proposals: 10, ltf_blend: 0.5}}",
+        # the study's variants but N=10 (a typed field's entries can be deleted, not the field)
+        "~eval.variants.n1",
+        "~eval.variants.n2",
+        "~eval.variants.n5",
     )
     runs = root / "outputs" / "sweeps" / "oxav_table2-smoke"
     results = {p.parent.parent.name: read_json(p) for p in runs.rglob("result.json")}

@@ -205,6 +205,19 @@ def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
     return ConfigError(f"{line}: {detail or 'not a valid value'}")
 
 
+def _typed_deletion(line: str) -> DrivelabError:
+    """``~eval.variants``: a field of a typed schema cannot be deleted (OmegaConf refuses
+    deletion from a structured config); its entries can, and its values can be set."""
+    from drivelab.config.checks import ConfigError
+
+    key = line.lstrip("~").split("=")[0]
+    return ConfigError(
+        f"{line}: {key} is a field of drivelab's typed config schema and cannot be deleted. "
+        f"Delete or set its entries instead (~{key}.<name>, {key}.<name>=...), or set the "
+        f"field itself ({key}=...)."
+    )
+
+
 def _missing_option(
     exc: BaseException, overrides: Sequence[str]
 ) -> tuple[DrivelabError, str | None]:
@@ -267,6 +280,8 @@ def composition_problem(
     m = re.match(r"Error merging override (\S+)", text)
     if m:
         line = m.group(1)
+        if line.startswith("~") and "does not support deletion" in str(exc.__cause__):
+            return _typed_deletion(line), line if line in overrides else None
         return _wrong_value(exc.__cause__, line), line if line in overrides else None
     detail = _one_line(text + (f"\n{exc.__cause__}" if exc.__cause__ else ""))
     return ConfigError(detail or type(exc).__name__), None
