@@ -148,7 +148,7 @@ oxav-table2: ## Open X-AV Table 2: LTF, DiffusionLTF, ensembling N=1,2,5,10 (one
 	$(call oxav_planners,oxav_table2)
 
 define oxav_mixture
-	$(PY) -m drivelab.data.mixture collect scale=$(SCALE)
+	$(PY) -m drivelab.collect data=mixture scale=$(SCALE)
 	$(PY) -m drivelab.raters scale=$(SCALE) data.root=$(OXAV_TARGET)
 	$(PY) -m drivelab_oxav.vocab experiment=oxav/mixture scale=$(SCALE)
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name $(1) scale=$(SCALE) $(ARGS); \

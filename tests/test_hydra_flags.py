@@ -9,7 +9,6 @@ commands run in-process here (the same ``main()`` a console script calls, with
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 
 import pytest
@@ -21,12 +20,6 @@ from drivelab.config import SWEEPS_DIR
 from drivelab.config.cli import hydra_argv
 
 from conftest import read_json, run_cli
-
-
-def _mixture_main() -> None:
-    from drivelab.data import mixture
-
-    mixture.main(["collect", *sys.argv[1:]])
 
 
 def _vocab_main() -> None:
@@ -49,7 +42,6 @@ COMMANDS: dict[str, tuple[Callable[[], None], str]] = {
     "collect": (collect.main, "task_name: collect"),
     "openloop": (openloop.main, "task_name: openloop"),
     "raters": (raters.main, "task_name: raters"),
-    "mixture-collect": (_mixture_main, "task_name: collect_mixture"),
     "oxav-vocab": (_vocab_main, "max_trajectories:"),
     "rl": (_rl_main, "task_name: rl"),
 }

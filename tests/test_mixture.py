@@ -224,7 +224,7 @@ def test_configuration_errors_name_the_sources(roots, tmp_path):
     with pytest.raises(DataError, match="leaves it out"):
         mixture(roots, use=["synth", "plan"], target_share=0.5)
     missing = {**roots, "plan": tmp_path / "no-such-dataset"}
-    with pytest.raises(DataError, match=r"'plan'.*python -m drivelab\.data\.mixture collect"):
+    with pytest.raises(DataError, match=r"'plan'.*python -m drivelab\.collect data=mixture"):
         mixture(missing)
     with pytest.raises(DataError, match="collected at \\[32, 32\\]"):
         mixture(roots, sources=sources_cfg(roots, synth={"image_size": 24}))
@@ -480,8 +480,8 @@ def test_collect_sources_then_train_batches_end_to_end(tmp_path, monkeypatch):
     collected by collect_sources, then one batch through data=mixture."""
     from hydra.utils import instantiate
 
+    from drivelab.commands.collect import collect_sources
     from drivelab.config import compose
-    from drivelab.data.mixture import collect_sources
 
     monkeypatch.chdir(tmp_path)
     src = "data.source.sources"
@@ -535,3 +535,14 @@ def test_data_mixture_config_instantiates_on_test_datasets(tmp_path):
         "plan": ["boxes"],
         "percep": ["bev"],
     }
+
+
+def test_the_old_mixture_command_names_the_new_one(tmp_path):
+    """``python -m drivelab.data.mixture collect`` moved into the collect command: the old
+    form exits 2 with the new one and runs nothing."""
+    from conftest import run_cli
+
+    proc = run_cli(["-m", "drivelab.data.mixture", "collect", "scale=smoke"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "python -m drivelab.collect data=mixture" in proc.stderr
+    assert not (tmp_path / "outputs").exists() and not (tmp_path / "data").exists()

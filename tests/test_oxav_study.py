@@ -107,8 +107,8 @@ def test_a_mixture_study_pretrains_once_and_post_trains_from_it(root):
     _cli(
         root,
         "-m",
-        "drivelab.data.mixture",
-        "collect",
+        "drivelab.collect",
+        "data=mixture",
         "scale=smoke",
         *one,
         f"hydra.run.dir={root}/mix-collect",

@@ -36,3 +36,11 @@ class DataError(DrivelabError):
 
 class DivergenceError(DrivelabError):
     """Training diverged: a loss term or a final metric is not finite (NaN or infinite)."""
+
+
+class ConfigError(DrivelabError):
+    """One or more problems in a command's config, found before any work started."""
+
+
+class OutputDirError(DrivelabError):
+    """A directory the command writes to is not writable or has too little free space."""

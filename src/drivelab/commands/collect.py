@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
@@ -60,7 +61,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
-from drivelab.errors import DrivelabError
+from drivelab.errors import DataError, DrivelabError
 
 log = logging.getLogger("drivelab.collect")
 
@@ -492,7 +493,53 @@ def print_summary(summary: dict[str, Any]) -> None:
     Console(stderr=True).print(table)
 
 
+def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, dict]:
+    """Collect every source of ``cfg.data.source`` (``names``, else ``data.source.use``, else
+    all) that is missing or incomplete into its root, with :func:`collect`
+    (which resumes and skips what is on disk); returns name -> collection summary."""
+    from drivelab.data.mixture import check_use, parse_sources, source_collect_config
+    from drivelab.sim.suite import suite_names
+
+    sources = parse_sources(cfg.data.source.sources)
+    all_names = [s.name for s in sources]
+    chosen = check_use(all_names, names if names is not None else cfg.data.source.get("use"))
+    sub = {name: source_collect_config(cfg, name) for name in chosen}
+    seeds: dict[tuple[str, int], str] = {}
+    for name, c in sub.items():  # seeds must be disjoint: no episode in two datasets
+        for episode in planned_episodes(OmegaConf.to_container(c.collect, resolve=True)):
+            if episode in seeds:
+                raise DataError(
+                    f"Sources '{seeds[episode]}' and '{name}' would both collect "
+                    f"{episode[0]} seed {episode[1]}: give them disjoint "
+                    f"collect.first_seed ranges."
+                )
+            seeds[episode] = name
+    summaries = {}
+    for name, c in sub.items():
+        src = next(s for s in sources if s.name == name)
+        log.info(
+            "mixture source %s (%s%s, labels %s): %d scenarios x %d episodes, camera %s, into %s",
+            name,
+            src.role,
+            f", {src.about}" if src.about else "",
+            list(src.labels) or "none",
+            len(c.collect.scenarios or suite_names()),
+            c.collect.episodes_per_scenario,
+            c.collect.camera or "default",
+            src.root,
+        )
+        summaries[name] = collect(c)
+        print_summary(summaries[name])
+    return summaries
+
+
 def _task(cfg: DictConfig) -> None:
+    """One dataset (``data.root``), or with a data config of several sources (``data=mixture``)
+    every source into its own root."""
+    if "sources" in (cfg.data.get("source") or {}):
+        check_config(cfg, "collect_mixture")
+        collect_sources(cfg)
+        return
     check_config(cfg, "collect")  # the whole config (episodes, scenarios), before any worker
     print_summary(collect(cfg))
 

@@ -367,7 +367,7 @@ def _run_job(cfg: DictConfig, run_dir: Path, chash: str) -> dict[str, Any]:
         print_summary(collect(cfg))
     elif "sources" in (cfg.data.get("source") or {}):  # several datasets (data=mixture)
         if cfg.collect.get("in_pipeline", True):
-            from drivelab.data.mixture import collect_sources
+            from drivelab.commands.collect import collect_sources
 
             collect_sources(cfg)
     else:

@@ -40,18 +40,10 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from drivelab.errors import DrivelabError
+from drivelab.errors import ConfigError, DrivelabError, OutputDirError
 
 #: the default free-space threshold of an output directory (MiB; env DRIVELAB_MIN_FREE_MB)
 MIN_FREE_MB = 100
-
-
-class ConfigError(DrivelabError):
-    """One or more problems in a command's config, found before any work started."""
-
-
-class OutputDirError(DrivelabError):
-    """A directory the command writes to is not writable or has too little free space."""
 
 
 # --------------------------------------------------------------------------- range rules
@@ -229,7 +221,6 @@ COMMAND_OF_MODULE = {
     "drivelab.commands.pipeline": "pipeline",
     "drivelab.commands.evaluate": "evaluate",
     "drivelab.commands.collect": "collect",
-    "drivelab.data.mixture": "collect_mixture",
     "drivelab.commands.openloop": "openloop",
     "drivelab.commands.raters": "raters",
     "drivelab.commands.rl": "rl",

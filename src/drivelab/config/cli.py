@@ -159,7 +159,7 @@ def _missing_key(exc: BaseException, line: str) -> DrivelabError:
     """``Could not override 'a.b'``: the plugin's argument check, or a did-you-mean."""
     from omegaconf import DictConfig as _Dict
 
-    from drivelab.config.checks import ConfigError
+    from drivelab.errors import ConfigError
 
     cause = exc.__cause__
     key = str(getattr(cause, "key", "") or "")
@@ -191,8 +191,8 @@ def _missing_key(exc: BaseException, line: str) -> DrivelabError:
 
 def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
     """``Error merging override trainer.max_epochs=abc``: what the schema's field takes."""
-    from drivelab.config.checks import ConfigError
     from drivelab.config.schema import describe_type
+    from drivelab.errors import ConfigError
 
     full = str(getattr(cause, "full_key", "") or "")
     want = describe_type(getattr(cause, "object_type", None), str(getattr(cause, "key", "")))
@@ -208,7 +208,7 @@ def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
 def _typed_deletion(line: str) -> DrivelabError:
     """``~eval.variants``: a field of a typed schema cannot be deleted (OmegaConf refuses
     deletion from a structured config); its entries can, and its values can be set."""
-    from drivelab.config.checks import ConfigError
+    from drivelab.errors import ConfigError
 
     key = line.lstrip("~").split("=")[0]
     return ConfigError(
@@ -222,7 +222,7 @@ def _missing_option(
     exc: BaseException, overrides: Sequence[str]
 ) -> tuple[DrivelabError, str | None]:
     """``Could not find 'experiment/tex_drvie'``: the group's options, a did-you-mean."""
-    from drivelab.config.checks import ConfigError
+    from drivelab.errors import ConfigError
 
     text = str(exc)
     m = re.search(r"Could not find '([^']+)'", text)
@@ -258,7 +258,7 @@ def composition_problem(
     from hydra.errors import HydraException, MissingConfigException
     from omegaconf.errors import OmegaConfBaseException
 
-    from drivelab.config.checks import ConfigError
+    from drivelab.errors import ConfigError
 
     if isinstance(exc, DrivelabError):
         return exc, None
@@ -376,7 +376,7 @@ def _run_dir_errors() -> Iterator[None]:
     with an OSError: an :class:`~drivelab.config.checks.OutputDirError` paragraph, exit status 2."""
     import hydra._internal.hydra as hydra_internal
 
-    from drivelab.config.checks import OutputDirError
+    from drivelab.errors import OutputDirError
 
     original = hydra_internal.run_job
 

@@ -9,7 +9,7 @@ least 30% target samples in every batch. Each dataset has its own auxiliary head
 :class:`MixtureSource` is the data side of that recipe, a data source for
 :class:`drivelab.data.DrivingDataModule` (``data=mixture``, conf/data/mixture.yaml). Every
 *source* is its own expert dataset directory (manifest + shards, collected by
-:func:`collect_sources` / ``python -m drivelab.data.mixture collect``), served by one
+``python -m drivelab.collect data=mixture``), served by one
 :class:`drivelab.data.episodes.EpisodeSource`; the mixture adds, to every window, which
 source it came from and which labels it carries, so that one default-collated batch holds
 rows of every source (the field contract is :data:`MIXTURE_FIELDS`):
@@ -62,7 +62,7 @@ BOX_FIELDS = ("present", "x", "y", "heading", "length")
 SOURCE_KEYS = ("root", "labels", "role", "image_size", "collect", "about")
 #: the per-source ``collect`` block (everything else comes from ``collect`` of the main config)
 COLLECT_KEYS = ("scenarios", "episodes_per_scenario", "first_seed", "camera", "val_fraction")
-COLLECT_COMMAND = "python -m drivelab.data.mixture collect"
+COLLECT_COMMAND = "python -m drivelab.collect data=mixture"
 
 #: field -> (shape, dtype) a mixture window adds to WINDOW_FIELDS (+ waypoint_mask, action)
 MIXTURE_FIELDS: dict[str, tuple[str, str]] = {
@@ -744,75 +744,10 @@ def source_collect_config(cfg: Any, name: str) -> Any:
     )
 
 
-def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, dict]:
-    """Collect every source of ``cfg.data.source`` (``names``, else ``data.source.use``, else
-    all) that is missing or incomplete into its root, with :func:`drivelab.commands.collect.collect`
-    (which resumes and skips what is on disk); returns name -> collection summary."""
-    import logging
-
-    from omegaconf import OmegaConf
-
-    from drivelab.commands.collect import collect, planned_episodes, print_summary
-    from drivelab.sim.suite import suite_names
-
-    log = logging.getLogger("drivelab.data.mixture")
-    sources = parse_sources(cfg.data.source.sources)
-    all_names = [s.name for s in sources]
-    chosen = check_use(all_names, names if names is not None else cfg.data.source.get("use"))
-    sub = {name: source_collect_config(cfg, name) for name in chosen}
-    seeds: dict[tuple[str, int], str] = {}
-    for name, c in sub.items():  # seeds must be disjoint: no episode in two datasets
-        for episode in planned_episodes(OmegaConf.to_container(c.collect, resolve=True)):
-            if episode in seeds:
-                raise DataError(
-                    f"Sources '{seeds[episode]}' and '{name}' would both collect "
-                    f"{episode[0]} seed {episode[1]}: give them disjoint "
-                    f"collect.first_seed ranges."
-                )
-            seeds[episode] = name
-    summaries = {}
-    for name, c in sub.items():
-        src = next(s for s in sources if s.name == name)
-        log.info(
-            "mixture source %s (%s%s, labels %s): %d scenarios x %d episodes, camera %s, into %s",
-            name,
-            src.role,
-            f", {src.about}" if src.about else "",
-            list(src.labels) or "none",
-            len(c.collect.scenarios or suite_names()),
-            c.collect.episodes_per_scenario,
-            c.collect.camera or "default",
-            src.root,
-        )
-        summaries[name] = collect(c)
-        print_summary(summaries[name])
-    return summaries
-
-
-def _collect_task(cfg: Any) -> None:
-    collect_sources(cfg)
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m drivelab.data.mixture collect [hydra overrides]`` (data=mixture unless the
-    overrides pick another data config with sources)."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if not args or args[0] != "collect":
-        print(
-            f"usage: {COLLECT_COMMAND} [scale=smoke|small|paper] [data.source.use=[names]] "
-            f"[workers=N] [hydra overrides]",
-            file=sys.stderr,
-        )
-        raise SystemExit(2)
-    args = args[1:]
-    defaults = ["task_name=collect_mixture"]
-    if not any(a.startswith("data=") for a in args):
-        defaults.append("data=mixture")
-    from drivelab.config.cli import hydra_entry
-
-    sys.argv = [sys.argv[0], *args]
-    hydra_entry(_collect_task, overrides=defaults)()
-
-
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # the command this module carried until it moved
+    print(
+        f"drivelab: `python -m drivelab.data.mixture collect` is now `{COLLECT_COMMAND}` "
+        f"(the collect command collects every source of a data config with sources).",
+        file=sys.stderr,
+    )
+    raise SystemExit(2)

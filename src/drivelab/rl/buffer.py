@@ -28,7 +28,7 @@ class ReplayBuffer:
 
         logging.getLogger("torchrl").setLevel(logging.WARNING)
         if int(batch_size) < 1 or int(capacity) < int(batch_size):
-            from drivelab.config.checks import ConfigError
+            from drivelab.errors import ConfigError
 
             raise ConfigError(
                 f"rl.buffer_size={capacity} is smaller than the batch size {batch_size}: the "
@@ -132,7 +132,7 @@ class SequenceReplay:
         num_envs: int,
         priority: float = 0.0,
     ):
-        from drivelab.config.checks import ConfigError
+        from drivelab.errors import ConfigError
 
         self.envs, self.length = int(num_envs), int(sequence_length)
         self.per_env = int(capacity) // max(1, self.envs)
