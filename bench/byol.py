@@ -274,7 +274,7 @@ def bench_agent(
     ``agents`` agents of the full row replayed over recorded frames, all at the same phase
     of the planning cycle (as evaluation's lockstep episodes start together), against the
     simulator step of the recording."""
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
     from drivelab.sim.control import PIDController
 
     torch.set_num_threads(1)

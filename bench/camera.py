@@ -78,7 +78,7 @@ FIGURE_ROWS = (("overtake", 25), ("ramp_merge", 40), ("roundabout", 8), ("traffi
 
 def bev_rgb(bev: np.ndarray) -> np.ndarray:
     """``uint8 [6, H, W]`` BEV -> ``uint8 [H, W, 3]`` (BEV_RGB; signal 128 = green)."""
-    from drivelab.data.schema import BEV_CHANNELS
+    from drivelab.schema import BEV_CHANNELS
 
     out = np.full(bev.shape[1:] + (3,), 245, np.uint8)
     for name, colour in BEV_RGB.items():

@@ -147,8 +147,8 @@ def agent_cost(
     import torch
     from omegaconf import OmegaConf
 
-    from drivelab.agent import ModelAgent
     from drivelab.config import compose
+    from drivelab.eval.agent import ModelAgent
     from drivelab.sim.control import PIDController
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import make_env
@@ -276,8 +276,8 @@ def cold_cost(repeats: int = 200) -> dict[str, Any]:
     import torch
     from omegaconf import OmegaConf
 
-    from drivelab.agent import model_inputs
     from drivelab.config import compose
+    from drivelab.eval.agent import model_inputs
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import make_env
     from drivelab.training.imitation import ImitationModule

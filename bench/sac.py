@@ -35,7 +35,7 @@ Every trained policy is then driven by drivelab's evaluator
 (:func:`drivelab.commands.evaluate.evaluate`) on the same episodes (``--episodes`` per scenario from
 seed ``--first-seed``): drivelab's checkpoint as ``checkpoint``, SB3's zip through the evaluator's
 ``factory`` agent
-(:func:`sb3_agent`: :class:`SB3Agent` mirrors :class:`drivelab.agent.PolicyAgent`). Per side:
+(:func:`sb3_agent`: :class:`SB3Agent` mirrors :class:`drivelab.eval.agent.PolicyAgent`). Per side:
 success / crash / overtime rates, driving score, average reward; between sides, the paired
 per-episode differences (same scenario and seed) with a 95% bootstrap interval
 (:func:`drivelab.stats.paired_bootstrap`, training seeds as its first stage).
@@ -61,7 +61,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from drivelab.agent import StatePolicyAgent
+from drivelab.eval.agent import StatePolicyAgent
 
 REPO = Path(__file__).resolve().parent.parent
 SIDES = ("drivelab", "sb3", "sb3_subproc2")
@@ -137,8 +137,8 @@ _SB3_MODELS: dict[str, Any] = {}
 
 
 class SB3Agent(StatePolicyAgent):
-    """An SB3 policy in drivelab's evaluator, driven as :class:`drivelab.agent.PolicyAgent`
-    drives an RL checkpoint (:class:`drivelab.agent.StatePolicyAgent`: the StateBuilder state,
+    """An SB3 policy in drivelab's evaluator, driven as :class:`drivelab.eval.agent.PolicyAgent`
+    drives an RL checkpoint (:class:`drivelab.eval.agent.StatePolicyAgent`: the StateBuilder state,
     the action every ``action_repeat`` control steps, held in between), here flattened
     (:func:`flat_state`) into SB3's deterministic ``predict`` (tanh of the Gaussian's mean)."""
 

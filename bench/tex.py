@@ -328,7 +328,7 @@ class _Row:
     """One Table 4 row built for timing: module, agent, buffers and the timed callables."""
 
     def __init__(self, row: str, batch: int, gen: torch.Generator):
-        from drivelab.agent import ModelAgent
+        from drivelab.eval.agent import ModelAgent
         from drivelab.sim.control import PIDController
 
         torch.manual_seed(0)

@@ -8,7 +8,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from drivelab.agent import ModelAgent, model_inputs
 from drivelab.contracts import (
     DataSpec,
     Encoder,
@@ -17,8 +16,9 @@ from drivelab.contracts import (
     TemporalModule,
     TemporalOutput,
 )
-from drivelab.data.schema import EGO_SCALE, GOAL_SCALE
+from drivelab.eval.agent import ModelAgent, model_inputs
 from drivelab.model import DrivingModel
+from drivelab.schema import EGO_SCALE, GOAL_SCALE
 
 
 class FrameIdEncoder(Encoder):

@@ -19,7 +19,7 @@ from bench import closed_loop  # noqa: E402
 
 
 def test_agent_cost_compares_one_env_and_lockstep_batches_in_one_run(monkeypatch):
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
 
     batch_sizes = []
     real = ModelAgent._infer_batch

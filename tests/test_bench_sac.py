@@ -132,7 +132,7 @@ class _FakeSB3(_Recording):
 
 def test_the_sb3_agent_drives_as_drivelabs_policy_agent():
     pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
-    from drivelab.agent import PolicyAgent
+    from drivelab.eval.agent import PolicyAgent
     from drivelab.sim.suite import make_env
 
     module, model = _FakeModule(), _FakeSB3()

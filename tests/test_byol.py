@@ -216,7 +216,7 @@ def test_the_recurrent_state_resets_at_an_episode_boundary_inside_a_chunk():
 
 
 def test_step_by_step_equals_the_sequence_and_the_agent_resets_per_episode():
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
 
     model, _ = build_model(_model_cfg(predict=False, losses=[{"name": "waypoint_mse"}]), SPEC)
     model.eval()

@@ -400,8 +400,8 @@ def test_default_model_trains_on_the_front_camera_and_drives_with_it(tmp_path):
 
 def test_closed_loop_renders_the_checkpoints_camera():
     """The rollout's recorder renders what the model's spec names (drivelab.eval.rollout)."""
-    from drivelab.agent import model_inputs
     from drivelab.contracts import DataSpec
+    from drivelab.eval.agent import model_inputs
     from drivelab.sim.record import StepRecorder, sensor_recorder
 
     camera = FrontCamera(size=32, fov=70).settings

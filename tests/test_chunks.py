@@ -25,9 +25,9 @@ from drivelab.data.chunks import (
 )
 from drivelab.data.episodes import EpisodeSource
 from drivelab.data.manifest import Manifest
-from drivelab.data.schema import CHUNK_FIELDS, CHUNK_WINDOW_FIELDS
 from drivelab.data.shards import episode_id, write_episode
 from drivelab.errors import DataError
+from drivelab.schema import CHUNK_FIELDS, CHUNK_WINDOW_FIELDS
 from drivelab.training.imitation import ImitationModule
 
 IMAGE, HISTORY, STRIDE, HORIZON = 32, 6, 5, 4

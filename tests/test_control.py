@@ -16,7 +16,7 @@ from test_sim_record import make_env
 
 from drivelab.compose import build_component
 from drivelab.contracts import Planner
-from drivelab.data.schema import EGO_SCALE
+from drivelab.schema import EGO_SCALE
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.control import PIDController
 
@@ -180,8 +180,8 @@ def _oracle_run(expert_state: str, steps: int, seed: int = 100007):
     target lane of the oracle's expert, ego y, and the final ScenarioStatus."""
     from omegaconf import OmegaConf
 
-    from drivelab.agent import WaypointOracle
     from drivelab.config import compose
+    from drivelab.eval.agent import WaypointOracle
     from drivelab.sim.suite import make_env as make_scenario
 
     gains = OmegaConf.to_container(compose([]).controller, resolve=True)  # conf/controller/pid
@@ -213,6 +213,6 @@ def test_waypoint_oracle_keeps_its_plans_lane_change():
     lanes_real, ys_real, _ = _oracle_run("real", 60)  # the first 6 s show the dead-lock
     assert not (lanes_real == 0).any() and 1.5 < ys_real[-1] < 3.5
     with pytest.raises(ValueError, match="expert_state"):
-        from drivelab.agent import WaypointOracle
+        from drivelab.eval.agent import WaypointOracle
 
         WaypointOracle(PIDController(), expert_state="shadow")

@@ -89,7 +89,7 @@ def test_scenario_example_is_driven_by_its_expert(examples, capsys):
 
 def test_scenario_example_is_a_test_of_its_ability(examples):
     """A constant-speed ego (zero action) runs into the leader; the recorder reads it."""
-    from drivelab.data.schema import STEP_FIELDS
+    from drivelab.schema import STEP_FIELDS
     from drivelab.sim.record import StepRecorder
     from drivelab.sim.suite import by_ability, make_env
 

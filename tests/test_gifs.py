@@ -115,7 +115,7 @@ def test_extras_strip_outlines_the_active_experts_and_selected_frames(scene):
 
 def test_expert_agent_gets_its_own_future_as_the_expert_waypoints(monkeypatch):
     """agent=expert has no plan: frames wait until the positions 0.5 .. 2 s later are known."""
-    from drivelab.agent import ExpertAgent
+    from drivelab.eval.agent import ExpertAgent
     from drivelab.sim.suite import make_env
 
     drawn = []

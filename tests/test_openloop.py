@@ -13,10 +13,10 @@ from test_shards import HEADING, SPEED, fake_episode, fake_meta, ids_in, spec
 
 from drivelab.data.episodes import EpisodeSource
 from drivelab.data.manifest import Manifest
-from drivelab.data.schema import STEP_FIELDS, WAYPOINT_STEPS
 from drivelab.data.shards import episode_id, write_episode
 from drivelab.errors import DataError, DrivelabError
 from drivelab.eval.metrics import open_loop_metrics
+from drivelab.schema import STEP_FIELDS, WAYPOINT_STEPS
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.record import future_neighbours
 
@@ -167,7 +167,7 @@ def cli_dataset(root: Path) -> None:
 def test_constant_velocity_on_a_constant_velocity_log_has_zero_l2(tmp_path):
     from drivelab.commands.openloop import build_module, predict, score, val_windows
     from drivelab.config import compose
-    from drivelab.data.schema import WAYPOINT_DT
+    from drivelab.schema import WAYPOINT_DT
 
     cli_dataset(tmp_path)
     cfg = compose(

@@ -13,8 +13,8 @@ from drivelab_oxav.ltf import LTFPlanner
 from drivelab_oxav.status import StatusContext
 
 from drivelab.data.labels import episode_past_states, past_steps
-from drivelab.data.schema import EGO_SCALE, PAST_SCALE, PAST_STATES, WAYPOINT_STEPS
 from drivelab.errors import DataError
+from drivelab.schema import EGO_SCALE, PAST_SCALE, PAST_STATES, WAYPOINT_STEPS
 
 D, G, E, H = 16, 5, 5, 4
 
@@ -118,7 +118,7 @@ def test_a_batch_without_past_states_names_the_planner():
 def test_the_agent_gives_the_planner_what_the_training_windows_hold():
     """Drive an LTF agent (2 Hz plans) along a curving recorded trail: at every plan step the
     planner's ego_past equals the dataset window rule on the same episode arrays."""
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
     from drivelab.sim.control import PIDController
 
     torch.manual_seed(0)
@@ -156,7 +156,7 @@ def test_the_agent_gives_the_planner_what_the_training_windows_hold():
 
 
 def test_the_agent_refuses_a_planner_input_the_loop_cannot_give():
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
     from drivelab.sim.control import PIDController
 
     planner = LTFPlanner(D, G, E, H, token_grid=2, heads=2, layers=1)

@@ -304,8 +304,8 @@ def test_the_agent_samples_only_at_planning_steps(tmp_path):
 
     from drivelab_oxav.encoder import LatentTransFuserEncoder
 
-    from drivelab.agent import ModelAgent
     from drivelab.contracts import DataSpec
+    from drivelab.eval.agent import ModelAgent
     from drivelab.model import DrivingModel
     from drivelab.sim.control import PIDController
     from drivelab_basic.temporal import CurrentFrameOnly

@@ -14,10 +14,10 @@ import pytest
 import torch
 from clirun import cli_runner
 
-from drivelab.data.schema import NEIGHBOUR_SCALE, TRACK_IN, TRACK_STEPS
 from drivelab.errors import CompositionError
 from drivelab.rl.envs import DrivingEnv
 from drivelab.rl.observation import StateBuilder
+from drivelab.schema import NEIGHBOUR_SCALE, TRACK_IN, TRACK_STEPS
 from drivelab.sim.suite import make_env
 
 SMOKE = ("scale=smoke", "logger=csv", "env.scenarios=[overtake]", "workers=1")

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from drivelab.data.schema import BEV_CHANNELS
 from drivelab.errors import DrivelabError
 from drivelab.rl.envs import DrivingEnv, ScenarioSampler, make_vector_env
 from drivelab.rl.observation import (
@@ -18,6 +17,7 @@ from drivelab.rl.observation import (
     StateBuilder,
 )
 from drivelab.rl.rewards import Think2DriveReward, make_reward
+from drivelab.schema import BEV_CHANNELS
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
 
@@ -166,7 +166,7 @@ def test_ego_history_holds_the_recorded_actions_in_order(merge_env):
 
 
 def test_closed_loop_agent_sees_the_envs_state():
-    from drivelab.agent import StatePolicyAgent
+    from drivelab.eval.agent import StatePolicyAgent
     from drivelab.sim.suite import make_env
 
     actions = [np.array([0.4 - 0.1 * k, 0.08 * (-1) ** k], np.float32) for k in range(5)]
@@ -207,7 +207,7 @@ def test_closed_loop_agent_sees_the_envs_state():
 def test_policy_agent_reads_the_state_from_the_rl_config():
     import torch
 
-    from drivelab.agent import PolicyAgent
+    from drivelab.eval.agent import PolicyAgent
     from drivelab.sim.suite import make_env
 
     class Module:  # what PolicyAgent reads of a ReinforcementModule

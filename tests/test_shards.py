@@ -24,7 +24,6 @@ from drivelab.data import WINDOW_FIELDS, DrivingDataModule
 from drivelab.data import shards as shards_module
 from drivelab.data.episodes import WAYPOINT_STEPS, EpisodeSource
 from drivelab.data.manifest import MANIFEST_NAME, Manifest, split_for
-from drivelab.data.schema import EGO_SCALE, GOAL_SCALE, STEP_FIELDS
 from drivelab.data.shards import (
     SCHEMA_VERSION,
     episode_id,
@@ -34,6 +33,7 @@ from drivelab.data.shards import (
     write_episode,
 )
 from drivelab.errors import DataError
+from drivelab.schema import EGO_SCALE, GOAL_SCALE, STEP_FIELDS
 
 IMAGE, BEV, HORIZON, HISTORY, STRIDE = 16, 8, 4, 4, 5
 SPEED, HEADING, OMEGA = 10.0, 0.3, 0.2  # m/s, rad, rad/s (left turn: heading decreases)

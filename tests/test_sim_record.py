@@ -22,8 +22,8 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.objects import Obstacle
 
-from drivelab.data.schema import BEV_CHANNELS, STEP_FIELDS
 from drivelab.errors import DataError
+from drivelab.schema import BEV_CHANNELS, STEP_FIELDS
 from drivelab.sim.base import BASE_CONFIG, ScenarioMixin, ScenarioStatus, Signal
 from drivelab.sim.bev import BEVRasterizer
 from drivelab.sim.record import (

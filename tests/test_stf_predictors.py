@@ -14,7 +14,6 @@ import torch
 from drivelab.checkpoint import load_predictor
 from drivelab.compose import build_component
 from drivelab.data.manifest import Manifest
-from drivelab.data.schema import TRACK_IN, TRACK_OUT, TRACK_STEPS
 from drivelab.data.shards import episode_id, write_episode
 from drivelab.data.tracks import (
     SceneSpec,
@@ -24,6 +23,7 @@ from drivelab.data.tracks import (
     to_target_frame,
 )
 from drivelab.errors import DataError
+from drivelab.schema import TRACK_IN, TRACK_OUT, TRACK_STEPS
 
 REPO = Path(__file__).resolve().parents[1]
 STF_CONF = REPO / "plugins/drivelab-stf/src/drivelab_stf/conf"

@@ -150,8 +150,8 @@ def test_bricks_figure_reads_each_jobs_training_curve(tmp_path):
 
 
 def test_policy_agent_keeps_one_belief_per_episode(tmp_path):
-    from drivelab.agent import PolicyAgent
     from drivelab.config import compose
+    from drivelab.eval.agent import PolicyAgent
     from drivelab.sim.suite import make_env
     from drivelab.training.reinforcement import ReinforcementModule
 

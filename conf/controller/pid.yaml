@@ -19,7 +19,7 @@ brake_ratio: 1.1         # brake when planned/current speed < 1 / 1.1
 # aim point: the first waypoint >= 2.25 m (desired speed < 5.5 m/s) or 3.0 m away (TransFuser's).
 # It only matters below ~6 m/s: waypoint 1 is 0.5 s ahead. 1.5 / 2.0 m were used for a while
 # against the oracle straddling the lanes on overtake; the cause was the oracle's expert state
-# (drivelab.agent.WaypointOracle), and with it fixed both give 30/30 overtake seeds
+# (drivelab.eval.agent.WaypointOracle), and with it fixed both give 30/30 overtake seeds
 # (100010-100039) and 6/6 on intersection, roundabout, traffic_light, hard_brake
 # (docs/closed-loop.md).
 aim_distance_slow: 2.25

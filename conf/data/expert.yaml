@@ -26,7 +26,7 @@ spec:
   horizon: 4        # future waypoints at 2 Hz (TEX-Drive Sec. 4.1)
   history: 4        # K1 history frames per window
   stride: 5         # one history frame every `stride` control steps
-  # ego measurements the model sees; the others are zeroed (drivelab.data.schema.ego_weights)
+  # ego measurements the model sees; the others are zeroed (drivelab.schema.ego_weights)
   ego_inputs: [speed, acceleration]   # all five: [speed, heading, steering, acceleration, lateral_offset]
 source:
   _target_: drivelab.data.episodes.EpisodeSource

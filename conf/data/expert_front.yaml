@@ -7,4 +7,4 @@ defaults:  # the typed schema (drivelab.config.schema)
   - _self_
 root: ${paths.data_dir}/expert-${scale_name}-front
 spec:
-  sensor: front   # topdown | front (drivelab.data.schema.SENSORS)
+  sensor: front   # topdown | front (drivelab.schema.SENSORS)

@@ -10,7 +10,7 @@ references: [expert, constant_velocity]  # make train's reference rows; + oracle
                            # oracle: the PID's ceiling, ~11x a simulator step per step, measured in
                            # docs/closed-loop.md), true = all three; sweeps: false
 plan_every: 5              # control steps between planner calls: 5 = TEX-Drive's 2 Hz
-                           # (1: plan every 10 Hz step); held in between (drivelab.agent)
+                           # (1: plan every 10 Hz step); held in between (drivelab.eval.agent)
 batch_envs: 8              # episodes one worker drives in lockstep; a model agent encodes and
                            # plans for all of them in one call (drivelab.eval.rollout);
                            # 1: one episode at a time. Same episodes up to float rounding.

@@ -214,10 +214,10 @@ EXAMPLE_BEV_SIZE = (64, 64)
 
 
 def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dict[str, Any]:
-    """A zero chunk batch (:data:`drivelab.data.schema.CHUNK_FIELDS`) of the data's shapes:
+    """A zero chunk batch (:data:`drivelab.schema.CHUNK_FIELDS`) of the data's shapes:
     ``chunks`` chunks of ``length`` frames from an episode start, one window at each chunk's
     last frame, for dry runs of recurrent models (BEV included, as ``data.source.bev``)."""
-    from drivelab.data.schema import BEV_CHANNELS, PAST_STATES
+    from drivelab.schema import BEV_CHANNELS, PAST_STATES
 
     c, n, h, w = chunks, length, *spec.image_size
     steps = torch.arange(n).repeat(c, 1) * spec.stride

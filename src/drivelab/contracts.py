@@ -66,7 +66,7 @@ OBSERVATION_FIELDS: dict[str, str] = {
     "steps, oldest first, all in the current ego frame (docs/think2drive-env.md)",
     "ego_history": "[3P] (speed / EGO_SCALE speed, acc, steer) applied at the P previous "
     "policy steps, oldest first, zeros before the episode start (rl.state.bev.previous)",
-    "ego": "[E] the ego vector (drivelab.data.schema.EGO_FIELDS / EGO_SCALE)",
+    "ego": "[E] the ego vector (drivelab.schema.EGO_FIELDS / EGO_SCALE)",
     "goal": "[G] route command one-hot + goal (x, y) / GOAL_SCALE, ego frame",
     "neighbours": "[M,5] present, x, y, vx, vy of the M nearest vehicles in the region of "
     "interest, ego frame (x forward, y left), / NEIGHBOUR_SCALE",
@@ -277,7 +277,7 @@ class TrajectoryPredictor(nn.Module, ABC):
 
     A scene of V vehicles, node 0 the target; every track is (x, y, vx, vy) in the target's
     frame at the last input step (x forward, y left, m and m/s; :mod:`drivelab.data.tracks`),
-    one sample every ``TRACK_STEPS`` control steps (drivelab.data.schema). ``mask`` is True
+    one sample every ``TRACK_STEPS`` control steps (drivelab.schema). ``mask`` is True
     where a node is a real vehicle. Declares ``in_steps`` (T_in) and ``out_steps`` (T_out).
     """
 
@@ -318,9 +318,9 @@ class DataSpec:
     horizon: int
     history: int  # K1: history frames per window
     stride: int = 1  # control steps between history frames
-    #: ego measurements the model sees (drivelab.data.schema.EGO_FIELDS); the others are zeroed
+    #: ego measurements the model sees (drivelab.schema.EGO_FIELDS); the others are zeroed
     ego_inputs: tuple[str, ...] = ("speed", "heading", "steering", "acceleration", "lateral_offset")
-    #: the camera the model's ``image`` comes from (drivelab.data.schema.SENSORS): the top-down
+    #: the camera the model's ``image`` comes from (drivelab.schema.SENSORS): the top-down
     #: render (``image`` field) or the front pinhole camera (``front`` field)
     sensor: str = "topdown"
     #: that camera's settings (plain data, from the dataset's manifest; None for topdown), so
@@ -329,7 +329,7 @@ class DataSpec:
 
     def __post_init__(self):
         object.__setattr__(self, "ego_inputs", tuple(self.ego_inputs))
-        from drivelab.data.schema import SENSORS
+        from drivelab.schema import SENSORS
 
         if self.sensor not in SENSORS:
             from drivelab.errors import DataError
@@ -341,7 +341,7 @@ class DataSpec:
 
     def example_batch(self, batch_size: int = 2) -> dict[str, Tensor]:
         """A zero batch of the right shapes, for dry runs of a composed model."""
-        from drivelab.data.schema import PAST_STATES
+        from drivelab.schema import PAST_STATES
 
         h, w = self.image_size
         k = self.history

@@ -181,7 +181,7 @@ class DrivingModel(nn.Module):
             raise DataError(
                 f"{_label('planner', self.planner)} reads {missing}, which this batch lacks "
                 f"(it holds {sorted(batch)}): every window source of drivelab.data provides "
-                f"them; a custom source must add them (drivelab.data.schema.WINDOW_FIELDS)."
+                f"them; a custom source must add them (drivelab.schema.WINDOW_FIELDS)."
             )
         return {k: batch[k] for k in reads}
 

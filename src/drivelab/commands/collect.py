@@ -141,10 +141,10 @@ def expert_meta(cfg: DictConfig) -> dict[str, Any] | None:
 
 def expert_agent(expert: dict[str, Any] | None, controller: dict[str, Any] | None = None) -> Any:
     """The agent that drives one collection episode (``reset(env)``, then ``act(env,
-    record)``): the rule-based expert (:class:`drivelab.agent.ExpertAgent`, i.e.
+    record)``): the rule-based expert (:class:`drivelab.eval.agent.ExpertAgent`, i.e.
     ``make_expert``) for None, else the evaluator's agent for the checkpoint of
     :func:`expert_meta` (its module cached per process: loaded once per worker)."""
-    from drivelab.agent import ExpertAgent
+    from drivelab.eval.agent import ExpertAgent
 
     if expert is None:
         return ExpertAgent()
@@ -396,8 +396,8 @@ def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> d
 
 def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     """Dataset-level manifest fields; a resumed collection must match them."""
-    from drivelab.data.schema import DEFAULT_SENSORS
     from drivelab.errors import DataError
+    from drivelab.schema import DEFAULT_SENSORS
     from drivelab.sim.record import (
         StepRecorder,
         camera_settings,

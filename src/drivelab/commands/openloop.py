@@ -47,9 +47,9 @@ from omegaconf import DictConfig
 
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
-from drivelab.data.schema import PAST_FIELDS
 from drivelab.errors import DataError, DrivelabError
 from drivelab.runs import write_json_atomic
+from drivelab.schema import PAST_FIELDS
 
 log = logging.getLogger("drivelab.openloop")
 AGENTS = ("checkpoint", "constant_velocity")
@@ -297,8 +297,8 @@ def trust_region(
 
     from drivelab.commands.raters import LOGGED, build_references, load_references, paths
     from drivelab.data.manifest import MANIFEST_NAME
-    from drivelab.data.schema import WAYPOINT_DT
     from drivelab.eval.trust_region import eval_steps, summarise, thresholds, trust_region_scores
+    from drivelab.schema import WAYPOINT_DT
 
     tc = cfg.openloop.get("trust_region") or {}
     path = references_path(cfg)
@@ -484,7 +484,7 @@ def openloop_report(
 ) -> dict[str, Any]:
     """Every open-loop metric of ``module`` on the val split of ``cfg.data.root`` (the module
     docstring's ``openloop.json``; ``fps=False`` skips the speed measurement)."""
-    from drivelab.data.schema import WAYPOINT_DT
+    from drivelab.schema import WAYPOINT_DT
 
     started = time.perf_counter()
     oc = cfg.openloop

@@ -188,7 +188,7 @@ def candidates(u: Any, settings: Mapping[str, Any]) -> list[tuple[float, int]]:
 
 def _annotate(u: Any, settings: Mapping[str, Any], counts: dict[str, int]) -> list[dict]:
     """Roll out every candidate from the current state; the kept ones (world xy, counters)."""
-    from drivelab.data.schema import WAYPOINT_STEPS
+    from drivelab.schema import WAYPOINT_STEPS
     from drivelab.sim.expert_search import follow_lane_index
 
     steps = WAYPOINT_STEPS * int(settings["horizon"])
@@ -228,8 +228,8 @@ def annotate_episode(
 ) -> dict[str, Any]:
     """Re-simulate one episode and annotate its frames (runs in a worker): per-frame lists."""
     from drivelab.data.episodes import waypoint_labels
-    from drivelab.data.schema import WAYPOINT_STEPS
     from drivelab.data.shards import RECOLLECT, open_shard
+    from drivelab.schema import WAYPOINT_STEPS
     from drivelab.sim.base import world_to_ego
     from drivelab.sim.expert import make_expert
     from drivelab.sim.expert_search import _counters

@@ -110,7 +110,7 @@ def rl_problems(cfg: DictConfig) -> list[DrivelabError]:
 
 def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
     """What :func:`drivelab.commands.evaluate.evaluate` needs to drive an RL checkpoint."""
-    from drivelab.data.schema import EGO_DIM, GOAL_DIM
+    from drivelab.schema import EGO_DIM, GOAL_DIM
     from drivelab.sim.suite import check_env_overrides
 
     return {

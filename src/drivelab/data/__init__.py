@@ -1,10 +1,10 @@
-"""Data: the window schema, the DataModule that serves windows, and data sources.
+"""Data: the DataModule that serves windows and chunks, episodes on disk, and data sources.
 
 ``DrivingDataModule`` is imported lazily: collection and evaluation workers import
-``drivelab.data.schema`` and ``drivelab.data.shards`` without paying for Lightning.
+``drivelab.schema`` and ``drivelab.data.shards`` without paying for Lightning.
 """
 
-from drivelab.data.schema import WINDOW_FIELDS
+from drivelab.schema import WINDOW_FIELDS
 
 __all__ = ["DrivingDataModule", "WINDOW_FIELDS"]
 

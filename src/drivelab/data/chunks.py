@@ -1,6 +1,6 @@
 """Chunk batches (``data.batching=chunks``): windows cut from contiguous pieces of episodes, so
 every frame is encoded once however many windows read it. Schema: ``CHUNK_FIELDS`` and
-``CHUNK_WINDOW_FIELDS`` in :mod:`drivelab.data.schema`.
+``CHUNK_WINDOW_FIELDS`` in :mod:`drivelab.schema`.
 
 **Plan.** The windows are exactly those of window batching (:class:`EpisodeWindows`: the same
 filters, caps and labels). They are grouped by episode and by phase ``t mod step``
@@ -35,8 +35,8 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from drivelab.data.labels import episode_past_states, waypoint_labels
-from drivelab.data.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, PAST_FIELDS, WAYPOINT_STEPS
 from drivelab.errors import DataError
+from drivelab.schema import COMMANDS, GOAL_DIM, GOAL_SCALE, PAST_FIELDS, WAYPOINT_STEPS
 
 #: per-step fields every chunk carries beside its frames (CHUNK_FIELDS)
 STEP_ARRAYS = ("ego", "goal", "action", "action_interval", "pose", "perturbed")
@@ -86,7 +86,7 @@ def plan_chunks(
 
 def goal_vectors(command: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
     """``[T] command``, ``[T,2] goal_xy`` -> the model's goal vectors ``[T,G]``: one-hot over
-    COMMANDS + goal_xy / GOAL_SCALE (:func:`drivelab.data.schema.ego_goal_vectors`, per step)."""
+    COMMANDS + goal_xy / GOAL_SCALE (:func:`drivelab.schema.ego_goal_vectors`, per step)."""
     goal = np.zeros((len(command), GOAL_DIM), dtype=np.float32)
     goal[np.arange(len(command)), np.asarray(command, dtype=np.int64)] = 1.0
     goal[:, len(COMMANDS) :] = np.asarray(goal_xy, dtype=np.float32) / np.float32(GOAL_SCALE)

@@ -1,7 +1,7 @@
 """LightningDataModule serving training windows from any source (synthetic, on-disk shards).
 
 A *source* is any object with ``spec`` (a :class:`drivelab.contracts.DataSpec`),
-``dataset(split) -> torch Dataset`` of window dicts (schema in :mod:`drivelab.data.schema`)
+``dataset(split) -> torch Dataset`` of window dicts (schema in :mod:`drivelab.schema`)
 and ``describe() -> str``; a source of episodes also has ``chunks(split, length, step)``
 (:mod:`drivelab.data.chunks`). Hydra instantiates the source from ``data.source``.
 

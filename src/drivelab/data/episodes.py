@@ -11,7 +11,7 @@ lazily in the process that reads them (one small LRU of handles per process id, 
 DataLoader workers never share a handle forked from the parent) and a window reads only its
 ``K1 + 1`` frames.
 
-Window at step ``t`` of an episode of ``T`` steps (schema in :mod:`drivelab.data.schema`):
+Window at step ``t`` of an episode of ``T`` steps (schema in :mod:`drivelab.schema`):
 ``image`` = frame ``t`` / 255; ``ego`` = raw ego / EGO_SCALE (``spec.ego_inputs`` only);
 ``goal`` = one-hot + goal_xy / GOAL_SCALE; ``history_*`` = frames
 ``t - stride*K1 ... t - stride`` (oldest first, zeros and ``history_mask`` False before the
@@ -44,7 +44,9 @@ from torch.utils.data import Dataset
 from drivelab.contracts import DataSpec
 from drivelab.data.labels import episode_past_states, waypoint_labels  # noqa: F401
 from drivelab.data.manifest import Manifest
-from drivelab.data.schema import (
+from drivelab.data.shards import RECOLLECT, open_shard
+from drivelab.errors import DataError
+from drivelab.schema import (
     EGO_DIM,
     GOAL_DIM,
     SENSORS,
@@ -52,8 +54,6 @@ from drivelab.data.schema import (
     ego_goal_vectors,
     ego_weights,
 )
-from drivelab.data.shards import RECOLLECT, open_shard
-from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.record import DEFAULT_WIDTH
 
@@ -145,7 +145,7 @@ class EpisodeSource:
         for key, want in fixed.items():
             if getattr(self.spec, key) != want:
                 raise DataError(
-                    f"The expert data provides {key}={want} (drivelab.data.schema); data.spec "
+                    f"The expert data provides {key}={want} (drivelab.schema); data.spec "
                     f"asks for {key}={getattr(self.spec, key)}: set data.spec.{key}: {want}."
                 )
         if self.spec.stride < 1 or self.spec.history < 0 or self.spec.horizon < 1:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivelab.data.schema import EGO_SCALE, PAST_SCALE, PAST_STATES, WAYPOINT_STEPS
+from drivelab.schema import EGO_SCALE, PAST_SCALE, PAST_STATES, WAYPOINT_STEPS
 from drivelab.sim.base import world_to_ego
 
 

@@ -37,10 +37,10 @@ from pathlib import Path
 from typing import Any
 
 import drivelab
-from drivelab.data.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 from drivelab.data.shards import RECOLLECT, SCHEMA_VERSION, ShardInfo, verify_shard
 from drivelab.errors import DataError, DrivelabError
 from drivelab.runs import write_json_atomic
+from drivelab.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 
 MANIFEST_NAME = "manifest.json"
 #: where the part manifests of a sharded collection live, below the dataset root

@@ -48,8 +48,8 @@ import torch
 from torch.utils.data import ConcatDataset, Dataset, Sampler
 
 from drivelab.contracts import DataSpec
-from drivelab.data.schema import BEV_CHANNELS
 from drivelab.errors import DataError
+from drivelab.schema import BEV_CHANNELS
 
 ROLES = ("target", "aux")
 #: auxiliary labels a source may provide (``labels``); trajectories every source has

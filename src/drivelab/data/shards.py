@@ -2,9 +2,9 @@
 
 Layout of ``<root>/shards/<scenario>/<episode_id>.h5``:
 
-* one dataset per :data:`drivelab.data.schema.STEP_FIELDS` key, with that key's dtype and
+* one dataset per :data:`drivelab.schema.STEP_FIELDS` key, with that key's dtype and
   ``T`` (the episode length) as the first axis, plus the
-  :data:`~drivelab.data.schema.OPTIONAL_STEP_FIELDS` it was collected with (``front``);
+  :data:`~drivelab.schema.OPTIONAL_STEP_FIELDS` it was collected with (``front``);
 * file attributes ``episode_id``, ``scenario``, ``ability``, ``seed``, ``length``,
   ``outcome`` (a JSON object: success, crashed, timed_out, route_completion, ...),
   ``extra`` (JSON of any other metadata), ``drivelab_version``, ``schema_version`` and
@@ -54,8 +54,8 @@ import h5py
 import numpy as np
 
 import drivelab
-from drivelab.data.schema import COMMANDS, OPTIONAL_STEP_FIELDS, STEP_FIELDS
 from drivelab.errors import DataError
+from drivelab.schema import COMMANDS, OPTIONAL_STEP_FIELDS, STEP_FIELDS
 
 #: version of the shard layout (fields, dtypes, attributes); bump when a reader must change
 SCHEMA_VERSION = 2  # 2: + perturbed (collection noise)
@@ -152,7 +152,7 @@ def _check_arrays(episode: str, arrays: dict[str, np.ndarray]) -> dict[str, np.n
     if missing or unknown:
         raise DataError(
             f"Episode {episode}: arrays must have exactly the STEP_FIELDS keys; missing "
-            f"{missing}, unknown {unknown} (see drivelab.data.schema.STEP_FIELDS)."
+            f"{missing}, unknown {unknown} (see drivelab.schema.STEP_FIELDS)."
         )
     out: dict[str, np.ndarray] = {}
     length = None

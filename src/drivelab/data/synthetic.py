@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
-from drivelab.data.schema import (
+from drivelab.schema import (
     COMMANDS,
     CONTROL_DT,
     EGO_DIM,

@@ -41,7 +41,7 @@ def to_target_frame(tracks: np.ndarray, origin_xy: np.ndarray, heading: float) -
 #: vehicles in one lane are >= 5 m (a car length) apart and adjacent lanes 4 m apart, so
 #: 1.5 m separates "same vehicle" from "another vehicle" with a wide margin either way.
 ASSOCIATION_GATE = 1.5
-#: the columns of a world track: :data:`~drivelab.data.schema.TRACK_FEATURES` + heading (rad)
+#: the columns of a world track: :data:`~drivelab.schema.TRACK_FEATURES` + heading (rad)
 WORLD_TRACK_FIELDS = ("x", "y", "vx", "vy", "heading")
 #: regions of interest (lateral, longitudinal half-widths, m, in the target's frame), STF-SAC
 #: Table 1: highway "horizontal +-4 m, vertical +-70 m"; intersection "+-15 m x +-10 m"
@@ -62,7 +62,7 @@ def associate(
     not matched at a step ends there: a vehicle that leaves the M nearest and comes back
     gets a new id (the scenes treat it as a new vehicle).
     """
-    from drivelab.data.schema import CONTROL_DT
+    from drivelab.schema import CONTROL_DT
 
     nb = np.asarray(neighbours, dtype=np.float64)
     if nb.ndim != 3 or nb.shape[-1] < 5:
@@ -227,7 +227,7 @@ def cut_scenes(tracks: np.ndarray, valid: np.ndarray, spec: SceneSpec) -> dict[s
     is in the target's frame at the anchor (:func:`to_target_frame`, heading = the target's
     logged heading). Nodes past the real ones are zeros with ``mask`` False.
     """
-    from drivelab.data.schema import CONTROL_DT
+    from drivelab.schema import CONTROL_DT
 
     tr = np.asarray(tracks, dtype=np.float64)
     ok = np.asarray(valid, dtype=bool)

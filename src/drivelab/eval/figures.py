@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import CONTROL_DT
+from drivelab.schema import CONTROL_DT
 
 PHASES = ("straight", "turning", "braking")
 PHASE_COLOURS = {"straight": "#d9d9d9", "turning": "#fdae61", "braking": "#d7191c"}

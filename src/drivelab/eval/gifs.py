@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import COMMANDS, SIM_HZ, WAYPOINT_STEPS
+from drivelab.schema import COMMANDS, SIM_HZ, WAYPOINT_STEPS
 
 #: the square scene, px, and the metres it spans (4 px/m: a car is 20 x 8 px)
 SCENE = 384

@@ -35,7 +35,7 @@ def _windows(root: str, spec: dict, n: int, seed: int = 0) -> list[dict]:
 
 def label_bins(root: str, n: int = 3000) -> list[dict]:
     """Per offset bin: count, mean label y at 0.5 s and at 2 s (metres, + = left)."""
-    from drivelab.data.schema import EGO_FIELDS
+    from drivelab.schema import EGO_FIELDS
 
     spec = dict(
         image_channels=3,
@@ -76,7 +76,7 @@ def label_bins(root: str, n: int = 3000) -> list[dict]:
 def copycat(ckpt: str, root: str, n: int = 400) -> list[tuple[float, float]]:
     """(probe offset, mean predicted y at the last waypoint) on lane-keeping windows."""
     from drivelab.checkpoint import load_model
-    from drivelab.data.schema import EGO_SCALE
+    from drivelab.schema import EGO_SCALE
 
     module = load_model(ckpt).eval()
     spec = dict(module.hparams["spec"])

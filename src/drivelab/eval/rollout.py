@@ -2,7 +2,7 @@
 
 Every step each live episode records its observation, the agents act, and each env steps;
 an episode that ends leaves the batch. Model agents that share one checkpoint act through
-:meth:`drivelab.agent.ModelAgent.act_batch`: one ``encode`` and one ``plan`` call for the
+:meth:`drivelab.eval.agent.ModelAgent.act_batch`: one ``encode`` and one ``plan`` call for the
 whole batch, because a small model's batch-1 forward right after a simulator step is mostly
 torch's fixed cost per call (docs/closed-loop.md "Speed"). Episodes stay independent: each
 has its own env, seed, feature buffer, plan and PID, so ``batch_envs=1`` is one episode at a
@@ -26,7 +26,7 @@ _AGENT_CACHE: dict[str, Any] = {}
 def build_agent(kind: str, settings: dict[str, Any]) -> Any:
     """The agent for ``kind`` (its module cached per worker process: checkpoints load once,
     and the agents of one lockstep batch share the model)."""
-    from drivelab.agent import ExpertAgent, ModelAgent, WaypointOracle
+    from drivelab.eval.agent import ExpertAgent, ModelAgent, WaypointOracle
     from drivelab.sim.control import PIDController
 
     controller = PIDController(**settings["controller"])
@@ -58,7 +58,7 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
             ).eval()
     module = _AGENT_CACHE[key]
     if getattr(module, "acts", False):  # an RL policy: it sets the action itself
-        from drivelab.agent import PolicyAgent
+        from drivelab.eval.agent import PolicyAgent
 
         return PolicyAgent(module)
     return ModelAgent(module, controller, plan_every=settings.get("plan_every", 1))
@@ -179,7 +179,7 @@ class Episode:
 
 def _act(live: list[Episode], records: list[dict[str, np.ndarray]]) -> list[np.ndarray]:
     """The live episodes' actions: one batched call when their agents share one model."""
-    from drivelab.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent
 
     agents = [e.agent for e in live]
     started, cpu = time.perf_counter(), time.process_time()

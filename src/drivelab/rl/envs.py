@@ -27,9 +27,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from drivelab.data.schema import CONTROL_DT
 from drivelab.rl.observation import EnvConfigError, StateBuilder, plain
 from drivelab.rl.rewards import make_reward
+from drivelab.schema import CONTROL_DT
 
 #: what each step's ``info`` carries (ScenarioStatus facts the training module logs)
 INFO_KEYS = ("success", "crashed", "hit_static", "timed_out", "route_completion")

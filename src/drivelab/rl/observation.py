@@ -1,10 +1,10 @@
 """The RL state of one scenario env, read from the simulator.
 
 Fields (:data:`drivelab.contracts.OBSERVATION_FIELDS`): ``ego`` and ``goal`` as the imitation
-data normalises them (:func:`drivelab.data.schema.ego_goal_vectors`), ``neighbours``: the M
+data normalises them (:func:`drivelab.schema.ego_goal_vectors`), ``neighbours``: the M
 nearest vehicles inside the scenario's region of interest (its ``roi`` config key: lateral and
 longitudinal half-widths in the ego frame, STF-SAC's "range of interest"), and ``tracks``:
-the past :data:`~drivelab.data.schema.TRACK_IN` samples (one every ``TRACK_STEPS`` control
+the past :data:`~drivelab.schema.TRACK_IN` samples (one every ``TRACK_STEPS`` control
 steps) of the ego and those neighbours, in the ego frame now (:mod:`drivelab.data.tracks`),
 what a trajectory predictor reads (:mod:`drivelab.rl.envs` adds its ``predictions``).
 
@@ -26,7 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import (
+from drivelab.data.tracks import to_target_frame
+from drivelab.errors import CompositionError
+from drivelab.schema import (
     BEV_CHANNELS,
     EGO_DIM,
     EGO_FIELDS,
@@ -38,8 +40,6 @@ from drivelab.data.schema import (
     TRACK_STEPS,
     ego_goal_vectors,
 )
-from drivelab.data.tracks import to_target_frame
-from drivelab.errors import CompositionError
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
 from drivelab.sim.record import StepRecorder

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from drivelab.data.schema import COMMANDS, SIM_HZ  # noqa: F401 - part of this contract
+from drivelab.schema import COMMANDS, SIM_HZ  # noqa: F401 - part of this contract
 
 if TYPE_CHECKING:  # highway-env is imported by the scenarios, not by readers of this contract
     from highway_env.road.road import LaneIndex, RoadNetwork

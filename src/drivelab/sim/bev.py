@@ -2,7 +2,7 @@
 
 The BEV is the privileged, perception-free view of the scene that experts, auxiliary
 losses and visualisation use (the model's *input* is the rendered RGB image, see
-:mod:`drivelab.sim.record`). Channels are :data:`drivelab.data.schema.BEV_CHANNELS`:
+:mod:`drivelab.sim.record`). Channels are :data:`drivelab.schema.BEV_CHANNELS`:
 
 ``drivable``   255 on every lane of the road network (all lanes' geometry).
 ``lane_lines`` 255 on continuous lane sides (``CONTINUOUS``/``CONTINUOUS_LINE``: do not
@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import BEV_CHANNELS
+from drivelab.schema import BEV_CHANNELS
 
 #: value of the signal channel on a stop line, per light state
 SIGNAL_VALUES: dict[str, int] = {"red": 255, "green": 128}

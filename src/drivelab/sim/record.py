@@ -1,4 +1,4 @@
-"""One control step of a scenario env -> one record of :data:`drivelab.data.schema.STEP_FIELDS`.
+"""One control step of a scenario env -> one record of :data:`drivelab.schema.STEP_FIELDS`.
 
 :class:`StepRecorder` reads the env *after* ``reset``/``step`` (the state the policy acts on)
 and returns a dict with exactly the STEP_FIELDS keys, each without the leading ``T`` axis;
@@ -31,14 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.data.schema import (
+from drivelab.errors import DataError
+from drivelab.schema import (
     BEV_CHANNELS,
     DEFAULT_SENSORS,
     OPTIONAL_STEP_FIELDS,
     SENSORS,
     STEP_FIELDS,
 )
-from drivelab.errors import DataError
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
 from drivelab.sim.image import downsample  # noqa: F401 - re-exported (its old home)

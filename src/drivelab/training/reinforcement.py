@@ -32,8 +32,8 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.compose import build_component
-from drivelab.data.schema import EGO_DIM, GOAL_DIM, TRACK_FEATURES, TRACK_OUT
 from drivelab.errors import CompositionError, DivergenceError
+from drivelab.schema import EGO_DIM, GOAL_DIM, TRACK_FEATURES, TRACK_OUT
 
 log = logging.getLogger("drivelab.rl")
 
@@ -98,7 +98,7 @@ def policy_problems(
 class ReinforcementModule(L.LightningModule):
     """Off-policy RL in the suite: env interaction, replay, the planner's own updates."""
 
-    acts = True  # drivelab.eval.rollout drives it with drivelab.agent.PolicyAgent
+    acts = True  # drivelab.eval.rollout drives it with drivelab.eval.agent.PolicyAgent
 
     def __init__(
         self,

@@ -6,14 +6,14 @@ import torch
 from torch import Tensor
 
 from drivelab.contracts import Planner, PlannerOutput
-from drivelab.data.schema import EGO_SCALE
+from drivelab.schema import EGO_SCALE
 
 
 class ConstantVelocity(Planner):
     """Constant velocity, "keeps lane and speed": H waypoints straight ahead at the current speed.
 
     Waypoint k lies at ``((k + 1) * dt * v, 0)`` with ``v = ego[:, 0] * speed_scale``: the
-    window source divides the raw speed by ``EGO_SCALE[0]`` (drivelab.data.schema), so the
+    window source divides the raw speed by ``EGO_SCALE[0]`` (drivelab.schema), so the
     default ``speed_scale`` undoes that. ``dt`` is the 0.5 s spacing of the 2 Hz waypoints
     (TEX-Drive Sec. 4.1). It ignores the context and the goal, has no parameters and is meant
     for closed-loop evaluation only (the lower bound every learned planner should beat): with

@@ -24,7 +24,7 @@ import torch
 
 from drivelab.errors import CompositionError, DrivelabError
 
-#: RGB (0-1) of each BEV channel (drivelab.data.schema.BEV_CHANNELS)
+#: RGB (0-1) of each BEV channel (drivelab.schema.BEV_CHANNELS)
 COLOURS = {
     "drivable": (0.45, 0.45, 0.45),
     "lane_lines": (1.0, 1.0, 1.0),

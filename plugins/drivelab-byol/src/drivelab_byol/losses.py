@@ -21,8 +21,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from drivelab.contracts import Loss
-from drivelab.data.schema import BEV_CHANNELS
 from drivelab.errors import CompositionError, DataError
+from drivelab.schema import BEV_CHANNELS
 
 from .gaussian import w2_squared
 

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from drivelab.contracts import Encoder
-from drivelab.data.schema import EGO_DIM, GOAL_DIM
+from drivelab.schema import EGO_DIM, GOAL_DIM
 from drivelab_dreamer.dists import symlog
 from drivelab_dreamer.networks import BEVEncoder, dense
 

@@ -36,8 +36,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from drivelab.contracts import RecurrentActingPlanner
-from drivelab.data.schema import EGO_DIM, GOAL_DIM
 from drivelab.errors import CompositionError
+from drivelab.schema import EGO_DIM, GOAL_DIM
 from drivelab_dreamer.actions import action_table, nearest_index
 from drivelab_dreamer.behaviour import ReturnNorm, lambda_returns, trajectory_weights
 from drivelab_dreamer.dists import bins, sample_index, twohot_loss, twohot_mean, unimix_probs

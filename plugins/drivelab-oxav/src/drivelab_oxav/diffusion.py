@@ -19,8 +19,8 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Planner, PlannerOutput
-from drivelab.data.schema import PAST_FIELDS
 from drivelab.errors import CompositionError, DataError
+from drivelab.schema import PAST_FIELDS
 from drivelab_oxav.ensemble import GROUP_SCORES, ensemble
 from drivelab_oxav.ltf import LTFHead
 from drivelab_oxav.status import StatusContext

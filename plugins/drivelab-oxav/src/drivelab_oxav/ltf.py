@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Planner, PlannerOutput
-from drivelab.data.schema import PAST_FIELDS
+from drivelab.schema import PAST_FIELDS
 from drivelab_oxav.status import StatusContext
 
 

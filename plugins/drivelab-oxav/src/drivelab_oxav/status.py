@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from drivelab.data.schema import COMMANDS, PAST_STATES
+from drivelab.schema import COMMANDS, PAST_STATES
 
 
 class StatusContext(nn.Module):
@@ -36,7 +36,7 @@ class StatusContext(nn.Module):
         if not 0 <= int(past_states) <= PAST_STATES:
             raise ValueError(
                 f"past_states={past_states}: the windows carry the {PAST_STATES} most recent "
-                f"past states (drivelab.data.schema.PAST_STATES); use 0 (off) to {PAST_STATES}"
+                f"past states (drivelab.schema.PAST_STATES); use 0 (off) to {PAST_STATES}"
             )
         self.past_states = p = int(past_states)
         n_cmd = len(COMMANDS)

@@ -45,8 +45,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from drivelab.data.schema import CONTROL_DT, TRACK_FEATURES
 from drivelab.errors import CompositionError, DataError, DrivelabError
+from drivelab.schema import CONTROL_DT, TRACK_FEATURES
 
 log = logging.getLogger("drivelab_stf.predictor_train")
 PARTS = ("train", "val", "test")

@@ -3,7 +3,7 @@ ego's neighbours and, with a trajectory predictor, their predicted trajectories.
 
 The paper's text is lost beyond its headings; its state is "ego + neighbours + their
 predicted trajectories". Here: the M neighbour rows (present, x, y, vx, vy in the ego frame,
-normalised: drivelab.data.schema.NEIGHBOUR_SCALE) and, with ``predictions: true``, each
+normalised: drivelab.schema.NEIGHBOUR_SCALE) and, with ``predictions: true``, each
 neighbour's forecast positions (x, y of the ``out_steps`` predicted samples, same
 normalisation, zero for absent rows), flattened into one token. The ego vector and the goal
 go to the planner beside it (the planner's ``ego``/``goal`` inputs), so nothing is counted
@@ -18,7 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import Encoder
-from drivelab.data.schema import EGO_DIM, NEIGHBOUR_SCALE, TRACK_OUT
+from drivelab.schema import EGO_DIM, NEIGHBOUR_SCALE, TRACK_OUT
 
 
 class KinematicStateEncoder(Encoder):

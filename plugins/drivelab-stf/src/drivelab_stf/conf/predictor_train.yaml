@@ -15,7 +15,7 @@ task_name: predictor_train
 tracks:
   root: ${data.root}   # the expert dataset (data/expert-<scale>)
   gate: 1.5            # m, association gate (drivelab.data.tracks.ASSOCIATION_GATE)
-  steps: 2             # control steps per sample (drivelab.data.schema.TRACK_STEPS: 0.2 s)
+  steps: 2             # control steps per sample (drivelab.schema.TRACK_STEPS: 0.2 s)
   in: 10               # input samples (TRACK_IN; the paper's 10)
   out: 10              # output samples (TRACK_OUT; the paper's 10)
   max_nodes: 9         # V: the target + up to 8 others (the log holds the ego's 8 nearest)

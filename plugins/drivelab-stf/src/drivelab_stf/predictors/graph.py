@@ -28,8 +28,8 @@ import torch
 from torch import Tensor, nn
 
 from drivelab.contracts import TrajectoryPredictor
-from drivelab.data.schema import CONTROL_DT, TRACK_FEATURES, TRACK_STEPS
 from drivelab.errors import DataError
+from drivelab.schema import CONTROL_DT, TRACK_FEATURES, TRACK_STEPS
 
 POS_SCALE = 10.0  # m: input positions are divided by this
 VEL_SCALE = 10.0  # m/s: input and output velocities

@@ -3,8 +3,8 @@
 # rl_scale's `dreamer:` node (experiment=think2drive).
 name: dreamer
 in_dim: ${model.embed_width}
-goal_dim: 5          # drivelab.data.schema.GOAL_DIM
-ego_dim: 5           # drivelab.data.schema.EGO_DIM
+goal_dim: 5          # drivelab.schema.GOAL_DIM
+ego_dim: 5           # drivelab.schema.EGO_DIM
 actions: null        # null: drivelab_dreamer.actions.DEFAULT_TABLE (30 [acc, steer] pairs)
 deter: 256           # GRU units (h)
 stoch: 16            # G latent variables ...

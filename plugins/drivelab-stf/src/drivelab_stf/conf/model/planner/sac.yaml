@@ -3,8 +3,8 @@
 # Where the paper is silent: tau 0.005, target entropy -|A| = -2 (SB3, CleanRL).
 name: sac
 in_dim: ${model.state_width}
-goal_dim: 5          # drivelab.data.schema.GOAL_DIM
-ego_dim: 5           # drivelab.data.schema.EGO_DIM
+goal_dim: 5          # drivelab.schema.GOAL_DIM
+ego_dim: 5           # drivelab.schema.EGO_DIM
 tokens: 1
 action_dim: 2
 hidden: ${oc.select:sac_size.hidden,[256,256]}  # rl_scale's sac_size (smoke: 32/32)

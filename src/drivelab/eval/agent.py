@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from drivelab.data.labels import past_states, past_steps
-from drivelab.data.schema import (
+from drivelab.schema import (
     EGO_FIELDS,
     PAST_FIELDS,
     PAST_STATES,
@@ -37,7 +37,7 @@ def model_inputs(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One recorded step -> the model's ``image [1,3,H,W]``, ``ego [1,E]``, ``goal [1,G]``.
 
-    The same normalisation the training windows use (:mod:`drivelab.data.schema`). ``field``:
+    The same normalisation the training windows use (:mod:`drivelab.schema`). ``field``:
     the record's frame the model sees, ``SENSORS[spec.sensor]`` (``image``: top-down,
     ``front``: the front camera).
     """
