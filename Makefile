@@ -39,9 +39,10 @@ test-slow: ## only the slow tests (pip-installs a throw-away plugin, full sweeps
 test-all: ## every test
 	$(PY) -m pytest -m "slow or not slow"
 
-lint: ## ruff: lint rules and formatting (make format fixes both)
+lint: ## ruff (lint rules, formatting: make format fixes both) and the layer contracts (lint-imports)
 	$(VENV)/bin/ruff check src plugins tests bench docs
 	$(VENV)/bin/ruff format --check src plugins tests bench docs
+	$(VENV)/bin/lint-imports
 
 format: ## ruff format + fixes
 	$(VENV)/bin/ruff check --fix src plugins tests bench docs
