@@ -1,14 +1,15 @@
-"""The examples of docs/extending.md work: a scenario, an expert, a metric and a study.
+"""The examples of docs/extending.md work: a scenario, an expert, a reward, a metric, a study.
 
 Every code block of that page that starts with ``# file: <name>`` is written to a temporary
-folder as it stands, and run the way the page says; the blocks that edit drivelab's own
-files (the suite's line, the scenario's ``make_expert``) are executed against the copies.
+folder as it stands. The example package (``stop-and-go/``) is made visible as an installed
+distribution without pip: a dist-info folder with the entry points of the page's own
+``pyproject.toml`` next to its ``src/`` packages, on ``sys.path`` (``PYTHONPATH`` for the
+CLI runs). The pip-installed wheel is ``tests/test_plugin_install.py``'s.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import re
 import runpy
@@ -16,18 +17,24 @@ import sys
 import textwrap
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
+import tomllib
+
+from drivelab import registry
 
 from conftest import REPO, run_cli, run_report
+from fakedist import make_dist
 
 DOC = REPO / "docs" / "extending.md"
-FENCE = re.compile(r"^( *)```(python|yaml)\n(.*?)^\1```", re.M | re.S)
+FENCE = re.compile(r"^( *)```(python|yaml|toml)\n(.*?)^\1```", re.M | re.S)
+PACKAGE = "stop-and-go"
 
 
 def doc_blocks() -> list[str]:
-    """Every fenced python / yaml block of the page, dedented."""
+    """Every fenced python / yaml / toml block of the page, dedented."""
     return [textwrap.dedent(m.group(3)) for m in FENCE.finditer(DOC.read_text())]
 
 
@@ -37,37 +44,38 @@ def block_with(text: str) -> str:
     return found[0]
 
 
-@pytest.fixture
-def examples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """The page's ``# file:`` blocks written under tmp_path (on sys.path), and the example
-    scenario added to the suite by the page's own ``ScenarioSpec`` line."""
-    from drivelab.sim import suite
-
+def write_examples(root: Path) -> Path:
+    """The page's ``# file:`` blocks under ``root``, and the example package's dist-info
+    (from its pyproject.toml) in ``<root>/stop-and-go/src``; returns that folder."""
     for block in doc_blocks():
-        first, _, body = block.partition("\n")
+        first, _, _ = block.partition("\n")
         if first.startswith("# file: "):
-            path = tmp_path / first.removeprefix("# file: ").strip()
+            path = root / first.removeprefix("# file: ").strip()
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(block)
+    project = tomllib.loads((root / PACKAGE / "pyproject.toml").read_text())["project"]
+    src = root / PACKAGE / "src"
+    make_dist(src, project["name"], project["version"], project["entry-points"], {})
+    return src
+
+
+@pytest.fixture
+def examples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The examples written under tmp_path (on sys.path), the package seen as installed."""
+    src = write_examples(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
-    for name in ("stop_and_go", "gap_keeper", "clean_runs"):
-        monkeypatch.delitem(sys.modules, name, raising=False)
-    line = block_with('"drivelab/StopAndGo-v0"')  # the suite entry (ScenarioSpec)
-    spec = eval(
-        line.strip().rstrip(","),
-        {
-            "ScenarioSpec": suite.ScenarioSpec,  # noqa: S307
-            "_S": "drivelab.sim.scenarios",
-        },
-    )
-    assert spec.entry_point == "drivelab.sim.scenarios.stop_and_go:StopAndGoEnv"
-    # the copy lives in tmp_path, not in src/drivelab/sim/scenarios/
-    monkeypatch.setitem(
-        suite.SCENARIOS,
-        spec.name,
-        dataclasses.replace(spec, entry_point="stop_and_go:StopAndGoEnv"),
-    )
-    return tmp_path
+    monkeypatch.syspath_prepend(str(src))
+    registry.refresh()
+    try:
+        yield tmp_path
+    finally:
+        sys.path[:] = [p for p in sys.path if p != str(src)]
+        for name in list(sys.modules):
+            if name.split(".")[0] == "stop_and_go":
+                del sys.modules[name]
+        for env_id in ("stopandgo/StopAndGo-v0", "stopandgo/StopAndGoGap-v0"):
+            gym.registry.pop(env_id, None)
+        registry.refresh()
 
 
 def drive(env, policy) -> tuple[dict, list[np.ndarray]]:
@@ -81,6 +89,21 @@ def drive(env, policy) -> tuple[dict, list[np.ndarray]]:
     return info["drivelab"], actions
 
 
+# ------------------------------------------------------------------------------ package
+def test_the_package_is_seen_with_no_edit_to_drivelab(examples):
+    from drivelab.plugins import rows
+
+    mine = {(r["group"], r["name"]) for r in rows() if r["distribution"] == "drivelab-stop-and-go"}
+    assert mine == {
+        (registry.SCENARIOS, "stop_and_go"),
+        (registry.SCENARIOS, "stop_and_go_gap"),
+        (registry.EXPERTS, "gap_keeper"),
+        (registry.REWARDS, "progress"),
+        (registry.METRICS, "clean_rate"),
+    }
+    assert not any(r["error"] for r in rows())
+
+
 # ------------------------------------------------------------------------------ scenario
 def test_scenario_example_is_driven_by_its_expert(examples, capsys):
     runpy.run_path(str(examples / "drive_stop_and_go.py"))
@@ -91,11 +114,13 @@ def test_scenario_example_is_a_test_of_its_ability(examples):
     """A constant-speed ego (zero action) runs into the leader; the recorder reads it."""
     from drivelab.data.schema import STEP_FIELDS
     from drivelab.sim.record import StepRecorder
-    from drivelab.sim.suite import by_ability, make_env
+    from drivelab.sim.suite import by_ability, make_env, suite_names
 
     assert "stop_and_go" in by_ability()["emergency_brake"]
+    assert suite_names()[-1] == "stop_and_go" and "stop_and_go_gap" not in suite_names()
     env = make_env("stop_and_go")
     try:
+        assert env.spec.id == "stopandgo/StopAndGo-v0"
         env.reset(seed=0)
         record = StepRecorder().record(env, np.zeros(2, np.float32))
         assert set(record) <= set(STEP_FIELDS) and record["image"].any()
@@ -108,31 +133,9 @@ def test_scenario_example_is_a_test_of_its_ability(examples):
 
 
 # ------------------------------------------------------------------------------ expert
-def test_expert_example_drives_the_scenario_deterministically(examples, monkeypatch):
-    import gap_keeper
-    import stop_and_go
-
+def test_expert_example_drives_the_scenario_deterministically(examples):
     from drivelab.sim import suite
     from drivelab.sim.expert import make_expert
-
-    # the page's make_expert method, in a copy of the scenario, its import pointing at the copy
-    monkeypatch.setitem(sys.modules, "drivelab.sim.expert_gap", gap_keeper)
-    namespace: dict = {}
-    exec(textwrap.dedent(block_with("def make_expert")), namespace)  # noqa: S102
-    cls = type(
-        "StopAndGoGapEnv", (stop_and_go.StopAndGoEnv,), {"make_expert": namespace["make_expert"]}
-    )
-    monkeypatch.setattr(stop_and_go, "StopAndGoGapEnv", cls, raising=False)
-    monkeypatch.setitem(
-        suite.SCENARIOS,
-        "stop_and_go_gap",
-        dataclasses.replace(
-            suite.SCENARIOS["stop_and_go"],
-            name="stop_and_go_gap",
-            env_id="drivelab/StopAndGoGap-v0",
-            entry_point="stop_and_go:StopAndGoGapEnv",
-        ),
-    )
 
     runs = []
     for _ in range(2):
@@ -140,7 +143,8 @@ def test_expert_example_drives_the_scenario_deterministically(examples, monkeypa
         try:
             env.reset(seed=3)
             expert = make_expert(env)
-            assert isinstance(expert, gap_keeper.GapKeeper)
+            assert type(expert).__module__ == "stop_and_go.expert"
+            assert type(expert).__name__ == "GapKeeper"
             expert.reset(env)
             sim, carried = copy.deepcopy((env.unwrapped, expert))  # as the waypoint oracle
             np.testing.assert_array_equal(carried.act(sim), expert.act(env))
@@ -154,10 +158,34 @@ def test_expert_example_drives_the_scenario_deterministically(examples, monkeypa
     )
 
 
-# ------------------------------------------------------------------------------ metric
-def test_metric_example_on_the_facts_of_real_episodes(examples, tmp_path):
-    import clean_runs
+# ------------------------------------------------------------------------------ reward
+def test_reward_example_through_make_reward(examples):
+    from drivelab.rl.observation import EnvConfigError
+    from drivelab.rl.rewards import make_reward
+    from drivelab.sim.suite import make_env
 
+    reward = make_reward({"kind": "progress", "reference_speed": 25.0})
+    env = make_env("stop_and_go", render=False)
+    try:
+        env.reset(seed=0)
+        reward.reset(env)
+        rewards = []
+        for _ in range(5):
+            _, _, _, _, info = env.step(np.zeros(2, np.float32))
+            rewards.append(reward.step(env, np.zeros(2), info["drivelab"], 0.1))
+    finally:
+        env.close()
+    # cruising at 15-20 m/s: 0.6-0.8 of the reference's distance per step, never an end
+    assert all(0.5 < r < 0.9 and not stop for r, stop in rewards)
+    with pytest.raises(EnvConfigError, match="crash_penalty"):
+        make_reward({"kind": "progress", "crash_penalti": 2.0})
+
+
+# ------------------------------------------------------------------------------ metric
+def test_metric_example_on_the_facts_of_real_episodes(examples):
+    from stop_and_go.metric import clean
+
+    from drivelab.eval.metrics import aggregate
     from drivelab.sim.expert import make_expert
     from drivelab.sim.suite import make_env
 
@@ -169,19 +197,30 @@ def test_metric_example_on_the_facts_of_real_episodes(examples, tmp_path):
             expert = make_expert(env)
             expert.reset(env)
             act = expert.act if policy == "expert" else (lambda e: np.zeros(2, np.float32))
-            status, _ = drive(env, act)
+            status, actions = drive(env, act)
         finally:
             env.close()
-        episodes.append({"scenario": "stop_and_go", **status})
-    assert [clean_runs.clean(e) for e in episodes] == [True, False]
-    path = tmp_path / "eval.json"
-    path.write_text(json.dumps({"episodes": episodes}))
-    assert clean_runs.clean_rate(path) == {"stop_and_go": 0.5, "overall": 0.5}
+        episodes.append(
+            {
+                "scenario": "stop_and_go",
+                "ability": "emergency_brake",
+                **status,
+                "steps": len(actions),
+                "reward": 0.0,
+                "wall_time": 0.0,
+            }
+        )
+    assert [clean(e) for e in episodes] == [True, False]
+    report = aggregate(episodes)
+    assert report["overall"]["clean_rate"] == 0.5
+    assert report["per_scenario"]["stop_and_go"]["clean_rate"] == 0.5
 
 
 @pytest.mark.slow
-def test_metric_example_on_an_evaluation(examples, tmp_path):
-    """The script as the page runs it, on the eval.json of a real evaluation."""
+def test_metric_example_on_an_evaluation(tmp_path):
+    """A real evaluation in a fresh interpreter that sees the package: eval.json's tables
+    hold its metric, and its scenario is evaluated by name."""
+    src = write_examples(tmp_path)
     run = tmp_path / "expert-eval"
     proc = run_cli(
         [
@@ -189,21 +228,21 @@ def test_metric_example_on_an_evaluation(examples, tmp_path):
             "drivelab.evaluate",
             "agent=expert",
             "scale=smoke",
-            "eval.scenarios=[cut_in,traffic_light]",
+            "eval.scenarios=[cut_in,stop_and_go]",
             "eval.gifs_per_scenario=0",
             "workers=1",
             f"paths.root_dir={tmp_path}",
             f"hydra.run.dir={run}",
         ],
         cwd=tmp_path,
+        env={"PYTHONPATH": str(src)},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    out = run_cli([str(examples / "clean_runs.py"), str(run / "eval.json")], cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
-    rates = json.loads(out.stdout)
-    assert rates == {"cut_in": 1.0, "traffic_light": 1.0, "overall": 1.0}  # the expert
     report = json.loads((run / "eval.json").read_text())
     assert report["overall"]["success_rate"] == 1.0 and report["overall"]["episodes"] == 2
+    assert report["overall"]["clean_rate"] == 1.0  # the expert
+    assert set(report["per_scenario"]) == {"cut_in", "stop_and_go"}
+    assert report["per_scenario"]["stop_and_go"]["clean_rate"] == 1.0
 
 
 # ------------------------------------------------------------------------------ study

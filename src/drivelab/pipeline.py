@@ -30,6 +30,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from drivelab.cli import hydra_entry
+from drivelab.errors import DrivelabError
 from drivelab.training.runinfo import config_hash, git_revision, read_json, write_json_atomic
 
 log = logging.getLogger("drivelab.pipeline")
@@ -151,7 +152,7 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
     and ``episodes``: one compact record per evaluated episode (scenario, evaluation seed,
     driving_score, success, route_completion, crashed; :func:`drivelab.report.episode_records`,
     scored by :mod:`drivelab.eval.metrics`), which the report pairs across rows."""
-    from drivelab.eval.routing import specialization_from_dir
+    from drivelab.eval.metric import extras_numbers
     from drivelab.report import episode_records
 
     metrics = read_json(run_dir / "metrics.json") or {}
@@ -182,7 +183,6 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
             for name, v in (report.get("variants") or {}).items()
         },
         "stages": report.get("stages") or {},
-        "specialization": specialization_from_dir(run_dir / "eval" / "extras"),
         "val": {k: v for k, v in metrics.items() if k.startswith("val/")},
         "train_wall_time_s": metrics.get("wall_time_s"),
         "train": {
@@ -203,6 +203,16 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
         "result_hash": result_hash(cfg),
         "git_rev": git_revision(),
     }
+    # the drivelab.metrics computed over the planner extras, under their names (TEX-Drive's
+    # Table 3 routing statistics: ``specialization``)
+    evaluation = extras_numbers(run_dir / "eval" / "extras")
+    clash = sorted(set(evaluation) & set(result))
+    if clash:
+        raise DrivelabError(
+            f"drivelab.metrics {clash}: these names are result.json's own keys; a metric "
+            f"plugin must be named otherwise."
+        )
+    result.update(evaluation)
     write_json_atomic(run_dir / "result.json", result)
     return result
 

@@ -1,6 +1,7 @@
 """``python -m drivelab.plugins [--json] [--group G]``: every installed plugin, as a table.
 
-Columns: group, name, distribution, version, first docstring line. Reading the docstring
+Columns: group, name, distribution, version, first docstring line (for a scenario or a
+metric: its ``summary``, e.g. ability, expert and suite membership). Reading the docstring
 imports the plugin; one that fails to import is shown with its error in red and the
 others are listed as usual (exit status 1 if any failed, so CI notices).
 """
@@ -17,6 +18,10 @@ from drivelab.errors import PluginError
 
 
 def _first_line(obj: Any) -> str:
+    """A described plugin's ``summary`` (a scenario spec, a metric), else its docstring's."""
+    summary = getattr(obj, "summary", None)
+    if isinstance(summary, str):
+        return summary
     doc = getattr(obj, "__doc__", None) or ""
     for line in doc.strip().splitlines():
         if line.strip():

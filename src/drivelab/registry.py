@@ -1,8 +1,12 @@
 """Plugin registry over Python entry points: list from metadata, import only on use.
 
-Groups (README.md "Plugins"): ``drivelab.encoders``, ``drivelab.temporal``,
+Groups (README.md "Plugins"): the model's ``drivelab.encoders``, ``drivelab.temporal``,
 ``drivelab.planners``, ``drivelab.losses``, ``drivelab.predictors`` (trajectory predictors
-whose forecasts an RL state reads) and ``drivelab.conf`` (a plugin's own Hydra config
+whose forecasts an RL state reads); the world's ``drivelab.scenarios`` (a
+:class:`drivelab.sim.spec.ScenarioSpec`: env class, ability, expert, default suite or not),
+``drivelab.experts`` (expert factories), ``drivelab.rewards`` (reward factories: what
+``drivelab.rl`` optimises) and ``drivelab.metrics`` (a :class:`drivelab.eval.metric.Metric`:
+episode summary in, named numbers out); and ``drivelab.conf`` (a plugin's own Hydra config
 folder). Any pip-installed distribution that declares an entry point in one of these groups
 is a plugin; drivelab itself imports none of them until asked.
 """
@@ -24,8 +28,23 @@ TEMPORAL = "drivelab.temporal"
 PLANNERS = "drivelab.planners"
 LOSSES = "drivelab.losses"
 PREDICTORS = "drivelab.predictors"
+SCENARIOS = "drivelab.scenarios"
+EXPERTS = "drivelab.experts"
+REWARDS = "drivelab.rewards"
+METRICS = "drivelab.metrics"
 CONF = "drivelab.conf"
-GROUPS = (ENCODERS, TEMPORAL, PLANNERS, LOSSES, PREDICTORS, CONF)
+GROUPS = (
+    ENCODERS,
+    TEMPORAL,
+    PLANNERS,
+    LOSSES,
+    PREDICTORS,
+    SCENARIOS,
+    EXPERTS,
+    REWARDS,
+    METRICS,
+    CONF,
+)
 
 #: model-node key -> entry-point group (``model.encoder.name`` is looked up in ENCODERS).
 KIND_TO_GROUP = {

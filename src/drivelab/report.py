@@ -14,7 +14,8 @@ and running it again rewrites the same files, so it can follow a study while it 
   ``file: probe.json`` reads that JSON of the job's folder instead);
 - ``kind: abilities`` -- success per ability and their mean (Table 2);
 - ``kind: specialization`` -- routing entropy, temporal persistence, utilisation entropy
-  (Table 3, :mod:`drivelab.eval.routing`);
+  (Table 3): the numbers of the ``drivelab.metrics`` plugin ``metric`` (default
+  ``specialization``, plugin drivelab-tex) that each job's result.json holds by its name;
 - ``kind: curve`` -- one row per value of ``param`` (a swept override), a CSV and a PNG
   with one curve per entry of ``curves`` (TEX-Drive Fig. 3).
 
@@ -59,7 +60,7 @@ from typing import Any
 import pandas as pd
 from omegaconf import OmegaConf
 
-from drivelab import stats
+from drivelab import registry, stats
 from drivelab.errors import DrivelabError
 
 METRICS = {"ds": "driving_score", "sr": "success_rate", "ma": "multi_ability"}
@@ -565,27 +566,19 @@ def abilities_table(results: list[dict], spec: dict) -> pd.DataFrame:
 
 
 def specialization_table(results: list[dict], spec: dict) -> pd.DataFrame:
-    """Table 3: routing entropy, temporal persistence, utilisation entropy (mean over seeds;
-    then their t intervals)."""
+    """Table 3: the numbers of an over-the-evaluation ``drivelab.metrics`` plugin (routing
+    entropy, temporal persistence, utilisation entropy, top-1 experts; mean over seeds, then
+    their t intervals), found through the registry by ``spec["metric"]``."""
+    name = str(spec.get("metric", "specialization"))
+    columns = registry.get(registry.METRICS, name).names
     rows, extras = [], []
     for entry in spec["rows"]:
-        runs = [r for r in _select(results, entry) if r.get("specialization")]
+        runs = [r for r in _select(results, entry) if r.get(name)]
         row = {k: entry[k] for k in spec.get("label_columns", []) if k in entry}
         extra: dict[str, Any] = {}
-        for key in (
-            "routing_entropy",
-            "temporal_persistence",
-            "utilization_entropy",
-            "top1_experts",
-        ):
+        for key in columns:
             # older result.json files have no top1_experts: averaged over the runs that do
-            _summary(
-                [r["specialization"][key] for r in runs if key in r["specialization"]],
-                f"{key}_mean",
-                key,
-                row,
-                extra,
-            )
+            _summary([r[name][key] for r in runs if key in r[name]], f"{key}_mean", key, row, extra)
         row["n_seeds"] = len(runs)
         for key, value in (entry.get("paper") or {}).items():
             row[f"paper_{key}"] = value

@@ -54,6 +54,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from drivelab.errors import PluginError
+from drivelab.eval.metric import (
+    BLOCKED_S,
+    SPEEDING_EVENT_S,
+    Metric,
+    Scoring,
+    episode_numbers,
+    installed,
+)
 from drivelab.sim.base import ABILITIES, SIM_HZ
 
 #: keys every episode summary must have (the evaluator's contract)
@@ -90,8 +99,6 @@ DEFAULT_PENALTIES: dict[str, float] = {
     "off_road": 1.0,
     "speeding": 0.8,
 }
-SPEEDING_EVENT_S = 5.0  # seconds over the limit that count as one speeding infraction
-BLOCKED_S = 10.0  # seconds below 0.1 m/s that make an episode "blocked" (docs/architecture.md)
 INFRACTIONS = (
     "vehicle_collisions",
     "static_collisions",
@@ -99,6 +106,31 @@ INFRACTIONS = (
     "timeouts",
     "off_road_s",
     "speeding_s",
+)
+
+#: the keys of every table :func:`aggregate` writes (a metric plugin names others)
+BUILT_IN = (
+    "driving_score",
+    "driving_score_std",
+    "success_rate",
+    "route_completion",
+    "infraction_score",
+    "crash_rate",
+    "overtime_rate",
+    "other_rate",
+    "vehicle_collision_rate",
+    "static_collision_rate",
+    "off_road_rate",
+    "infractions",
+    "infractions_per_km",
+    "km_driven",
+    "avg_reward",
+    "avg_time",
+    "avg_wall_time",
+    "episodes",
+    "multi_ability",
+    "abilities_evaluated",
+    "abilities_missing",
 )
 
 
@@ -187,6 +219,17 @@ def episode_weighted_driving_score(
     return 100.0 * rc * score ** (1.0 / density)
 
 
+WEIGHTED_DRIVING_SCORE = Metric(
+    names=("weighted_driving_score",),
+    episode=lambda s, sc: {
+        "weighted_driving_score": episode_weighted_driving_score(
+            s, sc.penalties, sc.sim_hz, sc.speeding_event_s
+        )
+    },
+    doc="Think2Drive's weighted Driving Score (Eq. 7)",
+)
+
+
 def episode_infraction_score(
     summary: Mapping[str, Any],
     penalties: Mapping[str, float] | None = None,
@@ -236,7 +279,9 @@ def _table(
     sim_hz: float,
     speeding_event_s: float,
     blocked_s: float,
+    metrics: Mapping[str, Metric],
 ) -> pd.DataFrame:
+    scoring = Scoring(penalties, sim_hz, speeding_event_s, blocked_s)
     rows = []
     for s in summaries:
         _check_summary(s)
@@ -246,9 +291,6 @@ def _table(
                 "ability": str(s["ability"]),
                 "driving_score": episode_driving_score(s, penalties, sim_hz, speeding_event_s),
                 "infraction_score": episode_infraction_score(
-                    s, penalties, sim_hz, speeding_event_s
-                ),
-                "weighted_driving_score": episode_weighted_driving_score(
                     s, penalties, sim_hz, speeding_event_s
                 ),
                 "route_completion": min(1.0, max(0.0, float(s["route_completion"]))),
@@ -261,6 +303,7 @@ def _table(
                 "wall_time": float(s["wall_time"]),
                 "distance_m": _distance_m(s),
                 **_counts(s, sim_hz),
+                **episode_numbers(s, scoring, metrics),
             }
         )
     return pd.DataFrame(rows)
@@ -278,7 +321,7 @@ def _clean(x: Any) -> Any:
     return x
 
 
-def _group_metrics(df: pd.DataFrame) -> dict[str, Any]:
+def _group_metrics(df: pd.DataFrame, plugin_names: Sequence[str] = ()) -> dict[str, Any]:
     n = len(df)
     outcome = df["outcome"]
     km = float(df["distance_m"].sum()) / 1000.0 if df["distance_m"].notna().all() else None
@@ -292,7 +335,7 @@ def _group_metrics(df: pd.DataFrame) -> dict[str, Any]:
         "success_rate": float((outcome == "success").mean()),
         "route_completion": float(df["route_completion"].mean()),
         "infraction_score": float(df["infraction_score"].mean()),
-        "weighted_driving_score": float(df["weighted_driving_score"].mean()),
+        **{name: float(df[name].mean()) for name in plugin_names},
         "crash_rate": float((outcome == "crash").mean()),
         "overtime_rate": float((outcome == "overtime").mean()),
         "other_rate": float((outcome == "other").mean()),
@@ -320,6 +363,8 @@ def aggregate(
 
     Every table has ``driving_score`` (mean DS, 0-100), ``success_rate``,
     ``route_completion``, ``infraction_score`` (mean product of the penalty factors, 0-1),
+    the mean of every number of the installed per-episode ``drivelab.metrics`` plugins
+    (:mod:`drivelab.eval.metric`; e.g. ``weighted_driving_score``),
     ``crash_rate``, ``overtime_rate`` (fractions in [0, 1]) and
     ``episodes``, plus ``driving_score_std``, ``other_rate``, per-kind collision rates,
     ``off_road_rate``, ``infractions`` (totals; off-road and speeding in seconds),
@@ -332,10 +377,21 @@ def aggregate(
     summaries = list(summaries)
     if not summaries:
         raise ValueError("aggregate() needs at least one episode summary")
-    df = _table(summaries, penalties, sim_hz, speeding_event_s, blocked_s)
-    overall = _group_metrics(df)
-    per_scenario = {name: _group_metrics(g) for name, g in df.groupby("scenario", sort=True)}
-    per_ability = {name: _group_metrics(g) for name, g in df.groupby("ability", sort=True)}
+    metrics = {n: m for n, m in installed().items() if m.episode is not None}
+    names = [name for m in metrics.values() for name in m.names]
+    clash = sorted(set(names) & (set(BUILT_IN) | set(INFRACTIONS))) + sorted(
+        n for n in set(names) if names.count(n) > 1
+    )
+    if clash:
+        offered = {n: [k for k, m in metrics.items() if n in m.names] for n in clash}
+        raise PluginError(
+            f"drivelab.metrics: the numbers {clash} are built into drivelab's tables or "
+            f"offered twice ({offered}); a metric plugin must name numbers of its own."
+        )
+    df = _table(summaries, penalties, sim_hz, speeding_event_s, blocked_s, metrics)
+    overall = _group_metrics(df, names)
+    per_scenario = {name: _group_metrics(g, names) for name, g in df.groupby("scenario", sort=True)}
+    per_ability = {name: _group_metrics(g, names) for name, g in df.groupby("ability", sort=True)}
     present = [a for a in ABILITIES if a in per_ability]
     overall["multi_ability"] = (
         float(np.mean([per_ability[a]["success_rate"] for a in present])) if present else None

@@ -19,9 +19,10 @@ hold its output, so they are left out by the ``planned`` flag the evaluation rec
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from pathlib import Path
 
 import numpy as np
+
+from drivelab.eval.metric import Metric
 
 ROUTING_KEY = "planner__routing"
 ACTIVE_KEY = "planner__active"
@@ -98,13 +99,9 @@ def specialization(episodes: Iterable[Mapping[str, np.ndarray]]) -> dict[str, fl
     }
 
 
-def specialization_from_dir(extras_dir: str | Path) -> dict[str, float] | None:
-    """:func:`specialization` over every ``<episode>.npz`` in an evaluation's extras folder."""
-    files = sorted(Path(extras_dir).glob("*.npz"))
-
-    def load():
-        for f in files:
-            with np.load(f) as z:
-                yield {k: z[k] for k in z.files}
-
-    return specialization(load())
+#: Table 3 as a ``drivelab.metrics`` plugin: result.json's ``specialization``
+SPECIALIZATION = Metric(
+    names=("routing_entropy", "temporal_persistence", "utilization_entropy", "top1_experts"),
+    extras=specialization,
+    doc="TEX-Drive Table 3: expert specialisation from the routing extras",
+)

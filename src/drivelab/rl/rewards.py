@@ -1,8 +1,9 @@
-"""Think2Drive's reward (Eq. 8) for the RL environments (``rl.reward``; docs/think2drive-env.md).
+"""What ``drivelab.rl`` optimises (``rl.reward``; docs/think2drive-env.md), and Think2Drive's Eq. 8.
 
 ``rl.reward`` is None or ``{kind: scenario}`` (the scenario's own reward, summed over the held
-control steps: what every env had before this module) or ``{kind: think2drive, ...}``, the
-keyword arguments of :class:`Think2DriveReward`. :func:`make_reward` builds it.
+control steps: what every env had before this module) or ``{kind: <name>, ...}``: a factory
+of the ``drivelab.rewards`` entry-point group called with the other keys, returning a
+:class:`Reward` (``think2drive``: :class:`Think2DriveReward`). :func:`make_reward` builds it.
 """
 
 from __future__ import annotations
@@ -10,16 +11,32 @@ from __future__ import annotations
 import inspect
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from drivelab import registry
+from drivelab.errors import UnknownPluginError
 from drivelab.rl.observation import SPEED_SCALE, EnvConfigError, plain
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.record import StepRecorder
 
-#: ``rl.reward.kind`` values
-REWARD_KINDS = ("scenario", "think2drive")
+#: ``rl.reward.kind`` of the scenario's own reward (no ``drivelab.rewards`` plugin)
+SCENARIO = "scenario"
+
+
+class Reward(Protocol):
+    """What a ``drivelab.rewards`` factory returns: the reward of each policy step."""
+
+    def reset(self, env: Any) -> None:
+        """A new episode of ``env`` starts (after its ``reset``)."""
+
+    def step(
+        self, env: Any, action: Any, status: Mapping[str, Any], dt: float
+    ) -> tuple[float, bool]:
+        """The reward of one policy step of ``dt`` s that applied ``action`` (``status``: its
+        last ``info["drivelab"]``) and whether it ends the episode beyond what the scenario
+        says."""
 
 
 class Think2DriveReward:
@@ -254,31 +271,32 @@ class Think2DriveReward:
         return float(target)
 
 
-def make_reward(config: Mapping[str, Any] | None) -> Think2DriveReward | None:
-    """``rl.reward`` -> None (the scenario's own reward) or a :class:`Think2DriveReward`."""
+def make_reward(config: Mapping[str, Any] | None) -> Reward | None:
+    """``rl.reward`` -> None (``kind: scenario``, the scenario's own reward) or the
+    ``drivelab.rewards`` factory named by ``kind`` called with the other keys."""
     config = plain(config)
     if config is None:
         return None
     if not isinstance(config, Mapping):
         raise EnvConfigError(
-            f"rl.reward must be a mapping {{kind: scenario}} or {{kind: think2drive, ...}}, "
-            f"got {config!r}"
+            f"rl.reward must be a mapping {{kind: scenario}} or {{kind: <a drivelab.rewards "
+            f"name>, ...}}, got {config!r}"
         )
     kwargs = dict(config)
-    kind = kwargs.pop("kind", "scenario")
-    if kind not in REWARD_KINDS:
-        raise EnvConfigError(f"rl.reward.kind={kind!r}: choose one of {list(REWARD_KINDS)}")
-    if kind == "scenario":
+    kind = kwargs.pop("kind", SCENARIO)
+    if kind == SCENARIO:
         if kwargs:
             raise EnvConfigError(
                 f"rl.reward.kind=scenario takes no arguments, got {sorted(kwargs)}; the "
                 f"scenario's reward is configured by the scenario (env.overrides)"
             )
         return None
-    valid = list(inspect.signature(Think2DriveReward).parameters)
+    try:
+        factory = registry.get(registry.REWARDS, str(kind))
+    except UnknownPluginError as exc:
+        raise EnvConfigError(f"rl.reward.kind={kind!r} (or kind: {SCENARIO}): {exc}") from exc
+    valid = list(inspect.signature(factory).parameters)
     unknown = sorted(set(kwargs) - set(valid))
     if unknown:
-        raise EnvConfigError(
-            f"rl.reward (think2drive) has unknown keys {unknown}; valid keys: {valid}"
-        )
-    return Think2DriveReward(**kwargs)
+        raise EnvConfigError(f"rl.reward ({kind}) has unknown keys {unknown}; valid keys: {valid}")
+    return factory(**kwargs)

@@ -1,13 +1,15 @@
 """The privileged expert: IDM/MOBIL where it suffices, look-ahead search where it does not.
 
-Each scenario names its expert kind (``ScenarioMixin.expert_kind``, also in
-:data:`drivelab.sim.suite.SCENARIOS`); :func:`make_expert` returns an object with
+Each scenario names its expert (:attr:`drivelab.sim.spec.ScenarioSpec.expert`, a name in
+the ``drivelab.experts`` entry-point group; ``ScenarioMixin.expert_kind`` for an env made
+outside the suite); :func:`make_expert` calls that factory and returns an object with
 ``reset(env)`` and ``act(env) -> [acc, steer]`` (ContinuousAction in [-1, 1]) that reads
-the simulator's privileged state. Both kinds are deterministic given the env state.
+the simulator's privileged state. drivelab's own experts, ``idm``
+(:class:`drivelab.sim.expert_idm.IDMExpert`) and ``search``
+(:class:`drivelab.sim.expert_search.SearchExpert`), are deterministic given the env state.
 :func:`measure` drives the suite with them and prints their success rates.
 
-This module sits above the experts (:mod:`drivelab.sim.expert_idm`,
-:mod:`drivelab.sim.expert_search`) and the suite; they do not import it.
+This module sits above the experts and the suite; they do not import it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drivelab import registry
+from drivelab.errors import DrivelabError
+
 
 class Expert(Protocol):
     def reset(self, env: Any) -> None: ...
@@ -24,22 +29,33 @@ class Expert(Protocol):
     def act(self, env: Any) -> np.ndarray: ...
 
 
+def expert_name(env: Any) -> str:
+    """The ``drivelab.experts`` name that drives ``env``: its scenario spec's ``expert``
+    when gymnasium made it from a registered scenario, else the env's ``expert_kind``."""
+    from drivelab.sim.suite import SCENARIOS
+
+    env_id = getattr(getattr(env, "spec", None), "id", None)
+    for name in SCENARIOS if env_id is not None else ():
+        if SCENARIOS[name].env_id == env_id:
+            return SCENARIOS[name].expert
+    kind = getattr(env.unwrapped, "expert_kind", None)
+    if not isinstance(kind, str):
+        raise DrivelabError(
+            f"{type(env.unwrapped).__name__} is no registered scenario and declares no "
+            f"expert_kind; name one of drivelab.experts: "
+            f"{', '.join(registry.available(registry.EXPERTS))}."
+        )
+    return kind
+
+
 def make_expert(env: Any) -> Expert:
-    """The expert for ``env``'s scenario (reads ``env.unwrapped.expert_kind``)."""
-    scenario = env.unwrapped
-    kind = getattr(scenario, "expert_kind", None)
-    factory = getattr(scenario, "make_expert", None)
-    if callable(factory):  # a scenario may bring a specialised expert of its own
+    """The expert for ``env``'s scenario: the scenario's own ``make_expert()`` where it
+    brings a specialised one, else the ``drivelab.experts`` factory it names, called with
+    no arguments (an unknown name: the registry's error listing the installed experts)."""
+    factory = getattr(env.unwrapped, "make_expert", None)
+    if callable(factory):
         return factory()
-    if kind == "idm":
-        from drivelab.sim.expert_idm import IDMExpert
-
-        return IDMExpert()
-    if kind == "search":
-        from drivelab.sim.expert_search import SearchExpert
-
-        return SearchExpert()
-    raise ValueError(f"{type(scenario).__name__} declares no expert_kind ('idm' or 'search')")
+    return registry.get(registry.EXPERTS, expert_name(env))()
 
 
 def measure(

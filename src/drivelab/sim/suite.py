@@ -1,131 +1,81 @@
 """The scenario suite standing in for Bench2Drive's five abilities (TEX-Drive Table 2).
 
-Each scenario is a gymnasium env registered as ``drivelab/<Name>-v0`` (see
-:func:`register_envs`, also exposed through the ``gymnasium.envs`` entry point) and
-listed here with its ability and the kind of expert that drives it. :data:`SCENARIOS` also
-holds scenarios outside the default suite (``suite=False``: the STF-SAC settings), valid by
-name everywhere; :func:`suite_names` is the default suite.
+Every scenario is a ``drivelab.scenarios`` entry point (:mod:`drivelab.registry`) that
+resolves to a :class:`~drivelab.sim.spec.ScenarioSpec`: the built-in nine and STF-SAC's
+settings register through it like any pip-installed plugin's. :data:`SCENARIOS` maps their
+names to specs, in the suite's order (:attr:`ScenarioSpec.order`, then name); names come
+from metadata, a spec is loaded when looked up, an env class only when the env is made.
+Each scenario is also the gymnasium env id of its spec (:func:`register_envs`, also
+exposed through the ``gymnasium.envs`` entry point). :func:`suite_names` is the default
+suite (``suite=True``); the others are valid by name everywhere.
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping
+from functools import cache
 from typing import Any
 
-from drivelab.errors import DrivelabError
+from drivelab import registry
+from drivelab.errors import DrivelabError, PluginError
 from drivelab.sim.base import ABILITIES, BASE_CONFIG
+from drivelab.sim.spec import ScenarioSpec
+
+__all__ = ["SCENARIOS", "ScenarioSpec", "by_ability", "make_env", "register_envs", "suite_names"]
 
 
-@dataclass(frozen=True)
-class ScenarioSpec:
-    name: str  # short name used in configs and reports
-    env_id: str  # gymnasium id
-    entry_point: str  # "module:Class"
-    ability: str  # one of ABILITIES
-    expert: str  # "idm" | "search"
-    #: part of the default suite (what ``eval.scenarios: null`` and ``collect`` run, the
-    #: ability tables); False: usable by name only (the STF-SAC settings)
-    suite: bool = True
+@cache
+def _load(entry: registry.PluginEntry) -> ScenarioSpec:
+    """The spec behind one entry point, checked: a ScenarioSpec whose expert is installed."""
+    spec = entry.load()
+    where = f"Scenario '{entry.name}' (distribution {entry.distribution}, '{entry.value}')"
+    if not isinstance(spec, ScenarioSpec):
+        raise PluginError(
+            f"{where} is a {type(spec).__name__}, not a drivelab.sim.spec.ScenarioSpec: a "
+            f"drivelab.scenarios entry point names a ScenarioSpec(env_id, entry_point, "
+            f"ability, expert, suite)."
+        )
+    experts = registry.available(registry.EXPERTS)
+    if spec.expert not in experts:
+        close = difflib.get_close_matches(spec.expert, experts, n=3)
+        raise PluginError(
+            f"{where} is driven by expert '{spec.expert}', which no installed distribution "
+            f"offers in drivelab.experts."
+            + (f" Did you mean: {', '.join(close)}?" if close else "")
+            + f" Installed experts: {', '.join(experts) or 'none'}."
+        )
+    return spec
 
 
-_S = "drivelab.sim.scenarios"
-SCENARIOS: dict[str, ScenarioSpec] = {
-    s.name: s
-    for s in (
-        ScenarioSpec(
-            "ramp_merge", "drivelab/RampMerge-v0", f"{_S}.merging:RampMergeEnv", "merging", "search"
-        ),
-        ScenarioSpec(
-            "main_road_merge",
-            "drivelab/MainRoadMerge-v0",
-            f"{_S}.merging:MainRoadMergeEnv",
-            "merging",
-            "idm",
-        ),
-        ScenarioSpec(
-            "overtake", "drivelab/Overtake-v0", f"{_S}.overtaking:OvertakeEnv", "overtaking", "idm"
-        ),
-        ScenarioSpec(
-            "hard_brake",
-            "drivelab/HardBrake-v0",
-            f"{_S}.emergency:HardBrakeEnv",
-            "emergency_brake",
-            "idm",
-        ),
-        ScenarioSpec(
-            "cut_in", "drivelab/CutIn-v0", f"{_S}.emergency:CutInEnv", "emergency_brake", "idm"
-        ),
-        ScenarioSpec(
-            "intersection",
-            "drivelab/Intersection-v0",
-            f"{_S}.intersection:IntersectionEnv",
-            "give_way",
-            "search",
-        ),
-        ScenarioSpec(
-            "roundabout",
-            "drivelab/Roundabout-v0",
-            f"{_S}.roundabout:RoundaboutEnv",
-            "give_way",
-            "search",
-        ),
-        ScenarioSpec(
-            "traffic_light",
-            "drivelab/TrafficLight-v0",
-            f"{_S}.traffic_sign:TrafficLightEnv",
-            "traffic_sign",
-            "search",
-        ),
-        ScenarioSpec(
-            "speed_limit",
-            "drivelab/SpeedLimit-v0",
-            f"{_S}.traffic_sign:SpeedLimitEnv",
-            "traffic_sign",
-            "idm",
-        ),
-        # STF-SAC's settings (drivelab.sim.scenarios.stf): by name only, not in the suite
-        ScenarioSpec(
-            "stf_highway",
-            "drivelab/STFHighway-v0",
-            f"{_S}.stf:STFHighwayEnv",
-            "overtaking",
-            "idm",
-            suite=False,
-        ),
-        ScenarioSpec(
-            "stf_intersection",
-            "drivelab/STFIntersection-v0",
-            f"{_S}.stf:STFIntersectionEnv",
-            "give_way",
-            "search",
-            suite=False,
-        ),
-        ScenarioSpec(
-            "stf_obstacles",
-            "drivelab/STFObstacles-v0",
-            f"{_S}.stf:STFObstaclesEnv",
-            "overtaking",
-            "idm",
-            suite=False,
-        ),
-        # the third table's setups under names of their own (per-scenario rows of a report)
-        *(
-            ScenarioSpec(
-                f"stf_obstacles_{tag}",
-                f"drivelab/STFObstacles{tag.upper()}-v0",
-                f"{_S}.stf:STFObstacles{tag.upper()}Env",
-                "overtaking",
-                "idm",
-                suite=False,
-            )
-            for tag in ("ac", "acd", "abcd")
-        ),
-    )
-}
-assert all(s.ability in ABILITIES for s in SCENARIOS.values())
+class _Scenarios(Mapping[str, ScenarioSpec]):
+    """name -> :class:`ScenarioSpec` of every installed ``drivelab.scenarios`` entry point.
+
+    Membership and ``len`` read metadata only; ``SCENARIOS[name]`` imports the module
+    holding that spec (not its env); iteration loads every spec, for their order. An
+    unknown name raises the registry's :class:`~drivelab.errors.UnknownPluginError` (close
+    matches, every scenario listed)."""
+
+    def __getitem__(self, name: str) -> ScenarioSpec:
+        return _load(registry.describe(registry.SCENARIOS, name))
+
+    def __iter__(self) -> Iterator[str]:
+        names = registry.available(registry.SCENARIOS)
+        return iter(sorted(names, key=lambda name: (self[name].order, name)))
+
+    def __len__(self) -> int:
+        return len(registry.available(registry.SCENARIOS))
+
+    def __contains__(self, name: object) -> bool:
+        return name in registry.available(registry.SCENARIOS)
+
+    def __repr__(self) -> str:
+        return f"SCENARIOS({', '.join(self)})"
+
+
+#: every installed scenario (``drivelab.scenarios``), by name, in the suite's order
+SCENARIOS: Mapping[str, ScenarioSpec] = _Scenarios()
 
 
 def suite_names() -> list[str]:
@@ -136,37 +86,38 @@ def suite_names() -> list[str]:
 
 
 def register_envs() -> None:
-    """Register every scenario with gymnasium (idempotent); ids ``drivelab/<Name>-v0``."""
+    """Register every scenario with gymnasium (idempotent) under its spec's ``env_id``."""
     import gymnasium as gym
 
-    for spec in SCENARIOS.values():
-        if spec.env_id not in gym.registry:
+    for name, spec in SCENARIOS.items():
+        known = gym.registry.get(spec.env_id)
+        if known is None:
             gym.register(id=spec.env_id, entry_point=spec.entry_point)
+        elif known.entry_point != spec.entry_point:
+            raise DrivelabError(
+                f"Scenario '{name}' registers gymnasium id {spec.env_id} for "
+                f"{spec.entry_point}, but that id already runs {known.entry_point}: give the "
+                f"scenario an env_id of its own."
+            )
 
 
 def by_ability() -> dict[str, list[str]]:
     """ability -> the default suite's scenario names, in ABILITIES order."""
-    specs = [s for s in SCENARIOS.values() if s.suite]
-    return {a: [s.name for s in specs if s.ability == a] for a in ABILITIES}
+    specs = [(n, s) for n, s in SCENARIOS.items() if s.suite]
+    return {a: [n for n, s in specs if s.ability == a] for a in ABILITIES}
 
 
 def make_env(name: str, config: dict | None = None, render: bool = True):
     """``gym.make`` one scenario by short name (rgb rendering on for the recorder)."""
     import gymnasium as gym
 
-    if name not in SCENARIOS:
-        close = difflib.get_close_matches(name, list(SCENARIOS), n=3)
-        raise ValueError(
-            f"Unknown scenario '{name}'."
-            + (f" Did you mean: {', '.join(close)}?" if close else "")
-            + f" Scenarios: {', '.join(SCENARIOS)}."
-        )
+    spec = SCENARIOS[name]  # an unknown name: the registry's error, with close matches
     register_envs()
     _quiet_sdl()
     kwargs = {"render_mode": "rgb_array"} if render else {}
     if config:
         kwargs["config"] = copy.deepcopy(dict(config))  # envs never share mutable values
-    return gym.make(SCENARIOS[name].env_id, **kwargs)
+    return gym.make(spec.env_id, **kwargs)
 
 
 #: highway-env config keys drivelab's scenario contract fixes (:data:`drivelab.sim.base.
