@@ -298,7 +298,7 @@ def test_boxes_overlap_rotated():
 def test_weighted_driving_score_divides_the_infractions_by_the_scenario_density():
     """Think2Drive Eq. 7: one scenario per route (every suite episode) gives WDS = DS; with
     d scenarios each penalty counts n_i / d times."""
-    from drivelab.eval.metrics import episode_weighted_driving_score
+    from drivelab_dreamer.metrics import episode_weighted_driving_score
 
     crash = summary(route_completion=0.8, success=False, crashed=True, red_light=1)
     assert episode_weighted_driving_score(crash) == pytest.approx(episode_driving_score(crash))

@@ -158,3 +158,19 @@ def test_every_module_imports_in_a_fresh_interpreter() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO
     )
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+
+
+def test_the_kernel_imports_no_plugin() -> None:
+    """src/drivelab reaches the papers' code only through the registry: no module of the
+    kernel imports a plugin package (``drivelab_*``), at module level or in a function."""
+    plugin_packages = {p.name for p in PACKAGES[1:]}
+    found = []
+    for mod, path in modules(REPO / "src" / "drivelab").items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            found += [f"{mod}: {n}" for n in names if n.split(".")[0] in plugin_packages]
+    assert plugin_packages and not found, found

@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from drivelab.errors import DrivelabError
-from drivelab.eval.routing import normalised_entropy, run_lengths, specialization
 from drivelab.report import report
+from drivelab_tex.routing import normalised_entropy, run_lengths, specialization
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,9 +17,10 @@ from drivelab.rl.observation import (
     EnvConfigError,
     StateBuilder,
 )
-from drivelab.rl.rewards import Think2DriveReward, make_reward
+from drivelab.rl.rewards import make_reward
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
+from drivelab_dreamer.reward import Think2DriveReward
 
 BEV = {"size": 32, "resolution": 2.0, "ahead": 48.0, "history": 4, "previous": 4}
 STATE = {"bev": BEV}

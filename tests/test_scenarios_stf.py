@@ -1,4 +1,4 @@
-"""The STF-SAC scenarios (drivelab.sim.scenarios.stf): outside the default suite but valid by
+"""The STF-SAC scenarios (drivelab_stf.scenarios): outside the default suite but valid by
 name; the env contract, determinism, reward terms, termination, the obstacle layouts, the
 junction's geometry and right of way, the experts, and the speed-ups against highway-env."""
 
@@ -15,7 +15,7 @@ from drivelab.sim import suite
 from drivelab.sim.base import ScenarioStatus
 from drivelab.sim.expert import make_expert
 from drivelab.sim.expert_search import KeepSpeedBaseline
-from drivelab.sim.scenarios import stf
+from drivelab_stf import scenarios as stf
 
 NAMES = ["stf_highway", "stf_intersection", "stf_obstacles"]
 NINE = [

@@ -12,5 +12,5 @@ state:
     history: 4         # T: dynamic frames (now and the 3 previous decisions)
     previous: 4        # ego speeds and actions of the last decisions
 reward:
-  kind: think2drive    # Eq. 8 (drivelab.rl.rewards); `scenario`: the scenario's own reward
+  kind: think2drive    # Eq. 8 (drivelab.rewards plugin of drivelab-dreamer); `scenario`: the scenario's own reward
 scenario_sampling: balanced  # Think2Drive's scenario-sampling brick (`uniform`: without it)

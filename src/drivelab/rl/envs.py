@@ -13,9 +13,10 @@ processes for ``num_envs > 1``, ``async``), resetting an ended episode in the sa
 Think2Drive's environment (docs/think2drive-env.md): ``state={bev: {...}}`` adds the stacked
 BEV history and the ego history (:class:`~drivelab.rl.observation.StateBuilder`),
 ``reward={kind: think2drive, ...}`` replaces the scenario's reward by Eq. 8
-(:class:`drivelab.rl.rewards.Think2DriveReward`; it also ends an episode on a deviation
-beyond ``d_max`` or a red light run), and ``scenario_sampling="balanced"`` gives the
-scenarios a worker fails more episodes (:class:`ScenarioSampler`).
+(``drivelab_dreamer.reward.Think2DriveReward``, a ``drivelab.rewards`` plugin; it also ends
+an episode on a deviation beyond ``d_max`` or a red light run), and
+``scenario_sampling="balanced"`` gives the scenarios a worker fails more episodes
+(:class:`ScenarioSampler`).
 """
 
 from __future__ import annotations

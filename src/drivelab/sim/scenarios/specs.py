@@ -1,4 +1,4 @@
-"""The built-in scenarios as ``drivelab.scenarios`` entry points (drivelab's pyproject.toml).
+"""The built-in suite as ``drivelab.scenarios`` entry points (drivelab's pyproject.toml).
 
 The nine-scenario suite standing in for Bench2Drive's five abilities (TEX-Drive Table 2)
 registers through the same group as any third party's scenario; this module only describes
@@ -74,55 +74,4 @@ SPEED_LIMIT = ScenarioSpec(
     ability="traffic_sign",
     expert="idm",
     order=8,
-)
-
-# STF-SAC's settings (drivelab.sim.scenarios.stf): by name only, not in the suite
-STF_HIGHWAY = ScenarioSpec(
-    env_id="drivelab/STFHighway-v0",
-    entry_point=f"{_S}.stf:STFHighwayEnv",
-    ability="overtaking",
-    expert="idm",
-    suite=False,
-    order=100,
-)
-STF_INTERSECTION = ScenarioSpec(
-    env_id="drivelab/STFIntersection-v0",
-    entry_point=f"{_S}.stf:STFIntersectionEnv",
-    ability="give_way",
-    expert="search",
-    suite=False,
-    order=101,
-)
-STF_OBSTACLES = ScenarioSpec(
-    env_id="drivelab/STFObstacles-v0",
-    entry_point=f"{_S}.stf:STFObstaclesEnv",
-    ability="overtaking",
-    expert="idm",
-    suite=False,
-    order=102,
-)
-# the third table's setups under names of their own (per-scenario rows of a report)
-STF_OBSTACLES_AC = ScenarioSpec(
-    env_id="drivelab/STFObstaclesAC-v0",
-    entry_point=f"{_S}.stf:STFObstaclesACEnv",
-    ability="overtaking",
-    expert="idm",
-    suite=False,
-    order=103,
-)
-STF_OBSTACLES_ACD = ScenarioSpec(
-    env_id="drivelab/STFObstaclesACD-v0",
-    entry_point=f"{_S}.stf:STFObstaclesACDEnv",
-    ability="overtaking",
-    expert="idm",
-    suite=False,
-    order=104,
-)
-STF_OBSTACLES_ABCD = ScenarioSpec(
-    env_id="drivelab/STFObstaclesABCD-v0",
-    entry_point=f"{_S}.stf:STFObstaclesABCDEnv",
-    ability="overtaking",
-    expert="idm",
-    suite=False,
-    order=105,
 )

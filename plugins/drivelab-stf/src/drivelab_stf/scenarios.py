@@ -1,7 +1,8 @@
 """The STF-SAC decision-making settings (Luo et al. 2024, its scenario tables) as scenarios.
 
-Three scenarios outside the default suite (``ScenarioSpec.suite=False`` in
-:mod:`drivelab.sim.suite`), usable by name wherever a scenario is named:
+Three scenarios outside the default suite (``ScenarioSpec.suite=False``, the
+``drivelab.scenarios`` entry points of this distribution: :mod:`drivelab_stf.specs`), usable
+by name wherever a scenario is named:
 
 * ``stf_highway`` (:class:`STFHighwayEnv`): a straight 5-lane highway, lanes 3.6 m wide, IDM/
   MOBIL traffic driving 13.4 m/s on average; drive ``finish_distance`` m.

@@ -1,5 +1,9 @@
 """Expert-specialisation metrics of TEX-Drive Table 3 (Section 4.4), from closed-loop extras.
 
+A ``drivelab.metrics`` plugin (:data:`SPECIALIZATION`, entry point ``specialization``): each
+job's result.json holds these numbers under ``specialization``, and the report's
+``kind: specialization`` table reads them by the names the metric declares.
+
 Over the planning steps of each episode (the planner runs at 2 Hz; the steps in between
 hold its output, so they are left out by the ``planned`` flag the evaluation records):
 
