@@ -1,69 +1,20 @@
-"""Shared test setup: offline wandb, no network, helpers to run drivelab's CLIs."""
+"""drivelab's own fixtures; the helpers to run its CLIs (and the offline wandb set-up, a
+pytest plugin) are :mod:`drivelab.testing`'s, re-exported here for drivelab's tests."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-
-os.environ.setdefault("WANDB_MODE", "offline")
-os.environ.setdefault("WANDB_SILENT", "true")
-os.environ.setdefault("HYDRA_FULL_ERROR", "0")
-
-
-def run_cli(
-    args: list[str], cwd: Path, timeout: float = 300, env: dict[str, str] | None = None
-) -> subprocess.CompletedProcess:
-    """``python <args>`` in a fresh interpreter (fresh metadata), output captured."""
-    full_env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", **(env or {})}
-    return subprocess.run(
-        [sys.executable, *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=full_env,
-    )
-
-
-def cli_ok(root: Path, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
-    """A drivelab command with ``paths.root_dir=root``, from ``root``; it must succeed."""
-    proc = run_cli([*args, f"paths.root_dir={root}"], cwd=root, timeout=timeout)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return proc
-
-
-def run_report(sweep: Path, runs: Path, root: Path) -> subprocess.CompletedProcess:
-    """``python -m drivelab.report <sweep> --scale smoke --runs <runs> --out <root>/results``
-    (the report step a study's make target runs), from ``root``."""
-    args = ["-m", "drivelab.report", str(sweep), "--scale", "smoke", "--runs", str(runs)]
-    return run_cli([*args, "--out", str(root / "results")], cwd=root)
-
-
-def train(
-    run_dir: Path, *overrides: str, cwd: Path | None = None, timeout: float = 300
-) -> subprocess.CompletedProcess:
-    """``python -m drivelab.train scale=smoke data=synthetic logger=csv hydra.run.dir=...``."""
-    args = [
-        "-m",
-        "drivelab.train",
-        "scale=smoke",
-        "data=synthetic",
-        "logger=csv",
-        f"hydra.run.dir={run_dir}",
-        *overrides,
-    ]
-    return run_cli(args, cwd=cwd or run_dir.parent, timeout=timeout)
-
-
-def read_json(path: Path) -> dict:
-    return json.loads(path.read_text())
+from drivelab.testing import (  # noqa: F401 - the helpers drivelab's tests import from here
+    REPO,
+    cli_ok,
+    read_json,
+    run_cli,
+    run_report,
+    train,
+)
 
 
 @pytest.fixture(scope="session")

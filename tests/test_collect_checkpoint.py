@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from clirun import cli_runner
 
 from drivelab.errors import DataError, DrivelabError
+from drivelab.testing import cli_runner
 
 #: the collection both experts use here: overtake seeds 0 (train) and 1 (val at smoke's 0.34)
 COLLECT = ("scale=smoke", "data=expert", "collect.scenarios=[overtake]", "workers=1")

@@ -15,7 +15,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from clirun import cli_runner
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
@@ -26,6 +25,7 @@ from drivelab.checks import ConfigError, OutputDirError, check_config
 from drivelab.config import CONF_DIR, compose
 from drivelab.errors import CompositionError, UnknownPluginError
 from drivelab.sim.suite import SCENARIOS
+from drivelab.testing import cli_runner
 
 from conftest import REPO, read_json
 

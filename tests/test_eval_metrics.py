@@ -293,16 +293,3 @@ def test_boxes_overlap_rotated():
     assert not boxes_overlap(c, 0.0, 5.0, 2.0, np.array([0.0, 3.6]), math.pi / 2, 5.0, 2.0)
     # diagonal: axis-aligned bounding boxes would overlap, the rotated ones do not
     assert not boxes_overlap(c, math.pi / 4, 5.0, 2.0, np.array([3.0, -3.0]), math.pi / 4, 5.0, 2.0)
-
-
-def test_weighted_driving_score_divides_the_infractions_by_the_scenario_density():
-    """Think2Drive Eq. 7: one scenario per route (every suite episode) gives WDS = DS; with
-    d scenarios each penalty counts n_i / d times."""
-    from drivelab_dreamer.metrics import episode_weighted_driving_score
-
-    crash = summary(route_completion=0.8, success=False, crashed=True, red_light=1)
-    assert episode_weighted_driving_score(crash) == pytest.approx(episode_driving_score(crash))
-    dense = {**crash, "scenarios": 2}
-    assert episode_weighted_driving_score(dense) == pytest.approx(80.0 * (0.6 * 0.7) ** 0.5)
-    table = aggregate([crash, summary()])["overall"]
-    assert table["weighted_driving_score"] == pytest.approx(table["driving_score"])

@@ -14,11 +14,11 @@ from collections.abc import Callable
 
 import pytest
 import yaml
-from clirun import cli_runner
 
 from drivelab import collect, evaluate, openloop, pipeline, raters, train
 from drivelab.cli import hydra_argv
 from drivelab.config import SWEEPS_DIR
+from drivelab.testing import cli_runner
 
 from conftest import read_json, run_cli
 

@@ -174,3 +174,23 @@ def test_the_kernel_imports_no_plugin() -> None:
                 names = [node.module or ""]
             found += [f"{mod}: {n}" for n in names if n.split(".")[0] in plugin_packages]
     assert plugin_packages and not found, found
+
+
+def test_test_modules_have_unique_names_across_the_testpaths() -> None:
+    """drivelab's and the plugins' tests are collected in one session (pyproject
+    ``testpaths``) and import as top-level modules: two of the same name would shadow each
+    other (pytest stops with an import mismatch), so each name is used once."""
+    from collections import Counter
+
+    import tomllib
+
+    paths = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]
+    files = [
+        f for pattern in paths["ini_options"]["testpaths"] for f in REPO.glob(f"{pattern}/*.py")
+    ]
+    assert any("plugins" in f.parts for f in files)  # the plugins' tests are collected
+    counts = Counter(f.name for f in files if f.name != "__init__.py")
+    assert not [n for n, c in counts.items() if c > 1], counts.most_common(3)
+    assert not any(f.name == "conftest.py" for f in files if "plugins" in f.parts), (
+        "plugins' tests import drivelab.testing, not a conftest of their own"
+    )

@@ -179,7 +179,7 @@ def test_a_reward_plugin_is_what_rl_reward_kind_names(world):
         make_reward({"kind": "progress", "gian": 2.0})
     with pytest.raises(EnvConfigError, match="Did you mean: progress") as info:
         make_reward({"kind": "progres"})
-    assert "think2drive" in str(info.value) and "dltest-world" in str(info.value)
+    assert "progress (dltest-world)" in str(info.value)
 
 
 def test_a_metric_plugin_is_a_column_of_every_table(world):

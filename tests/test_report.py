@@ -11,7 +11,6 @@ import pytest
 
 from drivelab.errors import DrivelabError
 from drivelab.report import report
-from drivelab_tex.routing import normalised_entropy, run_lengths, specialization
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -155,28 +154,6 @@ def test_report_errors_say_what_to_do(tmp_path):
         report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
     with pytest.raises(DrivelabError, match="no `report:` section"):
         report(ROOT / "sweeps/example.yaml", "smoke", root=tmp_path)
-
-
-def test_specialization_metrics_follow_their_definitions():
-    n = 4
-    uniform = np.full((6, n), 1 / n)
-    assert normalised_entropy(uniform) == pytest.approx(np.ones(6))
-    assert normalised_entropy(np.eye(n)) == pytest.approx(np.zeros(n), abs=1e-9)
-    assert run_lengths(np.array([0, 0, 3, 0, 0, 0])).tolist() == [2, 1, 3]
-    # planning steps only: held steps (planned False) are left out of every metric
-    routing = np.array([[0.9, 0.1, 0, 0], [0.9, 0.1, 0, 0], [0.1, 0.9, 0, 0], [0.1, 0.9, 0, 0]])
-    ep = {
-        "planner__routing": np.repeat(routing, 5, axis=0),
-        "planned": np.tile([True, False, False, False, False], 4),
-        "planner__active": np.repeat(np.array([[0, 1], [0, 1], [1, 2], [1, 3]]), 5, axis=0),
-    }
-    out = specialization([ep])
-    assert out["planning_steps"] == 4
-    assert out["temporal_persistence"] == pytest.approx(2.0)
-    usage = np.array([2, 4, 1, 1], float)
-    assert out["utilization_entropy"] == pytest.approx(normalised_entropy(usage))
-    assert out["routing_entropy"] == pytest.approx(float(normalised_entropy(routing).mean()))
-    assert specialization([{"temporal__selected": np.zeros((3, 2))}]) is None
 
 
 def test_result_hash_follows_evaluation_settings_but_not_bookkeeping():

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from clirun import cli_runner
 
 from drivelab.data.schema import NEIGHBOUR_SCALE, TRACK_IN, TRACK_STEPS
 from drivelab.errors import CompositionError
 from drivelab.rl.envs import DrivingEnv
 from drivelab.rl.observation import StateBuilder
 from drivelab.sim.suite import make_env
+from drivelab.testing import cli_runner
 
 SMOKE = ("scale=smoke", "logger=csv", "env.scenarios=[overtake]", "workers=1")
 KINEMATICS = {"name": "kinematics", "neighbours": 4, "predictions": False, "hidden": 0}

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conftest import REPO, read_json, run_cli, run_report
+from drivelab.testing import REPO, read_json, run_cli, run_report
 
 SCENARIOS = "[cut_in,intersection]"
 

@@ -10,8 +10,7 @@ import pytest
 import torch
 
 from drivelab.compose import build_component
-
-from conftest import REPO, read_json, run_cli, run_report
+from drivelab.testing import REPO, read_json, run_cli, run_report
 
 TINY_STF = {"name": "stf", "encoder_dim": 8, "lstm_dim": 8}
 
@@ -92,9 +91,8 @@ def test_stf_sac_trains_with_forecasts_and_its_checkpoint_carries_the_predictor(
 
 
 def test_a_missing_predictor_checkpoint_is_named_before_training(tmp_path, monkeypatch, capfd):
-    from clirun import cli_runner
-
     from drivelab.rl.run import main
+    from drivelab.testing import cli_runner
 
     with cli_runner(monkeypatch, capfd) as run:
         code, out = run(

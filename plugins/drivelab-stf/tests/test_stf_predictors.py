@@ -24,8 +24,8 @@ from drivelab.data.tracks import (
     to_target_frame,
 )
 from drivelab.errors import DataError
+from drivelab.testing import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 STF_CONF = REPO / "plugins/drivelab-stf/src/drivelab_stf/conf"
 SMALL = {
     "stf": {"encoder_dim": 8, "lstm_dim": 16},
@@ -483,7 +483,7 @@ def test_a_split_without_its_scenarios_names_them(tmp_path):
 
 @pytest.mark.slow
 def test_cli_runs_a_job_and_reports_bad_data_in_one_paragraph(tmp_path):
-    from conftest import run_cli
+    from drivelab.testing import run_cli
 
     write_dataset(tmp_path / "data", {"cut_in": 3, "intersection": 3})
     write_dataset(tmp_path / "bare", {"cut_in": 3, "intersection": 3}, neighbours=False)

@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 import torch
-from clirun import cli_runner
 
 from drivelab.checks import ConfigError
 from drivelab.rl.buffer import SequenceReplay
+from drivelab.testing import cli_runner
 
 SMOKE = ("experiment=think2drive/dreamer", "scale=smoke", "logger=csv", "workers=1")
 
@@ -182,7 +182,7 @@ def test_policy_agent_keeps_one_belief_per_episode(tmp_path):
 def test_study_jobs_and_the_report_compare_dreamer_with_sac(tmp_path):
     import pandas as pd
 
-    from conftest import REPO, read_json, run_cli, run_report
+    from drivelab.testing import REPO, read_json, run_cli, run_report
 
     sweep = REPO / "sweeps" / "think2drive.yaml"
     proc = run_cli(

@@ -1,0 +1,118 @@
+"""Helpers for the tests of drivelab and of its plugins: run a command, read what it wrote.
+
+A plugin's tests (``plugins/<dist>/tests``) import these instead of drivelab's own
+``tests/conftest.py``, which is not part of the public API::
+
+    from drivelab.testing import REPO, read_json, run_cli, run_report
+
+Every command runs with wandb offline (no account, no network). :func:`offline` sets the
+same for the calling process; it is also a pytest plugin (``-p drivelab.testing`` in
+drivelab's pytest settings), whose :func:`pytest_configure` calls it for every session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from drivelab.config import CONF_DIR
+
+#: the drivelab checkout (its conf/, sweeps/, plugins/): where the tests run from
+REPO = CONF_DIR.parent
+
+#: the environment every command of a test runs with
+OFFLINE = {"WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+
+
+def offline() -> None:
+    """wandb offline and silent, Hydra's short errors, in this process (unless set)."""
+    for key, value in {**OFFLINE, "HYDRA_FULL_ERROR": "0"}.items():
+        os.environ.setdefault(key, value)
+
+
+def pytest_configure(config: Any) -> None:
+    """pytest hook: the session runs offline (drivelab's and the plugins' tests alike)."""
+    offline()
+
+
+def run_cli(
+    args: list[str], cwd: Path, timeout: float = 300, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    """``python <args>`` in a fresh interpreter (fresh metadata), output captured."""
+    return subprocess.run(
+        [sys.executable, *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **OFFLINE, **(env or {})},
+    )
+
+
+def cli_ok(root: Path, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    """A drivelab command with ``paths.root_dir=root``, from ``root``; it must succeed."""
+    proc = run_cli([*args, f"paths.root_dir={root}"], cwd=root, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return proc
+
+
+def run_report(sweep: Path, runs: Path, root: Path) -> subprocess.CompletedProcess:
+    """``python -m drivelab.report <sweep> --scale smoke --runs <runs> --out <root>/results``
+    (the report step a study's make target runs), from ``root``."""
+    args = ["-m", "drivelab.report", str(sweep), "--scale", "smoke", "--runs", str(runs)]
+    return run_cli([*args, "--out", str(root / "results")], cwd=root)
+
+
+def train(
+    run_dir: Path, *overrides: str, cwd: Path | None = None, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    """``python -m drivelab.train scale=smoke data=synthetic logger=csv hydra.run.dir=...``."""
+    args = [
+        "-m",
+        "drivelab.train",
+        "scale=smoke",
+        "data=synthetic",
+        "logger=csv",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
+    return run_cli(args, cwd=cwd or run_dir.parent, timeout=timeout)
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+@contextlib.contextmanager
+def cli_runner(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., tuple[int, str]]]:
+    """A drivelab command's ``main()`` run in this process, for tests of the command line
+    that need no fresh interpreter: ``run(main, *args)`` -> (exit status, stdout + stderr).
+    ``monkeypatch`` and ``capfd`` are pytest's fixtures; wandb is offline, and the root
+    logger's handlers (Hydra replaces them) are restored after."""
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("DRIVELAB_ROOT", raising=False)
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+
+    def run(main: Callable[[], None], *args: str) -> tuple[int, str]:
+        monkeypatch.setattr(sys, "argv", ["drivelab", *args])
+        try:
+            main()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        out, err = capfd.readouterr()
+        return code, out + err
+
+    try:
+        yield run
+    finally:
+        root.handlers[:] = handlers
+        root.setLevel(level)
