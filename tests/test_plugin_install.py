@@ -17,7 +17,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
+import tomllib
 
 from drivelab import config, registry
 from drivelab.errors import PluginImportError
@@ -32,6 +34,15 @@ TEMPLATE_PKG = TEMPLATE / "src" / "drivelab_plugin_template"
 TEMPLATE_DIST = "drivelab-plugin-template"
 TEMPLATE_MODULE = "drivelab_plugin_template"
 TEMPLATE_PLANNER = "template_gru"
+#: the template's world: a scenario (in the default suite), its expert, a reward, a metric
+TEMPLATE_SCENARIO = "template_follow"
+TEMPLATE_METRIC = "template_clean_completion"
+TEMPLATE_WORLD = {
+    registry.SCENARIOS: {TEMPLATE_SCENARIO},
+    registry.EXPERTS: {"template_follower"},
+    registry.REWARDS: {"template_progress"},
+    registry.METRICS: {TEMPLATE_METRIC},
+}
 
 PIP_ENV = {"PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
 
@@ -105,6 +116,10 @@ def _train(
     return metrics
 
 
+def _template_entry_points() -> dict[str, dict[str, str]]:
+    return tomllib.loads((TEMPLATE / "pyproject.toml").read_text())["project"]["entry-points"]
+
+
 def copy_template(dest: Path, dist: str, module: str, planner: str) -> Path:
     """Copy the template to ``dest`` with its three names replaced (text and paths)."""
     shutil.copytree(
@@ -145,6 +160,14 @@ def test_template_is_complete():
     assert f'{TEMPLATE_PLANNER} = "{TEMPLATE_MODULE}.planner:GRUPlanner"' in pyproject
     assert f'= "{TEMPLATE_MODULE}.conf"' in pyproject
     assert "*.yaml" in pyproject
+    assert _template_entry_points() == {
+        registry.PLANNERS: {TEMPLATE_PLANNER: f"{TEMPLATE_MODULE}.planner:GRUPlanner"},
+        registry.SCENARIOS: {TEMPLATE_SCENARIO: f"{TEMPLATE_MODULE}.specs:TEMPLATE_FOLLOW"},
+        registry.EXPERTS: {"template_follower": f"{TEMPLATE_MODULE}.expert:TemplateFollower"},
+        registry.REWARDS: {"template_progress": f"{TEMPLATE_MODULE}.reward:TemplateProgressReward"},
+        registry.METRICS: {TEMPLATE_METRIC: f"{TEMPLATE_MODULE}.metric:TEMPLATE_CLEAN_COMPLETION"},
+        registry.CONF: {TEMPLATE_MODULE: f"{TEMPLATE_MODULE}.conf"},
+    }
 
 
 # --------------------------------------------------------------------------- real pip installs
@@ -193,7 +216,9 @@ def test_template_installs_lists_and_trains(mode: str, tmp_path: Path):
         assert {(r["group"], r["name"]) for r in ours} == {
             (registry.PLANNERS, planner),
             (registry.CONF, module),
+            *((group, name) for group, names in TEMPLATE_WORLD.items() for name in names),
         }, ours
+        assert not [r for r in ours if r["error"]], ours
         (planner_row,) = [r for r in ours if r["group"] == registry.PLANNERS]
         assert planner_row["error"] is None, planner_row
         assert planner_row["doc"].startswith("GRU waypoint decoder"), planner_row
@@ -300,3 +325,196 @@ def test_conf_entry_point_that_is_not_a_package(fake_site):  # noqa: F811
     assert "not an importable package" in str(info.value)
     with pytest.raises(PluginImportError, match="dltest-badconf"):
         config.with_plugin_searchpath(["model/planner=mlp"])
+
+
+# --------------------------------------------------------------------------- the template's world
+
+WORLD_MODULE = "dltest_tmpl_world"
+
+
+def _fake_world_dist(fake_site) -> Path:  # noqa: F811
+    """The template's scenario, expert, reward and metric as a fake installed distribution
+    (its package renamed), with the entry points of the template's own pyproject.toml."""
+    groups = tuple(TEMPLATE_WORLD)
+    entry_points = {
+        g: {n: v.replace(TEMPLATE_MODULE, WORLD_MODULE) for n, v in eps.items()}
+        for g, eps in _template_entry_points().items()
+        if g in groups
+    }
+    modules = {f"{WORLD_MODULE}/__init__.py": ""}
+    for name in ("scenario", "specs", "expert", "reward", "metric"):
+        text = (TEMPLATE_PKG / f"{name}.py").read_text().replace(TEMPLATE_MODULE, WORLD_MODULE)
+        modules[f"{WORLD_MODULE}/{name}.py"] = text
+    return fake_site("dltest-tmpl-world", "0.1", entry_points, modules)
+
+
+def test_template_world_drives_rewards_and_scores(fake_site):  # noqa: F811
+    """The template's scenario joins the suite and its expert drives it to the finish; its
+    reward is what ``env.reward.kind`` names; its metric is a column of every table."""
+    import gymnasium as gym
+
+    from drivelab.eval.metrics import aggregate
+    from drivelab.rl.rewards import make_reward
+    from drivelab.sim.expert import make_expert
+    from drivelab.sim.suite import SCENARIOS, make_env, suite_names
+
+    _fake_world_dist(fake_site)
+    try:
+        assert suite_names()[-1] == TEMPLATE_SCENARIO
+        spec = SCENARIOS[TEMPLATE_SCENARIO]
+        env = make_env(TEMPLATE_SCENARIO, render=False)
+        try:
+            env.reset(seed=0)
+            expert = make_expert(env)
+            assert type(expert).__name__ == "TemplateFollower"
+            expert.reset(env)
+            reward = make_reward({"kind": "template_progress", "reference_speed": 10.0})
+            reward.reset(env)
+            done, rewards, steps = False, [], 0
+            while not done:
+                _, _, terminated, truncated, info = env.step(expert.act(env))
+                rewards.append(reward.step(env, None, info["drivelab"], 0.1)[0])
+                done, steps = terminated or truncated, steps + 1
+        finally:
+            env.close()
+    finally:
+        gym.registry.pop(spec.env_id, None)
+    status = info["drivelab"]
+    assert status["success"] and not status["crashed"]
+    # r sums to the route driven over v_ref * dt: 150 m / (10 m/s * 0.1 s)
+    assert sum(rewards) == pytest.approx(150.0 / 1.0, rel=0.05)
+    summary = {
+        "scenario": TEMPLATE_SCENARIO,
+        "ability": spec.ability,
+        **status,
+        "steps": steps,
+        "reward": 0.0,
+        "wall_time": 0.0,
+    }
+    crashed = {**summary, "crashed": True, "success": False}
+    report = aggregate([summary, crashed])
+    assert report["overall"][TEMPLATE_METRIC] == pytest.approx(0.5)
+    assert report["per_ability"]["emergency_brake"][TEMPLATE_METRIC] == pytest.approx(0.5)
+
+
+#: a study over the template's scenario (two seeds of the default model on its expert data)
+WORLD_STUDY = """\
+defaults:
+  - train
+  - override data: expert
+  - override hydra/launcher: joblib_cores
+  - _self_
+
+task_name: world_study
+torch_threads: 1
+workers: 1
+data:
+  num_workers: 0
+collect:
+  scenarios: [template_follow]
+  episodes_per_scenario: 3
+eval:
+  scenarios: [template_follow]
+  episodes_per_scenario: 1
+  references: false
+  gifs_per_scenario: 0
+
+hydra:
+  mode: MULTIRUN
+  sweep:
+    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/world_study-${scale_name}
+    subdir: seed_${seed}
+  sweeper:
+    params:
+      seed: 0,1
+
+report:
+  runs: outputs/sweeps/world_study-{scale}
+  command: python -m drivelab.pipeline --config-name world_study scale={scale}
+  tables:
+    world:
+      kind: ablation
+      title: the template's scenario
+      out: results/world_study
+      label_columns: [model]
+      metrics:
+        - {column: clean, path: overall.template_clean_completion}
+      rows:
+        - {select: {}, model: default}
+"""
+
+
+@pytest.mark.slow
+def test_template_scenario_as_a_wheel_is_collected_trained_evaluated_and_swept(tmp_path):
+    """The template installed as a wheel: drivelab lists its scenario in the default suite,
+    collects expert episodes of it (its own expert), trains on them, drives the checkpoint
+    through it (its metric in eval.json) and runs a two-seed study on it, with the report
+    reading the metric by name. Uninstalled after, leaving pip list as it was."""
+    dist, module, planner = "dltmp-world-wheel", "dltmp_world_wheel", "tmp_gru_world"
+    src = copy_template(tmp_path / "plugin", dist, module, planner)
+    before = _pip_list(tmp_path)
+    assert _normalize(dist) not in {name for name, _, _ in before}
+    root = tmp_path / "root"
+    root.mkdir()
+    try:
+        wheel_dir = tmp_path / "dist"
+        _pip("wheel", "--no-deps", "--no-build-isolation", "--no-index", "--no-cache-dir",
+             "-w", str(wheel_dir), str(src), cwd=tmp_path)  # fmt: skip
+        (wheel,) = wheel_dir.glob("*.whl")
+        _pip("install", "--no-deps", "--no-index", "--no-cache-dir", str(wheel), cwd=tmp_path)
+
+        rows = {(r["group"], r["name"]): r for r in _plugin_rows(tmp_path)}
+        scenario = rows[(registry.SCENARIOS, TEMPLATE_SCENARIO)]
+        assert _normalize(scenario["distribution"]) == _normalize(dist)
+        assert scenario["doc"].endswith("default suite: plugintemplate/TemplateFollow-v0")
+        suite = _run(
+            [sys.executable, "-c", "from drivelab.sim.suite import suite_names as s; print(s())"],
+            cwd=tmp_path,
+        )
+        assert f"'{TEMPLATE_SCENARIO}']" in suite.stdout  # last: order 1000
+
+        common = ["scale=smoke", "data=expert", "workers=1", f"paths.root_dir={root}"]
+        scenarios = f"[{TEMPLATE_SCENARIO}]"
+        _run([sys.executable, "-m", "drivelab.collect", *common,
+              f"collect.scenarios={scenarios}", "collect.episodes_per_scenario=3",
+              f"hydra.run.dir={root}/collect-run"], cwd=root)  # fmt: skip
+        manifest = json.loads((root / "data" / "expert-smoke" / "manifest.json").read_text())
+        episodes = manifest["episodes"]
+        assert [e["episode_id"] for e in episodes] == [
+            f"{TEMPLATE_SCENARIO}-{i:05d}" for i in range(3)
+        ]
+        assert all(e["outcome"]["success"] for e in episodes)  # driven by its own expert
+
+        run = root / "train"
+        _run([sys.executable, "-m", "drivelab.train", *common, "logger=csv",
+              f"hydra.run.dir={run}"], cwd=root)  # fmt: skip
+        metrics = json.loads((run / "metrics.json").read_text())
+        assert math.isfinite(metrics["val/ade"]) and "expert data" in metrics["data"]
+
+        _run([sys.executable, "-m", "drivelab.evaluate", "agent=checkpoint",
+              f"ckpt={run}/checkpoints/last.ckpt", *common, "eval.episodes_per_scenario=1",
+              f"eval.scenarios={scenarios}", "eval.gifs_per_scenario=0",
+              f"hydra.run.dir={root}/eval"], cwd=root)  # fmt: skip
+        report = json.loads((root / "eval" / "eval.json").read_text())
+        assert set(report["per_scenario"]) == {TEMPLATE_SCENARIO}
+        assert report["per_ability"]["emergency_brake"]["episodes"] == 1
+        assert 0.0 <= report["overall"][TEMPLATE_METRIC] <= 1.0
+
+        study = tmp_path / "sweeps" / "world_study.yaml"
+        study.parent.mkdir()
+        study.write_text(WORLD_STUDY)
+        _run([sys.executable, "-m", "drivelab.pipeline", "--config-dir", str(study.parent),
+              "--config-name", "world_study", "scale=smoke", "logger=csv"],
+             cwd=root, env={"DRIVELAB_ROOT": str(root)}, timeout=1200)  # fmt: skip
+        results = sorted((root / "outputs" / "sweeps" / "world_study-smoke").rglob("result.json"))
+        assert [p.parent.name for p in results] == ["seed_0", "seed_1"]
+        for path in results:
+            result = json.loads(path.read_text())
+            assert set(result["per_scenario"]) == {TEMPLATE_SCENARIO}
+            assert TEMPLATE_METRIC in result["overall"]
+        _run([sys.executable, "-m", "drivelab.report", str(study), "--scale", "smoke"], cwd=root)
+        table = pd.read_csv(root / "results" / "world_study" / "table.csv")
+        assert table["n_seeds"].tolist() == [2] and table["clean_mean"].notna().all()
+    finally:
+        _pip("uninstall", "-y", dist, cwd=tmp_path)
+    assert _pip_list(tmp_path) == before
