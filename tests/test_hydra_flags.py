@@ -13,11 +13,11 @@ from collections.abc import Callable
 
 import pytest
 import yaml
-from clirun import cli_runner
 
 from drivelab.commands import collect, evaluate, openloop, pipeline, raters, train
 from drivelab.config import SWEEPS_DIR
 from drivelab.config.cli import hydra_argv
+from drivelab.testing import cli_runner
 
 from conftest import read_json, run_cli
 
