@@ -140,7 +140,7 @@ def _ddp_train(run_dir: Path, probe: Path, *overrides: str):
 def test_ddp_on_two_cpu_processes_trains_writes_once_and_the_checkpoint_drives(
     tmp_path, experiment
 ):
-    from drivelab.checkpoint import load_model
+    from drivelab.training.checkpoint import load_model
 
     probe = tmp_path / "probe"
     probe.mkdir()

@@ -335,7 +335,7 @@ def test_the_agent_samples_only_at_planning_steps(tmp_path):
 
 
 def test_planner_overrides_reach_a_checkpoints_planner_and_bad_ones_are_named(tmp_path, smoke_run):
-    from drivelab.checkpoint import load_model
+    from drivelab.training.checkpoint import load_model
     from drivelab.training.imitation import ImitationModule
 
     model = {

@@ -12,9 +12,9 @@ import time
 import pytest
 import torch
 
-from drivelab.checkpoint import load_checkpoint, load_model
 from drivelab.contracts import DataSpec
 from drivelab.errors import DataError
+from drivelab.training.checkpoint import load_checkpoint, load_model
 
 from conftest import REPO, read_json, run_cli, train
 

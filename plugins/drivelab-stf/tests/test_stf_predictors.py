@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from drivelab.checkpoint import load_predictor
 from drivelab.compose import build_component
 from drivelab.data.manifest import Manifest
 from drivelab.data.shards import episode_id, write_episode
@@ -25,6 +24,7 @@ from drivelab.data.tracks import (
 from drivelab.errors import DataError
 from drivelab.schema import TRACK_IN, TRACK_OUT, TRACK_STEPS
 from drivelab.testing import REPO
+from drivelab.training.checkpoint import load_predictor
 
 STF_CONF = REPO / "plugins/drivelab-stf/src/drivelab_stf/conf"
 SMALL = {

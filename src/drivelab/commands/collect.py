@@ -96,9 +96,9 @@ def expert_meta(cfg: DictConfig) -> dict[str, Any] | None:
     ``ckpt`` (absolute path), ``sha256``, ``planner`` and the ``scenarios`` it trained on.
     Loads the checkpoint, so a missing, unreadable or non-acting one fails here, in the main
     process, before any worker starts."""
-    from drivelab.checkpoint import load_model
     from drivelab.data.shards import sha256_file
     from drivelab.errors import DataError
+    from drivelab.training.checkpoint import load_model
 
     node = cfg.get("expert")
     kind = str(node.get("kind", "rule")) if node is not None else "rule"

@@ -287,7 +287,7 @@ def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
         "reference_model": reference,
         "ckpt": ckpt,
         "plan_every": int(cfg.eval.plan_every),
-        # inference-time planner arguments for a checkpoint (drivelab.checkpoint.load_model)
+        # inference-time planner arguments for a checkpoint (training.checkpoint.load_model)
         "planner_overrides": _plain_node(cfg.eval.get("planner_overrides")),
         "batch_envs": int(cfg.eval.get("batch_envs", 1)),
         # {scenario: {highway-env key: value}}, validated; evaluation only (not collection)
@@ -364,7 +364,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if kind == "checkpoint":
         if not ckpt:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
-        from drivelab.checkpoint import load_model
+        from drivelab.training.checkpoint import load_model
 
         load_model(ckpt, settings["planner_overrides"])  # fail here, not in a worker
     scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else None

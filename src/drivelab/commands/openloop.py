@@ -79,8 +79,8 @@ def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
                 "agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train), "
                 "or use agent=constant_velocity for the reference planner."
             )
-        from drivelab.checkpoint import load_model
         from drivelab.commands.evaluate import _plain_node
+        from drivelab.training.checkpoint import load_model
 
         return load_model(ckpt, _plain_node(cfg.eval.get("planner_overrides")))
     from drivelab.commands.evaluate import eval_settings

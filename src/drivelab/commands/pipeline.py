@@ -238,8 +238,8 @@ def prepare_plugins(cfg: DictConfig) -> None:
 def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
     the val split of the training data's target dataset (drivelab.commands.openloop)."""
-    from drivelab.checkpoint import load_model
     from drivelab.commands.openloop import openloop_report, target_config
+    from drivelab.training.checkpoint import load_model
 
     module = load_model(ckpt, overrides)
     return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
@@ -249,7 +249,7 @@ def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
     """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
     from omegaconf import OmegaConf
 
-    from drivelab.checkpoint import load_model
+    from drivelab.training.checkpoint import load_model
 
     node = cfg.eval.get("variants")
     variants = OmegaConf.to_container(node, resolve=True) if node is not None else {}

@@ -50,7 +50,7 @@ def predictor_node(cfg: DictConfig) -> dict[str, Any] | None:
             f"rl.predictor={node!r}: give the trajectory predictor's checkpoint as "
             f"rl.predictor.ckpt=PATH (`make stf-predictor` trains them), or rl.predictor=null."
         )
-    from drivelab.checkpoint import load_checkpoint
+    from drivelab.training.checkpoint import load_checkpoint
 
     hp = load_checkpoint(ckpt).get("hyper_parameters") or {}
     if "predictor" not in hp:
@@ -69,7 +69,7 @@ def build_module(cfg: DictConfig):
     predictor = predictor_node(cfg)
     module = ReinforcementModule(model=model, rl=rl_settings(cfg), predictor=predictor)
     if predictor is not None:
-        from drivelab.checkpoint import load_predictor
+        from drivelab.training.checkpoint import load_predictor
 
         trained = load_predictor(cfg.rl.predictor.ckpt)
         module.predictor.load_state_dict(trained.state_dict())

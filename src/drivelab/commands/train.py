@@ -87,7 +87,7 @@ def _init_weights(lit: Any, path: str) -> None:
     """Start from another run's weights (``init_from``: a stage's ``last.ckpt``): every
     parameter and buffer whose name and shape match is copied, the rest keep their
     initialisation and are listed; optimiser and schedule start fresh."""
-    from drivelab.checkpoint import load_checkpoint
+    from drivelab.training.checkpoint import load_checkpoint
 
     state = load_checkpoint(path)["state_dict"]
     own = lit.state_dict()
@@ -197,7 +197,7 @@ def resume_path(cfg: DictConfig, last: Path) -> str | None:
     """``last`` when the run resumes (``resume``, the file exists), checked readable first."""
     if not (cfg.get("resume", True) and last.is_file()):
         return None
-    from drivelab.checkpoint import verify_checkpoint
+    from drivelab.training.checkpoint import verify_checkpoint
 
     verify_checkpoint(last)
     log.info("Resuming from %s", last)

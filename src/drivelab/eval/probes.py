@@ -75,8 +75,8 @@ def label_bins(root: str, n: int = 3000) -> list[dict]:
 @torch.no_grad()
 def copycat(ckpt: str, root: str, n: int = 400) -> list[tuple[float, float]]:
     """(probe offset, mean predicted y at the last waypoint) on lane-keeping windows."""
-    from drivelab.checkpoint import load_model
     from drivelab.schema import EGO_SCALE
+    from drivelab.training.checkpoint import load_model
 
     module = load_model(ckpt).eval()
     spec = dict(module.hparams["spec"])

@@ -43,7 +43,7 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
     key = f"{kind}:{settings.get('ckpt')}:{sorted(overrides.items())}"
     if key not in _AGENT_CACHE:
         if kind == "checkpoint":
-            from drivelab.checkpoint import load_model
+            from drivelab.training.checkpoint import load_model
 
             _AGENT_CACHE[key] = load_model(settings["ckpt"], overrides)
         else:  # constant_velocity: the reference planner plugin behind the same Agent

@@ -184,7 +184,7 @@ def run_data_config(ckpt: str | os.PathLike) -> dict[str, Any] | None:
 
 def load_module(ckpt: str | os.PathLike) -> Any:
     """The checkpoint's ImitationModule (eval mode); a DataError unless it is BYOL-Drive's."""
-    from drivelab.checkpoint import load_model
+    from drivelab.training.checkpoint import load_model
 
     module = load_model(ckpt)
     if not getattr(module.model.temporal, "recurrent", False):

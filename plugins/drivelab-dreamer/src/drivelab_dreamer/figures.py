@@ -125,7 +125,7 @@ def figure_imagine(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from drivelab.checkpoint import load_model
+    from drivelab.training.checkpoint import load_model
 
     torch.set_num_threads(1)
     module = load_model(ckpt)

@@ -4,9 +4,9 @@ again, one after the other.
 The jobs of ``make stf-predictor`` time their predictor while the other jobs of the sweep
 train on the other cores, which inflates and spreads the numbers. This step runs after the
 sweep, in one process: each job's ``checkpoints/predictor.ckpt``
-(:func:`drivelab.checkpoint.load_predictor`) on the job's own ``measure_scene.npz`` (batch 1,
-the scene its FLOPs were counted on), on one torch thread, median of ``--repeats`` forwards
-after ``--warmup``; written to the job's ``timing.json`` (the report's ``ms`` column).
+(:func:`drivelab.training.checkpoint.load_predictor`) on the job's own ``measure_scene.npz``
+(batch 1, the scene its FLOPs were counted on), on one torch thread, median of ``--repeats``
+forwards after ``--warmup``; written to the job's ``timing.json`` (the report's ``ms`` column).
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ TIMING = "timing.json"
 def time_jobs(runs: Path, warmup: int = 50, repeats: int = 500) -> list[Path]:
     """Write ``timing.json`` in every job folder under ``runs`` that has a checkpoint and a
     measurement scene; returns those files."""
-    from drivelab.checkpoint import load_predictor
     from drivelab.runs import write_json_atomic
+    from drivelab.training.checkpoint import load_predictor
 
     jobs = sorted(p.parent.parent for p in runs.rglob(CHECKPOINT.split("/")[-1]))
     jobs = [j for j in jobs if (j / CHECKPOINT).is_file() and (j / MEASURE_SCENE).is_file()]

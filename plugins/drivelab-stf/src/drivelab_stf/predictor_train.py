@@ -15,8 +15,8 @@ test episodes. The run dir (Hydra's) gets:
   (ms, batch 1, one thread, while the sweep's other jobs run: ``measure_scene.npz`` keeps
   the scene so that :mod:`drivelab_stf.predictor_timing` can time it again alone);
 - ``checkpoints/predictor.ckpt``: the weights of the best validation epoch in the format of
-  :func:`drivelab.checkpoint.load_predictor` (``state_dict`` + ``hyper_parameters.predictor``
-  and ``.track``), loadable with ``weights_only=True``;
+  :func:`drivelab.training.checkpoint.load_predictor` (``state_dict`` +
+  ``hyper_parameters.predictor`` and ``.track``), loadable with ``weights_only=True``;
 - ``csv/``: Lightning's CSV log (train/loss, val/ade, val/fde per epoch).
 
 Splits by episode, deterministic: within each scenario the episodes sorted by a hash of their
@@ -492,7 +492,7 @@ def track_settings(tracks: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def save_predictor(path: Path, predictor: torch.nn.Module, node: dict, track: dict) -> None:
-    """The checkpoint :func:`drivelab.checkpoint.load_predictor` reads (atomic write)."""
+    """The checkpoint :func:`drivelab.training.checkpoint.load_predictor` reads (atomic write)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "state_dict": {k: v.detach().clone() for k, v in predictor.state_dict().items()},
@@ -520,9 +520,9 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Scenes, training, checkpoint, test scores and measurements of one job."""
     import lightning as L
 
-    from drivelab.checkpoint import load_predictor
     from drivelab.commands.train import quiet_lightning
     from drivelab.compose import build_component
+    from drivelab.training.checkpoint import load_predictor
 
     started = time.perf_counter()
     quiet_lightning()

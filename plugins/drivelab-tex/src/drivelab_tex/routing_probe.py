@@ -94,10 +94,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--split", default="val", choices=("train", "val"))
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args(argv)
-    from drivelab.checkpoint import load_model
     from drivelab.data import DrivingDataModule
     from drivelab.data.episodes import EpisodeSource
     from drivelab.errors import DrivelabError
+    from drivelab.training.checkpoint import load_model
 
     try:
         module = load_model(args.ckpt)

@@ -3,7 +3,7 @@
 # episodes (drivelab_stf.predictor_train).
 #   python -m drivelab_stf.predictor_train [predictor=stf|bilstm|transformer|egcn] [scale=smoke|small|paper] [seed=0]
 # Its run dir: status.json, result.json, checkpoints/predictor.ckpt
-# (drivelab.checkpoint.load_predictor), csv/metrics.csv.
+# (drivelab.training.checkpoint.load_predictor), csv/metrics.csv.
 defaults:
   - train        # drivelab's main config: paths, run dirs, scale (scale_name, data.root), seed, torch_threads
   - _self_
