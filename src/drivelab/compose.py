@@ -19,20 +19,16 @@ from torch import nn
 from drivelab import registry
 from drivelab.contracts import DECLARED_WIDTHS, KIND_TO_BASE, DataSpec
 from drivelab.errors import CompositionError, DrivelabError
+from drivelab.runs import to_plain
 
 #: accepted arguments listed in full up to this many (a ``where`` node lists the closest)
 _LISTED = 15
 
 
-def _plain(node: Any) -> dict[str, Any]:
-    """DictConfig or Mapping -> plain dict (resolved), so plugins never see OmegaConf types."""
-    try:
-        from omegaconf import DictConfig, OmegaConf
-
-        if isinstance(node, DictConfig):
-            return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        pass
+def node_dict(node: Any) -> dict[str, Any]:
+    """A plugin or model node (DictConfig or Mapping) as a plain dict (resolved), so plugins
+    never see OmegaConf types; anything but a mapping is a CompositionError."""
+    node = to_plain(node)
     if not isinstance(node, Mapping):
         raise CompositionError(
             f"Expected a mapping like {{name: <plugin>, ...arguments}}, got {type(node).__name__}: "
@@ -129,7 +125,7 @@ def check_arguments(
 
 def build_component(kind: str, node: Any) -> nn.Module:
     """Instantiate one plugin of ``kind`` (encoder, temporal, planner, loss) from its node."""
-    kwargs = _plain(node)
+    kwargs = node_dict(node)
     name = kwargs.pop("name", None)
     if not name:
         raise CompositionError(

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from drivelab.compose import _label, _plain, build_component, check_widths, dry_run
+from drivelab.compose import _label, build_component, check_widths, dry_run, node_dict
 from drivelab.contracts import DataSpec, Encoder, Planner, TemporalModule
 from drivelab.errors import CompositionError
 
@@ -269,7 +269,7 @@ def build_losses(nodes: Any) -> LossSet:
         raise CompositionError(f"model.losses must be a list of {{name, weight}}, got {nodes!r}.")
     built = []
     for node in nodes:
-        kwargs = _plain(node)
+        kwargs = node_dict(node)
         weight = kwargs.pop("weight", 1.0)
         module = build_component("loss", kwargs)
         built.append((module.plugin_name, module, weight))
@@ -278,7 +278,7 @@ def build_losses(nodes: Any) -> LossSet:
 
 def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[DrivingModel, LossSet]:
     """Build encoder, temporal, planner and losses from ``model_cfg``; check widths and shapes."""
-    cfg = _plain(model_cfg)
+    cfg = node_dict(model_cfg)
     for kind in ("encoder", "temporal", "planner"):
         if kind not in cfg:
             raise CompositionError(

@@ -12,10 +12,15 @@ import json
 import os
 import subprocess
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from drivelab.errors import CompositionError, DrivelabError
 
 #: top-level keys that do not change the trained weights (where files go, how the run is
 #: logged, how many processes, how it is evaluated afterwards)
@@ -35,6 +40,16 @@ NON_RESULT_KEYS = (
     "episodes",
     "report",
 )  # a sweep file's report: section is read by drivelab.commands.report only
+
+
+def to_plain(value: Any) -> Any:
+    """An OmegaConf node as plain containers (resolved), a numpy scalar or array as Python
+    numbers or lists; anything else unchanged: what plugins, pickles and JSON files take."""
+    if OmegaConf.is_config(value):
+        return OmegaConf.to_container(value, resolve=True)
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        return value.tolist()
+    return value
 
 
 def is_rank_zero() -> bool:
@@ -111,3 +126,61 @@ def read_json(path: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
+
+
+def error_message(exc: BaseException) -> str:
+    """The error as status.json records it: a drivelab error's own paragraph, anything else
+    prefixed with its type."""
+    return str(exc) if isinstance(exc, DrivelabError) else f"{type(exc).__name__}: {exc}"
+
+
+@dataclass
+class RunStatus:
+    """The ``status.json`` of one run dir (see :func:`run_status`); ``writes`` False: a
+    process that is not rank zero, which records nothing."""
+
+    path: Path
+    config_hash: str | None = None
+    writes: bool = True
+
+    def write(self, status: str, **fields: Any) -> None:
+        if self.writes:
+            write_json_atomic(self.path, {"status": status, **fields})
+
+    def running(self, config_hash: str | None = None, *, resume: bool = False) -> None:
+        """Record the run as running. With ``resume``, a dir whose status holds another
+        config's hash is refused first: resuming its checkpoints would mix two configs."""
+        chash = config_hash or self.config_hash
+        previous = read_json(self.path)
+        if resume and previous and previous.get("config_hash") not in (None, chash):
+            run_dir = self.path.parent
+            raise CompositionError(
+                f"{run_dir} holds a run of a different config (hash {previous['config_hash']}, "
+                f"now {chash}); resuming would mix them. Pick a new hydra.run.dir, or pass "
+                f"resume=false to start over there."
+            )
+        self.config_hash = chash
+        self.write("running", config_hash=chash)
+
+    def failed(self, exc: BaseException) -> None:
+        """Record the error (no config hash: a fixed config may run again in this dir)."""
+        self.write("failed", error=error_message(exc), error_type=type(exc).__name__)
+
+    def succeeded(self) -> None:
+        self.write("succeeded", config_hash=self.config_hash)
+
+
+@contextmanager
+def run_status(
+    run_dir: Path, config_hash: str | None = None, *, writes: bool = True
+) -> Iterator[RunStatus]:
+    """The status.json lifecycle of a run: the body calls ``.running()`` once it starts;
+    an exception leaves ``failed`` with the error and propagates; a clean exit records
+    ``succeeded`` with the config hash (so a killed or failed run never looks finished)."""
+    status = RunStatus(Path(run_dir) / "status.json", config_hash, writes)
+    try:
+        yield status
+    except BaseException as exc:
+        status.failed(exc)
+        raise
+    status.succeeded()

@@ -40,7 +40,7 @@ import drivelab
 from drivelab.data.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 from drivelab.data.shards import RECOLLECT, SCHEMA_VERSION, ShardInfo, verify_shard
 from drivelab.errors import DataError, DrivelabError
-from drivelab.runs import write_json_atomic
+from drivelab.runs import to_plain, write_json_atomic
 
 MANIFEST_NAME = "manifest.json"
 #: where the part manifests of a sharded collection live, below the dataset root
@@ -306,7 +306,7 @@ class Manifest:
             ability=str(meta["ability"]),
             seed=int(meta["seed"]),
             length=info.length,
-            outcome=json.loads(json.dumps(outcome, default=_plain)),
+            outcome=json.loads(json.dumps(outcome, default=_json_default)),
             split=self.split_for(eid),
             shard=info.path,
             sha256=info.sha256,
@@ -446,10 +446,11 @@ def _bool(value: Any, episode: str) -> bool:
     raise DataError(f"Episode {episode}: outcome.success must be a bool, got {value!r}.")
 
 
-def _plain(value: Any) -> Any:
-    """numpy scalars in outcomes -> Python values (so the manifest is plain JSON)."""
-    if hasattr(value, "item"):
-        return value.item()
+def _json_default(value: Any) -> Any:
+    """json's hook for the numpy values in outcomes (so the manifest is plain JSON)."""
+    plain = to_plain(value)
+    if plain is not value:
+        return plain
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 

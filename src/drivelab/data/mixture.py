@@ -50,6 +50,7 @@ from torch.utils.data import ConcatDataset, Dataset, Sampler
 from drivelab.contracts import DataSpec
 from drivelab.data.schema import BEV_CHANNELS
 from drivelab.errors import DataError
+from drivelab.runs import to_plain
 
 ROLES = ("target", "aux")
 #: auxiliary labels a source may provide (``labels``); trajectories every source has
@@ -101,18 +102,6 @@ class SourceConfig:
         return self.role == "target"
 
 
-def _plain(value: Any) -> Any:
-    """DictConfig/ListConfig -> plain containers (resolved); anything else unchanged."""
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(value):
-            return OmegaConf.to_container(value, resolve=True)
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        pass
-    return value
-
-
 def _size(value: Any, where: str) -> tuple[int, int] | None:
     if value is None:
         return None
@@ -127,7 +116,7 @@ def parse_sources(sources: Any) -> list[SourceConfig]:
     """``data.source.sources`` (name -> {root, labels, role, image_size, collect, about}) as
     :class:`SourceConfig` in their order; a DataError for a malformed entry or unless exactly
     one source has ``role: target``."""
-    sources = _plain(sources)
+    sources = to_plain(sources)
     if not isinstance(sources, Mapping) or not sources:
         raise DataError(
             f"data.source.sources must map source names to {{root, labels, role}}, got {sources!r}."
@@ -207,7 +196,7 @@ def check_target_share(target_share: Any) -> float | None:
 
 def check_use(names: Sequence[str], use: Any) -> list[str]:
     """``use`` (null: every source) as a list of source names, in ``sources`` order."""
-    use = _plain(use)
+    use = to_plain(use)
     if use is None:
         return list(names)
     if isinstance(use, str):
@@ -506,14 +495,14 @@ class MixtureSource:
                 f"{self.use} leaves the target '{self.target.name}' out: no row "
                 f"would train the planner."
             )
-        s = dict(_plain(spec))
+        s = dict(to_plain(spec))
         s["image_size"] = _size(s.get("image_size", 64), "data.spec.image_size")
         self.spec = DataSpec(**s)
         self._spec_dict = s
         self._options = dict(
             include_failed=include_failed,
             verify=verify,
-            max_episodes=_plain(max_episodes),
+            max_episodes=to_plain(max_episodes),
             train_windows=train_windows,
             val_windows=val_windows,
             window_stride=window_stride,

@@ -28,8 +28,9 @@ import gymnasium as gym
 import numpy as np
 
 from drivelab.data.schema import CONTROL_DT
-from drivelab.rl.observation import EnvConfigError, StateBuilder, plain
+from drivelab.rl.observation import EnvConfigError, StateBuilder
 from drivelab.rl.rewards import make_reward
+from drivelab.runs import to_plain
 
 #: what each step's ``info`` carries (ScenarioStatus facts the training module logs)
 INFO_KEYS = ("success", "crashed", "hit_static", "timed_out", "route_completion")
@@ -74,7 +75,7 @@ class ScenarioSampler:
 
     @classmethod
     def from_config(cls, count: int, config: str | Mapping[str, Any] | None) -> ScenarioSampler:
-        config = plain(config)
+        config = to_plain(config)
         if config is None:
             return cls(count)
         if isinstance(config, str):
@@ -228,7 +229,11 @@ def make_vector_env(
     ``num_envs > 1`` (2 workers gave 1.82x on 2 cores, the notes), else in this process.
     ``state``, ``reward`` and ``scenario_sampling`` are checked here, before any worker starts.
     """
-    state, reward, scenario_sampling = plain(state), plain(reward), plain(scenario_sampling)
+    state, reward, scenario_sampling = (
+        to_plain(state),
+        to_plain(reward),
+        to_plain(scenario_sampling),
+    )
     StateBuilder.from_config(state, neighbours=neighbours, every=action_repeat)
     make_reward(reward)
     ScenarioSampler.from_config(max(len(scenarios), 1), scenario_sampling)

@@ -40,6 +40,7 @@ from drivelab.data.schema import (
 )
 from drivelab.data.tracks import to_target_frame
 from drivelab.errors import CompositionError
+from drivelab.runs import to_plain
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
 from drivelab.sim.record import StepRecorder
@@ -59,17 +60,6 @@ SPEED_SCALE = float(EGO_SCALE[EGO_FIELDS.index("speed")])
 class EnvConfigError(CompositionError, ValueError):
     """An RL environment setting (``rl.state``, ``rl.reward``, ``rl.scenario_sampling``) is
     invalid: a ValueError for library callers, a drivelab error (one paragraph) for the CLI."""
-
-
-def plain(value: Any) -> Any:
-    """A config value as plain Python (an OmegaConf node -> dict/list), for checks and pickling."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf is a core dependency
-        return value
-    if isinstance(value, (DictConfig, ListConfig)):
-        return OmegaConf.to_container(value, resolve=True)
-    return value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +86,7 @@ class BEVSpec:
     @classmethod
     def parse(cls, bev: Mapping[str, Any]) -> BEVSpec:
         """Validate ``rl.state.bev`` (raises :class:`EnvConfigError` saying what to fix)."""
-        bev = plain(bev)
+        bev = to_plain(bev)
         if not isinstance(bev, Mapping):
             raise EnvConfigError(
                 f"rl.state.bev must be a mapping such as {{size: 32, resolution: 2.0, "
@@ -249,7 +239,7 @@ class StateBuilder:
         roi: tuple[float, float] | None = None,
     ) -> StateBuilder:
         """The builder of ``rl.state`` (None or ``{bev: {...}}``; None/absent bev: today's)."""
-        state = plain(state)
+        state = to_plain(state)
         if state is None:
             state = {}
         if not isinstance(state, Mapping):

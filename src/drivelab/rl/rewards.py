@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from drivelab.rl.observation import SPEED_SCALE, EnvConfigError, plain
+from drivelab.rl.observation import SPEED_SCALE, EnvConfigError
+from drivelab.runs import to_plain
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.record import StepRecorder
 
@@ -256,7 +257,7 @@ class Think2DriveReward:
 
 def make_reward(config: Mapping[str, Any] | None) -> Think2DriveReward | None:
     """``rl.reward`` -> None (the scenario's own reward) or a :class:`Think2DriveReward`."""
-    config = plain(config)
+    config = to_plain(config)
     if config is None:
         return None
     if not isinstance(config, Mapping):

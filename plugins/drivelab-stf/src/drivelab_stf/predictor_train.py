@@ -46,7 +46,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from drivelab.data.schema import CONTROL_DT, TRACK_FEATURES
-from drivelab.errors import CompositionError, DataError, DrivelabError
+from drivelab.errors import CompositionError, DataError
 
 log = logging.getLogger("drivelab_stf.predictor_train")
 PARTS = ("train", "val", "test")
@@ -590,38 +590,30 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
     from hydra.core.hydra_config import HydraConfig
 
     from drivelab.commands.pipeline import _swept
-    from drivelab.runs import git_revision, read_json, write_json_atomic
+    from drivelab.runs import git_revision, read_json, run_status, write_json_atomic
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    status = run_dir / "status.json"
     chash = job_hash(cfg)
     done = read_json(run_dir / "result.json")
     if done and done.get("config_hash") == chash and (run_dir / CHECKPOINT).is_file():
         log.info("%s: finished already (config %s); skipped", run_dir, chash)
         return done
-    write_json_atomic(status, {"status": "running", "config_hash": chash})
-    try:
+    with run_status(run_dir, chash) as status:
+        status.running()
         scores = fit_and_score(cfg, run_dir)
-    except BaseException as exc:
-        error = str(exc) if isinstance(exc, DrivelabError) else f"{type(exc).__name__}: {exc}"
-        write_json_atomic(
-            status, {"status": "failed", "error": error, "error_type": type(exc).__name__}
-        )
-        raise
-    swept = _swept(cfg)
-    name = str(cfg.predictor.name)
-    result = {
-        "experiment": f"stf_predictor/{name}",
-        "overrides": {"predictor": name, "seed": str(cfg.seed), **swept["overrides"]},
-        "predictor": _plain(cfg.predictor),
-        "seed": int(cfg.seed),
-        "scale": str(cfg.get("scale_name", "")),
-        **scores,
-        "config_hash": chash,
-        "git_rev": git_revision(),
-    }
-    write_json_atomic(run_dir / "result.json", result)
-    write_json_atomic(status, {"status": "succeeded", "config_hash": chash})
+        swept = _swept(cfg)
+        name = str(cfg.predictor.name)
+        result = {
+            "experiment": f"stf_predictor/{name}",
+            "overrides": {"predictor": name, "seed": str(cfg.seed), **swept["overrides"]},
+            "predictor": _plain(cfg.predictor),
+            "seed": int(cfg.seed),
+            "scale": str(cfg.get("scale_name", "")),
+            **scores,
+            "config_hash": chash,
+            "git_rev": git_revision(),
+        }
+        write_json_atomic(run_dir / "result.json", result)
     for split, s in scores["test"].items():
         cv = scores["variants"]["constant_velocity"]["test"][split]
         log.info(
