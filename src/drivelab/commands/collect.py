@@ -51,13 +51,14 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import DrivelabError
@@ -256,10 +257,13 @@ def _collect_one(scenario: str, seed: int, root: str, settings: dict[str, Any]) 
     return {**meta, **asdict(info)}
 
 
+def _collect_job(job: tuple[str, int], root: str, settings: dict[str, Any]) -> dict:
+    """:func:`_collect_one` of one (scenario, seed) job, as the job map calls it."""
+    return _collect_one(*job, root, settings)
+
+
 def collect(cfg: DictConfig) -> dict[str, Any]:
     """Collect every planned episode that is not yet on disk (verified); return a summary."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from drivelab.data.manifest import Manifest, ShardSpec, find_parts, part_name
     from drivelab.errors import DataError
 
@@ -327,58 +331,34 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
         if cfg.get("controller") is not None
         else None,
     }
-    failures: list[str] = []
     started = time.perf_counter()
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        transient=False,
-    ) as progress:
-        task = progress.add_task(
-            f"collecting {'expert' if expert is None else expert['planner'] or 'policy'} episodes",
-            total=len(jobs),
-        )
-        if workers == 1:
-            for s, seed in jobs:
-                manifest.add(_collect_one(s, seed, str(root), settings))
-                manifest.save()
-                progress.advance(task)
-        else:
-            import multiprocessing as mp
 
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {
-                    pool.submit(_collect_one, s, seed, str(root), settings): (s, seed)
-                    for s, seed in jobs
-                }
-                for fut in as_completed(futures):
-                    s, seed = futures[fut]
-                    try:
-                        manifest.add(fut.result())
-                        manifest.save()
-                    except Exception as exc:  # noqa: BLE001 - one bad episode must not lose others
-                        failures.append(f"{episode_id(s, seed)}: {type(exc).__name__}: {exc}")
-                        log.error("episode %s failed: %s", episode_id(s, seed), exc)
-                    progress.advance(task)
+    def keep(job: tuple[str, int], record: dict[str, Any]) -> None:
+        manifest.add(record)
+        manifest.save()
+
+    map_jobs(
+        partial(_collect_job, root=str(root), settings=settings),
+        jobs,
+        workers=workers,
+        description=f"collecting {'expert' if expert is None else expert['planner'] or 'policy'} "
+        "episodes",
+        failed="episode(s) failed to collect (the others are saved; run the same command "
+        "again to retry them)",
+        name=lambda job: episode_id(*job),
+        on_result=keep,
+    )
     summary = manifest.summary()
-    summary["collected_now"] = len(jobs) - len(failures)
+    summary["collected_now"] = len(jobs)
     summary["wall_time_s"] = round(time.perf_counter() - started, 2)
     if shard is not None:
         summary["shard"] = str(shard)
-        if not failures:
-            log.info(
-                "shard %s done (%s); once every shard is, `python -m drivelab.collect "
-                "merge=true` (same arguments) writes %s",
-                shard,
-                manifest.path,
-                dataset.path,
-            )
-    if failures:
-        raise DrivelabError(
-            f"{len(failures)} episode(s) failed to collect (the others are saved; run the same "
-            f"command again to retry them): " + "; ".join(failures[:5])
+        log.info(
+            "shard %s done (%s); once every shard is, `python -m drivelab.collect "
+            "merge=true` (same arguments) writes %s",
+            shard,
+            manifest.path,
+            dataset.path,
         )
     return summary
 

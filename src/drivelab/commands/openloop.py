@@ -204,18 +204,14 @@ def predict(
     module: Any, windows: Any, batch_size: int, num_workers: int, device: torch.device
 ) -> dict[str, np.ndarray]:
     """Predicted and logged waypoints, masks and neighbour boxes of every window."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from torch.utils.data import DataLoader
+
+    from drivelab.commands.jobs import progress_bar
 
     model = module.model.to(device).eval()
     loader = DataLoader(windows, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     parts: dict[str, list[np.ndarray]] = {"pred": [], "target": [], "mask": [], "nb": []}
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ) as progress:
+    with progress_bar() as progress:
         task = progress.add_task("open-loop windows", total=len(windows))
         with torch.no_grad():
             for batch in loader:

@@ -40,13 +40,14 @@ import hashlib
 import logging
 import time
 from collections.abc import Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import DataError, DrivelabError
@@ -424,14 +425,16 @@ def cached(root: Path | str, manifest_sha: str, settings: Mapping[str, Any]) -> 
         info = json.loads(meta.read_text())
     except (OSError, ValueError):
         return None
-    if info.get("manifest_sha256") != manifest_sha or info.get("settings") != _plain(settings):
+    if info.get("manifest_sha256") != manifest_sha or info.get("settings") != _as_json(settings):
         return None
     if info.get("npz_sha256") != sha256_of(npz):
         return None
     return info
 
 
-def _plain(value: Any) -> Any:
+def _as_json(value: Any) -> Any:
+    """``value`` as it reads back from JSON (tuples as lists, other objects as strings), so
+    settings compare with the ones stored in raters.json."""
     import json
 
     return json.loads(json.dumps(value, default=str))
@@ -439,8 +442,6 @@ def _plain(value: Any) -> Any:
 
 def build_references(cfg: DictConfig, force: bool = False) -> dict[str, Any]:
     """Write ``<data.root>/raters/references.npz`` + ``raters.json`` (or reuse them)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from drivelab.data.manifest import Manifest
     from drivelab.runs import write_json_atomic
 
@@ -486,28 +487,15 @@ def build_references(cfg: DictConfig, force: bool = False) -> dict[str, Any]:
     workers = max(1, min(int(cfg.get("workers") or 1), len(records)))
     log.info("annotating %d val episodes of %s with %d workers", len(records), root, workers)
     started = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ) as progress:
-        task = progress.add_task("rater references", total=len(records))
-        if workers == 1:
-            for rec in records:
-                results.append(annotate_episode(rec, str(root), settings))
-                progress.advance(task)
-        else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = [
-                    pool.submit(annotate_episode, rec, str(root), settings) for rec in records
-                ]
-                for fut in as_completed(futures):
-                    results.append(fut.result())  # a DataError names its episode
-                    progress.advance(task)
+    results = map_jobs(
+        partial(annotate_episode, root=str(root), settings=settings),
+        records,
+        workers=workers,
+        description="rater references",
+        failed="val episode(s) failed to annotate",
+        name=lambda rec: str(rec.get("episode_id")),
+        error=DataError,
+    )
     results.sort(key=lambda r: r["episode_id"])
     arrays = stack(results, settings["horizon"], manifest_sha)
     meta.unlink(missing_ok=True)  # never a matching json beside a half-replaced npz
@@ -531,7 +519,7 @@ def build_references(cfg: DictConfig, force: bool = False) -> dict[str, Any]:
         "manifest_sha256": manifest_sha,
         "npz": NPZ_NAME,
         "npz_sha256": sha256_of(npz),
-        "settings": _plain(settings),
+        "settings": _as_json(settings),
         "counts": counts,
         "fields": FIELDS,
         "wall_time_s": round(time.perf_counter() - started, 2),
