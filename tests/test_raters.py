@@ -143,7 +143,7 @@ def test_a_second_run_is_cached_and_new_settings_rebuild(dataset, caplog):
 
     npz, _ = paths(data_root(dataset))
     before = npz.stat().st_mtime_ns
-    with caplog.at_level(logging.INFO, logger="drivelab.commands.raters"):
+    with caplog.at_level(logging.INFO, logger="drivelab.raters"):
         info = build_references(config(dataset))
     assert "cached" in caplog.text and npz.stat().st_mtime_ns == before
     assert info["counts"]["frames"] > 0
@@ -202,7 +202,7 @@ def test_openloop_without_references_reports_null_and_can_build_them(dataset, tm
     module = build_module("constant_velocity", cfg, None)
     spec = asdict(module.spec)
     windows = val_windows(cfg, spec)
-    with caplog.at_level(logging.INFO, logger="drivelab.commands.openloop"):
+    with caplog.at_level(logging.INFO, logger="drivelab.openloop"):
         assert trust_region(cfg, module, windows, spec, 16, torch.device("cpu")) is None
     assert "python -m drivelab.raters" in caplog.text
     cfg = config(
