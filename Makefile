@@ -74,10 +74,13 @@ plugins: ## table of installed plugins (group, name, distribution, version, doc)
 sweep: ## a multirun from sweeps/ in parallel jobs (SWEEP=example SCALE=... ARGS="hydra/launcher=slurm ...")
 	$(PY) -m drivelab.train --config-dir sweeps --config-name $(SWEEP) scale=$(SCALE) $(ARGS)
 
+# a study's reference rows (<sweep dir>/references/<agent>/eval.json, what its report reads):
+# drivelab.evaluate without GIFs takes a reference row from the one cache of them,
+# data/references/ (per evaluation setting, shared with the pipeline), and drives it only once
 STUDY_REFS = outputs/sweeps/$(1)-$(SCALE)/references
 define references
-	test -f $(call STUDY_REFS,$(1))/constant_velocity/eval.json || $(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/constant_velocity
-	test -f $(call STUDY_REFS,$(1))/expert/eval.json || $(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/expert
+	$(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/constant_velocity
+	$(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) eval.gifs_per_scenario=0 hydra.run.dir=$(call STUDY_REFS,$(1))/expert
 endef
 
 ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then the report (SCALE=small)
@@ -183,8 +186,8 @@ dreamer: ## Think2Drive: the Dreamer planner on the straight roads (30 min at sm
 T2D_REFS = outputs/sweeps/think2drive-$(SCALE)/references
 T2D_EVAL = eval.scenarios=[main_road_merge,overtake,hard_brake,cut_in,speed_limit] eval.episodes_per_scenario=$(if $(filter smoke,$(SCALE)),1,$(if $(filter paper,$(SCALE)),100,20)) eval.gifs_per_scenario=0
 dreamer-study: ## Think2Drive Table 2: Dreamer vs model-free SAC, same wall-clock budget, 3 seeds -> results/think2drive (+ Fig. 2)
-	test -f $(T2D_REFS)/constant_velocity/eval.json || $(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/constant_velocity
-	test -f $(T2D_REFS)/expert/eval.json || $(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/expert
+	$(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/constant_velocity
+	$(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/expert
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/think2drive.yaml --scale $(SCALE); \
 	  $(PY) -m drivelab_dreamer.figures imagine --ckpt outputs/sweeps/think2drive-$(SCALE)/think2drive/dreamer/seed_0/checkpoints/last.ckpt --out results/think2drive/fig2.png; exit $$status

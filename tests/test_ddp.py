@@ -37,7 +37,7 @@ class SaveBuffers(Callback):
 
 
 def test_the_strategy_gets_find_unused_parameters_from_the_components_declaration():
-    from drivelab.commands.train import _ddp_strategy
+    from drivelab.training.trainer import ddp_strategy as _ddp_strategy
     from drivelab_tex.emoe import ExperienceMoEPlanner
     from drivelab_tex.planners import GatedMoEPlanner, SingleDecoderPlanner
 

@@ -217,8 +217,9 @@ def test_result_hash_follows_the_overrides(tmp_path):
 
 
 def test_reference_rows_are_cached_per_override(default_settings, tmp_path, monkeypatch):
+    from dataclasses import replace
+
     from drivelab.commands import evaluate as ev
-    from drivelab.commands import pipeline
 
     calls = []
 
@@ -228,18 +229,72 @@ def test_reference_rows_are_cached_per_override(default_settings, tmp_path, monk
 
     monkeypatch.setattr(ev, "evaluate", fake_evaluate)
     cfg = _cfg(f"paths.data_dir={tmp_path}")
-    harder = {**default_settings, "env_overrides": {"cut_in": {"cut_gap": [2.0, 3.0]}}}
-    elsewhere = {**default_settings, "env_overrides": {"overtake": {"left_vehicles": [4, 4]}}}
-    plain = pipeline._reference("expert", cfg, default_settings, ["cut_in"], 2)
+    base = replace(ev.EvalSettings.from_config(cfg), scenarios=["cut_in"], episodes=2)
+    assert base.agent() == default_settings
+    harder = replace(base, env_overrides={"cut_in": {"cut_gap": [2.0, 3.0]}})
+    elsewhere = replace(base, env_overrides={"overtake": {"left_vehicles": [4, 4]}})
+    cache = tmp_path / "references"
+    plain = ev.reference_report("expert", base, cache)
     assert (
-        pipeline._reference("expert", cfg, harder, ["cut_in"], 2)["env_overrides"]
-        == harder["env_overrides"]
+        ev.reference_report("expert", harder, cache)["env_overrides"] == harder.env_overrides
     )  # not the cached default-traffic row
-    assert pipeline._reference("expert", cfg, default_settings, ["cut_in"], 2) == plain
+    assert ev.reference_report("expert", base, cache) == plain
     # an override of a scenario that is not evaluated changes nothing
-    assert pipeline._reference("expert", cfg, elsewhere, ["cut_in"], 2) == plain
-    assert calls == [{}, harder["env_overrides"]]
-    assert len(list((tmp_path / "references").glob("expert-*.json"))) == 2
+    assert ev.reference_report("expert", elsewhere, cache) == plain
+    assert calls == [{}, harder.env_overrides]
+    assert len(list(cache.glob("expert-*.json"))) == 2
+
+
+def test_the_evaluate_command_takes_a_reference_row_from_the_one_cache(tmp_path, monkeypatch):
+    """The Makefile's study references (agent=expert eval.gifs_per_scenario=0) and the
+    pipeline's rows share data_dir/references: the second asks drive nothing."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    from drivelab.commands import evaluate as ev
+    from drivelab.config import compose
+
+    calls = []
+
+    def fake_evaluate(kind, settings, *args, **kwargs):
+        calls.append((kind, kwargs.get("label")))
+        return {"agent": kind, "overall": {"driving_score": 1.0}}
+
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    monkeypatch.setattr(ev, "print_report", lambda reports: None)
+
+    def command(run_dir, *overrides):
+        cfg = compose(
+            [
+                "scale=smoke",
+                "data=synthetic",
+                f"paths.root_dir={tmp_path}",
+                f"paths.output_dir={run_dir}",
+                "+eval.shard=null",
+                *overrides,
+            ],
+            config_name="evaluate",
+            return_hydra_config=True,
+        )
+        with open_dict(cfg):
+            cfg.hydra.runtime.output_dir = str(run_dir)
+        HydraConfig().set_config(cfg)
+        with open_dict(cfg):
+            del cfg["hydra"]
+        try:
+            return ev.run(cfg)
+        finally:
+            HydraConfig.instance().cfg = None
+
+    refs = ("agent=expert", "eval.gifs_per_scenario=0")
+    first = command(tmp_path / "study_a" / "expert", *refs)
+    again = command(tmp_path / "study_b" / "expert", *refs)
+    assert calls == [("expert", "expert")]  # driven once, then read from the cache
+    assert first == again and first["overall"] == {"driving_score": 1.0}
+    assert (tmp_path / "study_b" / "expert" / "eval.json").is_file()
+    assert len(list((tmp_path / "data" / "references").glob("expert-*.json"))) == 1
+    command(tmp_path / "gifs", "agent=expert", "eval.gifs_per_scenario=1")
+    assert len(calls) == 2  # GIFs are drawn while driving: no cache
 
 
 EVAL = [

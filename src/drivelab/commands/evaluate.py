@@ -22,31 +22,57 @@ same as one process (docs/sharding.md).
 default suite; drivelab's commands turn the plain form into Hydra's ``++``,
 :func:`drivelab.config.cli.plain_env_overrides`). Overrides are validated before any episode runs
 and recorded in ``eval.json`` (``env_overrides``).
+
+The reference rows (``agent=expert|oracle|constant_velocity``) do not depend on a model:
+:func:`reference_report` caches each once per evaluation setting in
+``<paths.data_dir>/references/`` (the command reads it when it draws no GIFs,
+``eval.gifs_per_scenario=0``, as the Makefile's study references do).
+:func:`evaluate_checkpoint` is a training job's whole evaluation of its checkpoint (closed
+loop beside the reference rows, open loop, ``eval.variants``); :class:`EvalSettings` is one
+evaluation's typed settings.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
+from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
-from drivelab.errors import DrivelabError
+from drivelab.errors import CompositionError, DrivelabError
 from drivelab.eval.rollout import build_agent, lockstep_batches, run_episode, run_episodes
-from drivelab.runs import write_json_atomic
+from drivelab.runs import read_json, to_plain, write_json_atomic
 
 if TYPE_CHECKING:
     from drivelab.data.manifest import ShardSpec
 
 log = logging.getLogger("drivelab.evaluate")
-AGENTS = ("expert", "oracle", "constant_velocity", "checkpoint")
-__all__ = ["AGENTS", "build_agent", "eval_settings", "evaluate", "run_episode", "run_episodes"]
+#: the reference rows beside a model's: they do not depend on the model (cached)
+REFERENCES = ("expert", "oracle", "constant_velocity")
+AGENTS = (*REFERENCES, "checkpoint")
+__all__ = [
+    "AGENTS",
+    "REFERENCES",
+    "EvalSettings",
+    "build_agent",
+    "eval_settings",
+    "evaluate",
+    "evaluate_agent",
+    "evaluate_checkpoint",
+    "reference_report",
+    "run_episode",
+    "run_episodes",
+]
 
 
 def evaluate(
@@ -68,8 +94,6 @@ def evaluate(
     With ``out_dir`` and ``gifs_per_scenario`` > 0, each scenario's first episodes and its
     worst get a GIF (:func:`episode_gifs`).
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from drivelab.sim.suite import check_env_overrides, probe_env_overrides
 
     # "factory": an outside agent built in each worker from settings["agent_factory"]
@@ -96,39 +120,18 @@ def evaluate(
             )
         jobs = shard.take(jobs)
     batches = lockstep_batches(jobs, int(settings.get("batch_envs", 1)), workers)
-    summaries: list[dict[str, Any]] = []
-    failures: list[str] = []
     started = time.perf_counter()
     out = str(out_dir) if out_dir else None
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ) as progress:
-        task = progress.add_task(f"evaluating {label or kind}", total=len(jobs))
-        if workers <= 1:
-            for part in batches:
-                summaries += run_episodes(kind, part, settings, out)
-                progress.advance(task, len(part))
-        else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {
-                    pool.submit(run_episodes, kind, part, settings, out): part for part in batches
-                }
-                for fut in as_completed(futures):
-                    try:
-                        summaries += fut.result()
-                    except Exception as exc:  # noqa: BLE001 - report, keep the other batches
-                        names = ", ".join(f"{s}-{seed}" for s, seed, _ in futures[fut])
-                        failures.append(f"{names}: {type(exc).__name__}: {exc}")
-                    progress.advance(task, len(futures[fut]))
-    if failures:
-        raise DrivelabError(
-            f"{len(failures)} evaluation batch(es) crashed: " + "; ".join(failures[:5])
-        )
+    parts = map_jobs(
+        partial(run_episodes, kind, settings=settings, out_dir=out),
+        batches,
+        workers=workers,
+        description=f"evaluating {label or kind}",
+        failed="evaluation batch(es) crashed",
+        name=lambda part: ", ".join(f"{s}-{seed}" for s, seed, _ in part),
+        size=len,
+    )
+    summaries = [e for part in parts for e in part]
     summaries.sort(key=lambda e: (e["scenario"], e["seed"]))
     gifs = (
         episode_gifs(kind, summaries, jobs, settings, Path(out_dir))
@@ -260,39 +263,219 @@ def episode_gifs(
     return gifs
 
 
-def _plain_node(node: Any) -> dict[str, Any]:
-    """A config mapping (or None) as a plain dict."""
-    if node is None:
-        return {}
-    return (
-        dict(OmegaConf.to_container(node, resolve=True))
-        if OmegaConf.is_config(node)
-        else dict(node)
-    )
+#: the agent settings a worker reads (:func:`drivelab.eval.rollout.build_agent`)
+AGENT_KEYS = (
+    "controller",
+    "recorder",
+    "spec",
+    "reference_model",
+    "ckpt",
+    "plan_every",
+    "planner_overrides",
+    "batch_envs",
+    "env_overrides",
+)
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """One closed-loop evaluation: the plan (scenarios, episodes per scenario from
+    ``first_seed``, worker processes, GIFs per scenario) and the agent's settings, plain
+    values that pickle to the workers (:meth:`agent`)."""
+
+    scenarios: list[str]
+    episodes: int
+    first_seed: int
+    workers: int
+    controller: dict[str, Any]
+    recorder: dict[str, Any]
+    spec: dict[str, Any]
+    reference_model: dict[str, Any] | None = None
+    ckpt: str | None = None
+    plan_every: int = 1
+    #: inference-time planner arguments for a checkpoint (drivelab.checkpoint.load_model)
+    planner_overrides: dict[str, Any] = field(default_factory=dict)
+    batch_envs: int = 1
+    #: {scenario: {highway-env key: value}}, validated; evaluation only (not collection)
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    gifs_per_scenario: int = 0
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig, ckpt: str | None = None) -> EvalSettings:
+        """The ``eval`` node's plan (``eval.scenarios``, default the whole suite) and the
+        agent settings of :func:`eval_settings`."""
+        from drivelab.sim.suite import suite_names
+
+        return cls(
+            scenarios=list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else suite_names(),
+            episodes=int(cfg.eval.episodes_per_scenario),
+            first_seed=int(cfg.eval.first_seed),
+            workers=int(cfg.workers),
+            gifs_per_scenario=int(cfg.eval.gifs_per_scenario),
+            **eval_settings(cfg, ckpt),
+        )
+
+    def agent(self) -> dict[str, Any]:
+        """The settings dict a worker reads (:data:`AGENT_KEYS`)."""
+        return {k: getattr(self, k) for k in AGENT_KEYS}
 
 
 def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
-    """Plain-dict settings a worker needs (picklable: no OmegaConf objects)."""
+    """Plain-dict agent settings a worker needs (picklable: no OmegaConf objects)."""
     from drivelab.sim.suite import check_env_overrides
 
-    spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
-    model = OmegaConf.to_container(cfg.model, resolve=True)
-    assert isinstance(model, dict) and isinstance(spec, dict)
-    reference = dict(model)
-    reference["planner"] = OmegaConf.to_container(cfg.eval.reference_planner, resolve=True)
+    model = to_plain(cfg.model)
+    reference = {**model, "planner": to_plain(cfg.eval.reference_planner)}
     return {
-        "controller": OmegaConf.to_container(cfg.controller, resolve=True),
-        "recorder": OmegaConf.to_container(cfg.collect.recorder, resolve=True),
-        "spec": spec,
+        "controller": to_plain(cfg.controller),
+        "recorder": to_plain(cfg.collect.recorder),
+        "spec": to_plain(cfg.data.spec),
         "reference_model": reference,
         "ckpt": ckpt,
         "plan_every": int(cfg.eval.plan_every),
-        # inference-time planner arguments for a checkpoint (drivelab.checkpoint.load_model)
-        "planner_overrides": _plain_node(cfg.eval.get("planner_overrides")),
+        "planner_overrides": dict(to_plain(cfg.eval.get("planner_overrides")) or {}),
         "batch_envs": int(cfg.eval.get("batch_envs", 1)),
-        # {scenario: {highway-env key: value}}, validated; evaluation only (not collection)
         "env_overrides": check_env_overrides(cfg.eval.get("env_overrides")),
     }
+
+
+def evaluate_agent(
+    kind: str,
+    settings: EvalSettings,
+    *,
+    out_dir: Path | None = None,
+    label: str | None = None,
+    shard: ShardSpec | None = None,
+) -> dict[str, Any]:
+    """:func:`evaluate` of ``settings``'s plan (GIFs only where there is an ``out_dir``)."""
+    return evaluate(
+        kind,
+        settings.agent(),
+        settings.scenarios,
+        settings.episodes,
+        settings.first_seed,
+        settings.workers,
+        out_dir,
+        settings.gifs_per_scenario if out_dir else 0,
+        label=label,
+        shard=shard,
+    )
+
+
+def reference_rows(value: Any) -> list[str]:
+    """``eval.references``: a list of reference agents, ``true`` (all of REFERENCES) or
+    ``false`` / empty (none)."""
+    if value is True:
+        return list(REFERENCES)
+    if value in (False, None):
+        return []
+    names = [str(v) for v in value]
+    unknown = [n for n in names if n not in REFERENCES]
+    if unknown:
+        raise CompositionError(
+            f"eval.references names unknown agents {unknown}; choose from "
+            f"{list(REFERENCES)} (or true / false)."
+        )
+    return names
+
+
+def reference_report(kind: str, settings: EvalSettings, cache_dir: Path) -> dict[str, Any]:
+    """A reference row (expert, oracle, constant velocity): computed once per evaluation
+    setting and cached as ``cache_dir/<kind>-<key>.json`` (``<data_dir>/references``, the
+    one cache of the pipeline's rows and of the studies'), since it does not depend on
+    the model."""
+    key_src = {
+        "kind": kind,
+        "scenarios": list(settings.scenarios),
+        "episodes": settings.episodes,
+        "first_seed": settings.first_seed,
+        "controller": settings.controller,
+        "recorder": settings.recorder,
+        "spec": settings.spec,
+        "plan_every": settings.plan_every if kind == "constant_velocity" else None,
+        "planner": (settings.reference_model or {}).get("planner") if kind != "expert" else None,
+    }
+    overrides = {s: o for s, o in settings.env_overrides.items() if s in settings.scenarios}
+    if overrides:  # only then: the default-traffic rows keep the cache keys they had
+        key_src["env_overrides"] = overrides
+    key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
+    cache = Path(cache_dir) / f"{kind}-{key}.json"
+    cached = read_json(cache)
+    if cached is not None:
+        log.info("reference %s: cached %s", kind, cache)
+        return cached
+    report = evaluate_agent(kind, settings, label=kind)
+    write_json_atomic(cache, report)
+    return report
+
+
+def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
+    the val split of the training data's target dataset (drivelab.commands.openloop)."""
+    from drivelab.checkpoint import load_model
+    from drivelab.commands.openloop import openloop_report, target_config
+
+    module = load_model(ckpt, overrides)
+    return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
+
+
+def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
+    """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
+    from drivelab.checkpoint import load_model
+
+    variants = to_plain(cfg.eval.get("variants")) or {}
+    if variants and not callable(getattr(load_model(ckpt).model.planner, "set_inference", None)):
+        log.info(
+            "eval.variants: planner %s has no inference arguments; skipping them",
+            cfg.model.planner.name,
+        )
+        return {}
+    return dict(variants)
+
+
+def evaluate_checkpoint(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
+    """A training job's evaluation of its checkpoint: the closed loop (``eval.closed_loop``,
+    into ``run_dir/eval``) beside the reference rows (``eval.references``, cached under
+    ``paths.data_dir``), the open loop (``eval.openloop``), and each of ``eval.variants``
+    (the same checkpoint with other planner inference arguments, e.g. Open X-AV's N
+    proposals) the same way, under ``variants.<name>``."""
+    started = time.perf_counter()
+    settings = EvalSettings.from_config(cfg, str(ckpt))
+    closed, opened = bool(cfg.eval.get("closed_loop", True)), bool(cfg.eval.get("openloop"))
+    label = f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})"
+    report: dict[str, Any] = {"ckpt": str(ckpt)}
+    shown = []
+    if closed:
+        model = evaluate_agent("checkpoint", settings, out_dir=run_dir / "eval", label=label)
+        cache = Path(cfg.paths.data_dir) / "references"
+        refs = {
+            k: reference_report(k, settings, cache)
+            for k in reference_rows(cfg.eval.get("references", True))
+        }
+        report.update(model)
+        report["references"] = {
+            k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
+            for k, r in refs.items()
+        }
+        shown = [model, *refs.values()]
+    if opened:
+        report["openloop"] = _openloop(cfg, ckpt, settings.planner_overrides)
+    variants = {}
+    for name, overrides in _variants(cfg, ckpt).items():
+        v: dict[str, Any] = {"planner_overrides": overrides}
+        if closed:
+            variant = replace(settings, planner_overrides=overrides)
+            v.update(evaluate_agent("checkpoint", variant, label=f"{label} {name}"))
+            shown.append(v)
+        if opened:
+            v["openloop"] = _openloop(cfg, ckpt, overrides)
+        variants[name] = v
+    if variants:
+        report["variants"] = variants
+    if shown:
+        print_report(shown)
+    report["evaluation_wall_time_s"] = round(time.perf_counter() - started, 2)
+    return report
 
 
 def print_report(reports: list[dict[str, Any]]) -> None:
@@ -360,30 +543,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         return report
     kind = str(cfg.agent)
     ckpt = cfg.get("ckpt")
-    settings = eval_settings(cfg, ckpt)  # validates eval.env_overrides first
+    settings = EvalSettings.from_config(cfg, ckpt)  # validates eval.env_overrides first
+    if cfg.get("episodes"):
+        settings = replace(settings, episodes=int(cfg.episodes))
     if kind == "checkpoint":
         if not ckpt:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
         from drivelab.checkpoint import load_model
 
-        load_model(ckpt, settings["planner_overrides"])  # fail here, not in a worker
-    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else None
-    if scenarios is None:
-        from drivelab.sim.suite import suite_names
-
-        scenarios = suite_names()
-    episodes = int(cfg.get("episodes") or cfg.eval.episodes_per_scenario)
-    report = evaluate(
-        kind,
-        settings,
-        scenarios,
-        episodes,
-        int(cfg.eval.first_seed),
-        int(cfg.workers),
-        run_dir,
-        int(cfg.eval.gifs_per_scenario),
-        shard=shard,
-    )
+        load_model(ckpt, settings.planner_overrides)  # fail here, not in a worker
+    if kind in REFERENCES and shard is None and settings.gifs_per_scenario == 0:
+        # a reference row without GIFs (a study's, Makefile): the pipeline's cache
+        report = reference_report(kind, settings, Path(cfg.paths.data_dir) / "references")
+    else:
+        report = evaluate_agent(kind, settings, out_dir=run_dir, shard=shard)
     report["ckpt"] = ckpt
     name = "eval.json" if shard is None else part_name(shard)
     write_json_atomic(run_dir / name, report)
@@ -416,7 +589,6 @@ def merge(run_dir: Path) -> dict[str, Any]:
     import os
 
     from drivelab.data.manifest import ShardSpec
-    from drivelab.runs import read_json
 
     found = sorted(
         {*run_dir.glob("eval.part-*-of-*.json"), *run_dir.glob("*/eval.part-*-of-*.json")}

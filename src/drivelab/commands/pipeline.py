@@ -4,7 +4,8 @@
 2. train the configured experiment (``drivelab.commands.train``: metrics.json, checkpoints);
 3. drive the best checkpoint closed-loop through the suite, beside the reference rows
    (expert, waypoint oracle, constant velocity; cached per evaluation setting under the
-   data root, since they do not depend on the model);
+   data root, since they do not depend on the model):
+   :func:`drivelab.commands.evaluate.evaluate_checkpoint`;
 4. print DS, SR and per-ability success side by side and write ``eval.json`` in the run dir;
 5. write ``result.json``: the one file a study's report step reads (experiment, seed, the
    swept values, closed-loop metrics, Table 3's specialisation metrics, validation metrics).
@@ -29,11 +30,19 @@ from typing import Any
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from drivelab.commands.evaluate import evaluate_checkpoint
 from drivelab.config.cli import hydra_entry
-from drivelab.runs import config_hash, git_revision, read_json, write_json_atomic
+from drivelab.runs import (
+    RunStatus,
+    config_hash,
+    git_revision,
+    is_rank_zero,
+    read_json,
+    run_status,
+    write_json_atomic,
+)
 
 log = logging.getLogger("drivelab.pipeline")
-REFERENCES = ("expert", "oracle", "constant_velocity")
 #: eval keys newer than the studies' results, with their defaults (see result_hash)
 NEW_EVAL_DEFAULTS = {
     "planner_overrides": {},
@@ -45,66 +54,6 @@ NEW_EVAL_DEFAULTS = {
 
 def _uses_expert_data(cfg: DictConfig) -> bool:
     return "root" in cfg.data and "EpisodeSource" in str(cfg.data.source.get("_target_", ""))
-
-
-def _reference(
-    kind: str, cfg: DictConfig, settings: dict[str, Any], scenarios: list[str], episodes: int
-) -> dict[str, Any]:
-    """A reference row, computed once per evaluation setting and cached under the data root."""
-    from drivelab.commands import evaluate as ev
-
-    key_src = {
-        "kind": kind,
-        "scenarios": scenarios,
-        "episodes": episodes,
-        "first_seed": int(cfg.eval.first_seed),
-        "controller": settings["controller"],
-        "recorder": settings["recorder"],
-        "spec": settings["spec"],
-        "plan_every": settings["plan_every"] if kind == "constant_velocity" else None,
-        "planner": settings["reference_model"]["planner"] if kind != "expert" else None,
-    }
-    overrides = {s: o for s, o in (settings.get("env_overrides") or {}).items() if s in scenarios}
-    if overrides:  # only then: the default-traffic rows keep the cache keys they had
-        key_src["env_overrides"] = overrides
-    key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()[:12]
-    cache = Path(cfg.paths.data_dir) / "references" / f"{kind}-{key}.json"
-    cached = read_json(cache)
-    if cached is not None:
-        log.info("reference %s: cached %s", kind, cache)
-        return cached
-    report = ev.evaluate(
-        kind,
-        settings,
-        scenarios,
-        episodes,
-        int(cfg.eval.first_seed),
-        int(cfg.workers),
-        None,
-        gifs_per_scenario=0,
-        label=kind,
-    )
-    write_json_atomic(cache, report)
-    return report
-
-
-def reference_rows(value: Any) -> list[str]:
-    """``eval.references``: a list of reference agents, ``true`` (all of REFERENCES) or
-    ``false`` / empty (none)."""
-    from drivelab.errors import CompositionError
-
-    if value is True:
-        return list(REFERENCES)
-    if value in (False, None):
-        return []
-    names = [str(v) for v in value]
-    unknown = [n for n in names if n not in REFERENCES]
-    if unknown:
-        raise CompositionError(
-            f"eval.references names unknown agents {unknown}; choose from "
-            f"{list(REFERENCES)} (or true / false)."
-        )
-    return names
 
 
 def _swept(cfg: DictConfig) -> dict[str, Any]:
@@ -224,96 +173,6 @@ def prepare_plugins(cfg: DictConfig) -> None:
             prepare(node, cfg)
 
 
-def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
-    """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
-    the val split of the training data's target dataset (drivelab.commands.openloop)."""
-    from drivelab.checkpoint import load_model
-    from drivelab.commands.openloop import openloop_report, target_config
-
-    module = load_model(ckpt, overrides)
-    return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
-
-
-def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
-    """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
-    from omegaconf import OmegaConf
-
-    from drivelab.checkpoint import load_model
-
-    node = cfg.eval.get("variants")
-    variants = OmegaConf.to_container(node, resolve=True) if node is not None else {}
-    if variants and not callable(getattr(load_model(ckpt).model.planner, "set_inference", None)):
-        log.info(
-            "eval.variants: planner %s has no inference arguments; skipping them",
-            cfg.model.planner.name,
-        )
-        return {}
-    return dict(variants)
-
-
-def evaluate_checkpoint(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
-    """The job's evaluation of its checkpoint: the closed loop (``eval.closed_loop``) beside
-    the reference rows, the open loop (``eval.openloop``), and each of ``eval.variants``
-    (the same checkpoint with other planner inference arguments, e.g. Open X-AV's N
-    proposals) the same way, under ``variants.<name>``."""
-    import time
-
-    from drivelab.commands import evaluate as ev
-    from drivelab.sim.suite import suite_names
-
-    started = time.perf_counter()
-    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else suite_names()
-    episodes = int(cfg.eval.episodes_per_scenario)
-    settings = ev.eval_settings(cfg, str(ckpt))
-    closed, opened = bool(cfg.eval.get("closed_loop", True)), bool(cfg.eval.get("openloop"))
-    label = f"model ({cfg.model.temporal.name}+{cfg.model.planner.name})"
-
-    def drive(overrides: dict[str, Any], out: Path | None, name: str) -> dict[str, Any]:
-        return ev.evaluate(
-            "checkpoint",
-            {**settings, "planner_overrides": overrides},
-            scenarios,
-            episodes,
-            int(cfg.eval.first_seed),
-            int(cfg.workers),
-            out,
-            int(cfg.eval.gifs_per_scenario) if out else 0,
-            label=name,
-        )
-
-    report: dict[str, Any] = {"ckpt": str(ckpt)}
-    shown = []
-    if closed:
-        model = drive(settings["planner_overrides"], run_dir / "eval", label)
-        refs = {
-            k: _reference(k, cfg, settings, scenarios, episodes)
-            for k in reference_rows(cfg.eval.get("references", True))
-        }
-        report.update(model)
-        report["references"] = {
-            k: {s: r[s] for s in ("overall", "per_scenario", "per_ability")}
-            for k, r in refs.items()
-        }
-        shown = [model, *refs.values()]
-    if opened:
-        report["openloop"] = _openloop(cfg, ckpt, settings["planner_overrides"])
-    variants = {}
-    for name, overrides in _variants(cfg, ckpt).items():
-        v: dict[str, Any] = {"planner_overrides": overrides}
-        if closed:
-            v.update(drive(overrides, None, f"{label} {name}"))
-            shown.append(v)
-        if opened:
-            v["openloop"] = _openloop(cfg, ckpt, overrides)
-        variants[name] = v
-    if variants:
-        report["variants"] = variants
-    if shown:
-        ev.print_report(shown)
-    report["evaluation_wall_time_s"] = round(time.perf_counter() - started, 2)
-    return report
-
-
 def main_job(cfg: DictConfig) -> dict[str, Any]:
     """One job of a study: skipped when its ``result.json`` matches its config, else run;
     a failure at any step leaves ``status.json`` failed (with the error), so that re-running
@@ -328,26 +187,13 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
     if done:  # another config's (or resume=false): never left for the report if this one fails
         (run_dir / "result.json").replace(run_dir / "result.previous.json")
         log.info("%s: result.json of another config moved to result.previous.json", run_dir)
-    before = read_json(run_dir / "status.json")
-    try:
-        return _run_job(cfg, run_dir, chash)
-    except BaseException as exc:
-        status = read_json(run_dir / "status.json")
-        # train.run and run_stages record their own failures; the rest (collection,
-        # evaluation, a bad override found first) is recorded here
-        if status is None or status == before or status.get("status") != "failed":
-            write_json_atomic(
-                run_dir / "status.json",
-                {
-                    "status": "failed",
-                    "error": f"{type(exc).__name__}: {exc}",
-                    "error_type": type(exc).__name__,
-                },
-            )
-        raise
+    # train.run and run_stages record their own status too (the same error on a failure);
+    # this one also covers collection, evaluation and a bad override found first
+    with run_status(run_dir, chash, writes=is_rank_zero()) as status:
+        return _run_job(cfg, run_dir, status)
 
 
-def _run_job(cfg: DictConfig, run_dir: Path, chash: str) -> dict[str, Any]:
+def _run_job(cfg: DictConfig, run_dir: Path, status: RunStatus) -> dict[str, Any]:
     """Collect if needed, train (or run the stages), evaluate, write result.json."""
     from drivelab.commands import train as tr
     from drivelab.config.checks import check_config
@@ -381,23 +227,15 @@ def _run_job(cfg: DictConfig, run_dir: Path, chash: str) -> dict[str, Any]:
     ):  # a multi-stage recipe (drivelab.commands.stages): the last stage is evaluated
         from drivelab.commands.stages import run_stages
 
-        # the job's own status (its stages keep theirs in their dirs): the report finds it
-        write_json_atomic(run_dir / "status.json", {"status": "running", "config_hash": chash})
-        try:
-            stages = run_stages(cfg, run_dir)
-        except BaseException as exc:
-            write_json_atomic(
-                run_dir / "status.json",
-                {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "config_hash": chash},
-            )
-            raise
+        status.running()  # the job's own status (its stages keep theirs in their dirs)
+        stages = run_stages(cfg, run_dir)
         train_dir = Path(list(stages.values())[-1]["dir"])
     else:
         tr.run(cfg)  # exits non-zero itself on a config error
     ckpt = train_dir / "checkpoints" / "best.ckpt"
     if not ckpt.is_file():
         ckpt = train_dir / "checkpoints" / "last.ckpt"
-    report = evaluate_checkpoint(cfg, ckpt, run_dir)
+    report = evaluate_checkpoint(cfg, ckpt, run_dir)  # references, variants, open loop
     report["stages"] = {
         name: {
             "dir": s["dir"],
@@ -409,9 +247,7 @@ def _run_job(cfg: DictConfig, run_dir: Path, chash: str) -> dict[str, Any]:
         for name, s in stages.items()
     }
     write_json_atomic(run_dir / "eval.json", report)
-    write_result(cfg, run_dir, report, chash)
-    if stages:
-        write_json_atomic(run_dir / "status.json", {"status": "succeeded", "config_hash": chash})
+    write_result(cfg, run_dir, report, status.config_hash)
     log.info("run dir: %s (checkpoint, metrics.json, eval.json, result.json)", run_dir)
     return report
 

@@ -18,30 +18,33 @@ from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DrivelabError
-from drivelab.runs import config_hash, git_revision, read_json, write_json_atomic
+from drivelab.runs import (
+    config_hash,
+    git_revision,
+    read_json,
+    run_status,
+    to_plain,
+    write_json_atomic,
+)
 
 log = logging.getLogger("drivelab.rl")
 
 
-def _plain(node: Any) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-
-
 def rl_settings(cfg: DictConfig) -> dict[str, Any]:
     """The module's ``rl`` hyper-parameters: the training keys and the environment's."""
-    rl = dict(_plain(cfg.rl))
-    env = dict(_plain(cfg.env))
+    rl = dict(to_plain(cfg.rl))
+    env = dict(to_plain(cfg.env))
     rl.pop("predictor", None)
     return {**rl, **env, "seed": int(cfg.seed)}
 
 
 def predictor_node(cfg: DictConfig) -> dict[str, Any] | None:
     """The predictor's config from its checkpoint (``rl.predictor.ckpt``), or None."""
-    node = _plain(cfg.rl.get("predictor"))
+    node = to_plain(cfg.rl.get("predictor"))
     if not node:
         return None
     ckpt = node.get("ckpt") if isinstance(node, dict) else None
@@ -65,7 +68,7 @@ def build_module(cfg: DictConfig):
     """The :class:`ReinforcementModule`, the predictor's weights loaded from its checkpoint."""
     from drivelab.training.reinforcement import ReinforcementModule
 
-    model = _plain(cfg.model)
+    model = to_plain(cfg.model)
     predictor = predictor_node(cfg)
     module = ReinforcementModule(model=model, rl=rl_settings(cfg), predictor=predictor)
     if predictor is not None:
@@ -114,7 +117,7 @@ def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
     from drivelab.sim.suite import check_env_overrides
 
     return {
-        "controller": _plain(cfg.controller),
+        "controller": to_plain(cfg.controller),
         "recorder": {},
         "spec": {"horizon": 4, "ego_dim": EGO_DIM, "goal_dim": GOAL_DIM},
         "reference_model": None,
@@ -128,26 +131,18 @@ def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
 
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build, train (resuming), return the metrics.json content."""
-    from drivelab.commands.train import (
-        _instantiate,
-        callbacks_and_loggers,
-        finish_loggers,
-        resume_path,
-        start_run,
-    )
+    from drivelab.commands.train import resume_path, start_run
     from drivelab.training.reinforcement import epochs_for
+    from drivelab.training.trainer import build_trainer, finish_loggers
 
     started = time.perf_counter()
     start_run(cfg)
     module = build_module(cfg)
     module.run_dir = run_dir
-    callbacks, loggers = callbacks_and_loggers(cfg)
-    trainer = _instantiate(
-        cfg.trainer,
-        "trainer",
-        callbacks=callbacks,
-        logger=loggers or False,
-        default_root_dir=str(run_dir),
+    trainer, loggers = build_trainer(
+        cfg,
+        run_dir,
+        module,
         max_epochs=epochs_for(cfg.rl.env_steps, cfg.rl.steps_per_epoch, cfg.rl.num_envs),
     )
     ckpt_path = resume_path(cfg, run_dir / "checkpoints" / "last.ckpt")
@@ -174,19 +169,20 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
 
 def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
+    """The trained policy through the evaluator on ``eval.scenarios`` (default the training
+    scenarios), into ``run_dir/eval``."""
     from drivelab.commands import evaluate as ev
 
-    scenarios = list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else list(cfg.env.scenarios)
-    report = ev.evaluate(
-        "checkpoint",
-        eval_settings(cfg, str(ckpt)),
-        scenarios,
-        int(cfg.eval.episodes_per_scenario),
-        int(cfg.eval.first_seed),
-        int(cfg.workers),
-        run_dir / "eval",
-        int(cfg.eval.gifs_per_scenario),
-        label=f"model ({cfg.model.planner.name})",
+    settings = ev.EvalSettings(
+        scenarios=list(cfg.eval.get("scenarios") or cfg.env.scenarios),
+        episodes=int(cfg.eval.episodes_per_scenario),
+        first_seed=int(cfg.eval.first_seed),
+        workers=int(cfg.workers),
+        gifs_per_scenario=int(cfg.eval.gifs_per_scenario),
+        **eval_settings(cfg, str(ckpt)),
+    )
+    report = ev.evaluate_agent(
+        "checkpoint", settings, out_dir=run_dir / "eval", label=f"model ({cfg.model.planner.name})"
     )
     report["ckpt"] = str(ckpt)
     ev.print_report([report])
@@ -225,23 +221,15 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
     from drivelab.config.checks import check_config, raise_all
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    status_path = run_dir / "status.json"
     chash = config_hash(cfg)
     done = read_json(run_dir / "result.json")
     if done and done.get("result_hash") == chash and cfg.get("resume", True):
         log.info("%s already holds result.json for this config: skipping", run_dir)
         return done
-    try:
+    with run_status(run_dir, chash) as status:
         check_config(cfg, "rl", run_dir)
         raise_all(rl_problems(cfg))
-        previous = read_json(status_path)
-        if previous and previous.get("config_hash") not in (None, chash) and cfg.get("resume"):
-            raise CompositionError(
-                f"{run_dir} holds a run of a different config (hash "
-                f"{previous['config_hash']}, now {chash}); resuming would mix them. Pick a new "
-                f"hydra.run.dir, or pass resume=false to start over there."
-            )
-        write_json_atomic(status_path, {"status": "running", "config_hash": chash})
+        status.running(resume=bool(cfg.get("resume")))
         metrics = fit(cfg, run_dir)
         metrics["predictor"] = (predictor_node(cfg) or {}).get("name")
         metrics.update(config_hash=chash, git_rev=git_revision())
@@ -251,18 +239,6 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
             report = evaluate_policy(cfg, run_dir / "checkpoints" / "last.ckpt", run_dir)
             write_json_atomic(run_dir / "eval.json", report)
             write_result(cfg, run_dir, report, chash)
-    except BaseException as exc:
-        write_json_atomic(
-            status_path,
-            {
-                "status": "failed",
-                "error": f"{type(exc).__name__}: {exc}",
-                "error_type": type(exc).__name__,
-                "config_hash": chash,
-            },
-        )
-        raise
-    write_json_atomic(status_path, {"status": "succeeded", "config_hash": chash})
     log.info("run dir: %s (checkpoints, metrics.json, eval.json, result.json)", run_dir)
     return report
 

@@ -19,13 +19,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DivergenceError, DrivelabError
-from drivelab.runs import (
-    config_hash,
-    git_revision,
-    is_rank_zero,
-    read_json,
-    write_json_atomic,
-)
+from drivelab.runs import config_hash, git_revision, is_rank_zero, run_status, write_json_atomic
+from drivelab.training.trainer import build_trainer, finish_loggers, instantiate_node
 
 log = logging.getLogger("drivelab.train")
 
@@ -44,20 +39,6 @@ def _quiet_lightning() -> None:
     logging.getLogger("lightning").handlers.clear()
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
         logging.getLogger(name).addFilter(_DropTips())
-
-
-def _instantiate(node: DictConfig, what: str, **kwargs: Any) -> Any:
-    """hydra.utils.instantiate with errors that name the config node."""
-    from hydra.errors import InstantiationException
-    from hydra.utils import instantiate
-
-    try:
-        return instantiate(node, **kwargs)
-    except InstantiationException as exc:
-        cause = exc.__cause__
-        if isinstance(cause, DrivelabError):
-            raise cause from None
-        raise CompositionError(f"Could not build `{what}` from the config: {exc}") from exc
 
 
 def _summary(lit: Any, dm: Any, cfg: DictConfig, run_dir: Path) -> None:
@@ -105,33 +86,6 @@ def _init_weights(lit: Any, path: str) -> None:
         path,
         f" (new: {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''})" if fresh else "",
     )
-
-
-#: Lightning's DDP strategy names that have a ``*_find_unused_parameters_true`` variant
-_DDP_STRATEGIES = ("ddp", "ddp_spawn", "ddp_fork", "ddp_notebook")
-
-
-def _ddp_strategy(strategy: Any, lit: Any) -> str | None:
-    """The DDP strategy with ``find_unused_parameters=True`` when a component of the model
-    declares ``ddp_find_unused_parameters = True`` (sparse MoE planners: an expert no sample
-    of a batch routed to gets no gradient, which plain DDP refuses), so the plugin's
-    declaration, not the user, sets it; None: keep ``trainer.strategy`` as configured."""
-    if not isinstance(strategy, str) or strategy not in _DDP_STRATEGIES:
-        return None
-    needs = [
-        kind
-        for kind in ("encoder", "temporal", "planner")
-        if getattr(getattr(lit.model, kind), "ddp_find_unused_parameters", False)
-    ]
-    if not needs:
-        return None
-    log.info(
-        "trainer.strategy=%s with find_unused_parameters: the %s declares parameters a "
-        "step may leave unused",
-        strategy,
-        " and ".join(needs),
-    )
-    return f"{strategy}_find_unused_parameters_true"
 
 
 def _check_finite_metrics(metrics: dict[str, float]) -> None:
@@ -185,13 +139,6 @@ def start_run(cfg: DictConfig) -> None:
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
 
 
-def callbacks_and_loggers(cfg: DictConfig) -> tuple[list[Any], list[Any]]:
-    """The ``callbacks`` and ``logger`` nodes, instantiated (errors name the node)."""
-    callbacks = [_instantiate(c, f"callbacks.{k}") for k, c in (cfg.get("callbacks") or {}).items()]
-    loggers = [_instantiate(c, f"logger.{k}") for k, c in (cfg.get("logger") or {}).items()]
-    return callbacks, loggers
-
-
 def resume_path(cfg: DictConfig, last: Path) -> str | None:
     """``last`` when the run resumes (``resume``, the file exists), checked readable first."""
     if not (cfg.get("resume", True) and last.is_file()):
@@ -203,14 +150,6 @@ def resume_path(cfg: DictConfig, last: Path) -> str | None:
     return str(last)
 
 
-def finish_loggers(loggers: list[Any]) -> None:
-    for lg in loggers:
-        if type(lg).__name__ == "WandbLogger":
-            import wandb
-
-            wandb.finish()
-
-
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build everything, check it, train, validate; return the metrics.json content."""
     from drivelab.training.imitation import ImitationModule
@@ -218,7 +157,7 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     started = time.perf_counter()
     start_run(cfg)
 
-    dm = _instantiate(cfg.data, "data")
+    dm = instantiate_node(cfg.data, "data")
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     assert isinstance(model_cfg, dict)
     lit = ImitationModule.from_config(model_cfg, dm.spec, optimizer=model_cfg.get("optimizer", {}))
@@ -228,16 +167,7 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             "driving: numbers from this run say the pipeline works, not how well a model drives. "
             "The expert dataset is data=expert (the default; `make collect`)."
         )
-    callbacks, loggers = callbacks_and_loggers(cfg)
-    strategy = _ddp_strategy(cfg.trainer.get("strategy"), lit)
-    trainer = _instantiate(
-        cfg.trainer,
-        "trainer",
-        callbacks=callbacks,
-        logger=loggers or False,
-        default_root_dir=str(run_dir),
-        **({"strategy": strategy} if strategy else {}),
-    )
+    trainer, loggers = build_trainer(cfg, run_dir, lit)
     if is_rank_zero():
         _summary(lit, dm, cfg, run_dir)
 
@@ -289,48 +219,21 @@ def run(cfg: DictConfig, run_dir: Path | None = None) -> float | None:
     :mod:`drivelab.commands.stages` passes its own). Under DDP only rank 0 writes the run dir's
     files (the other ranks train and validate alongside it)."""
     run_dir = Path(run_dir) if run_dir is not None else Path(HydraConfig.get().runtime.output_dir)
-    status_path = run_dir / "status.json"
-    writes = is_rank_zero()
-    try:
-        from drivelab.config.checks import check_config
+    from drivelab.config.checks import check_config
 
-        check_config(cfg, "train", run_dir)  # the whole config, before any data or logger
-        chash = config_hash(cfg)
-        previous = read_json(status_path)
-        if previous and previous.get("config_hash") not in (None, chash) and cfg.get("resume"):
-            raise CompositionError(
-                f"{run_dir} holds a run of a different config (hash {previous['config_hash']}, "
-                f"now {chash}); resuming would mix them. Pick a new hydra.run.dir, or pass "
-                f"resume=false to start over there."
-            )
-        if writes:
-            write_json_atomic(status_path, {"status": "running", "config_hash": chash})
-        result = fit(cfg, run_dir)
-    except DrivelabError as exc:
-        if writes:
-            write_json_atomic(
-                status_path,
-                {"status": "failed", "error": str(exc), "error_type": type(exc).__name__},
-            )
-        log.error("%s: %s", type(exc).__name__, exc)
-        raise  # drivelab.config.cli: one paragraph and exit 2, or a failed job in a multirun
-    except BaseException as exc:
-        if writes:
-            write_json_atomic(
-                status_path,
-                {
-                    "status": "failed",
-                    "error": f"{type(exc).__name__}: {exc}",
-                    "error_type": type(exc).__name__,
-                },
-            )
-        raise
-    if not is_rank_zero():  # Lightning's global rank now that the strategy ran
-        return objective(cfg, result)
-    result.update(config_hash=chash, git_rev=git_revision())
-    write_json_atomic(run_dir / "metrics.json", result)
-    write_json_atomic(status_path, {"status": "succeeded", "config_hash": chash})
-    log.info("metrics.json written to %s", run_dir)
+    with run_status(run_dir, writes=is_rank_zero()) as status:
+        try:
+            check_config(cfg, "train", run_dir)  # the whole config, before any data or logger
+            status.running(config_hash(cfg), resume=bool(cfg.get("resume")))
+            result = fit(cfg, run_dir)
+        except DrivelabError as exc:
+            log.error("%s: %s", type(exc).__name__, exc)
+            raise  # drivelab.config.cli: one paragraph and exit 2, or a failed job in a multirun
+        status.writes = is_rank_zero()  # Lightning's global rank now that the strategy ran
+        if status.writes:
+            result.update(config_hash=status.config_hash, git_rev=git_revision())
+            write_json_atomic(run_dir / "metrics.json", result)
+            log.info("metrics.json written to %s", run_dir)
     return objective(cfg, result)
 
 
