@@ -14,7 +14,8 @@ from typing import Any, Protocol
 
 from drivelab import registry
 from drivelab.errors import UnknownPluginError
-from drivelab.rl.observation import EnvConfigError, plain
+from drivelab.rl.observation import EnvConfigError
+from drivelab.runs import to_plain
 
 #: ``rl.reward.kind`` of the scenario's own reward (no ``drivelab.rewards`` plugin)
 SCENARIO = "scenario"
@@ -37,7 +38,7 @@ class Reward(Protocol):
 def make_reward(config: Mapping[str, Any] | None) -> Reward | None:
     """``rl.reward`` -> None (``kind: scenario``, the scenario's own reward) or the
     ``drivelab.rewards`` factory named by ``kind`` called with the other keys."""
-    config = plain(config)
+    config = to_plain(config)
     if config is None:
         return None
     if not isinstance(config, Mapping):
