@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +17,8 @@ import pytest
 from drivelab import plugins, registry
 from drivelab.errors import DrivelabError, DuplicatePluginError, PluginError, UnknownPluginError
 from drivelab.eval.metrics import aggregate
-from drivelab.rl.observation import EnvConfigError
+from drivelab.rl.envs import DrivingEnv
+from drivelab.rl.observation import EnvConfigError, StateBuilder
 from drivelab.rl.rewards import make_reward
 from drivelab.sim import suite
 from drivelab.sim.expert import make_expert
@@ -66,11 +68,44 @@ PLUGIN_MODULES = {
         "CLASH = Metric(names=('success_rate',), episode=lambda s, scoring: {'success_rate': 1})\n"
     ),
 }
+#: a state piece (``rl.state.speedo``) and one that takes a field the state already has
+PLUGIN_MODULES["dltest_world/state.py"] = textwrap.dedent(
+    """\
+    import numpy as np
+
+    class Speedo:
+        '''The ego speed over a scale.'''
+
+        def __init__(self, options, every=1):
+            self.scale, self.every = float(options["scale"]), every
+            self.shapes = {"speedo": (1,)}
+            self.dtypes = {"speedo": np.float32}
+            self.ticks = 0
+
+        def reset(self, env):
+            self.ticks = 0
+
+        def tick(self, env):
+            self.ticks += 1
+
+        def record_action(self, action):
+            pass
+
+        def observe(self, env):
+            return {"speedo": np.array([env.unwrapped.vehicle.speed / self.scale], np.float32)}
+
+    class Clash(Speedo):
+        def __init__(self, options, every=1):
+            super().__init__({"scale": 1.0}, every)
+            self.shapes = {"goal": (1,)}
+    """
+)
 ENTRY_POINTS = {
     registry.SCENARIOS: {"cut_in_copy": "dltest_world.specs:CUT_IN_COPY"},
     registry.EXPERTS: {"brake_only": "dltest_world.plug:BrakeOnly"},
     registry.REWARDS: {"progress": "dltest_world.plug:Progress"},
     registry.METRICS: {"half_rc": "dltest_world.plug:HALF_RC"},
+    registry.STATES: {"speedo": "dltest_world.state:Speedo", "clash": "dltest_world.state:Clash"},
 }
 
 
@@ -104,7 +139,7 @@ def summary(**facts) -> dict:
 
 
 def test_the_groups_are_registry_groups():
-    for group in ("scenarios", "experts", "rewards", "metrics"):
+    for group in ("scenarios", "experts", "rewards", "states", "metrics"):
         assert f"drivelab.{group}" in registry.GROUPS
 
 
@@ -180,6 +215,24 @@ def test_a_reward_plugin_is_what_rl_reward_kind_names(world):
     with pytest.raises(EnvConfigError, match="Did you mean: progress") as info:
         make_reward({"kind": "progres"})
     assert "progress (dltest-world)" in str(info.value)
+
+
+def test_a_state_piece_plugin_is_what_an_rl_state_key_names(world):
+    env = DrivingEnv(["overtake"], action_repeat=2, state={"speedo": {"scale": 20.0}})
+    try:
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space["speedo"].shape == (1,)
+        speed = env.env.unwrapped.vehicle.speed
+        np.testing.assert_allclose(obs["speedo"], [speed / 20.0], rtol=1e-6)
+        env.step(np.zeros(2, np.float32))
+        assert env.state.pieces["speedo"].ticks == 2  # one per control step
+    finally:
+        env.close()
+    assert "speedo" not in StateBuilder.from_config({"speedo": None}).shapes  # None: off
+    with pytest.raises(EnvConfigError, match=r"unknown keys \['sppedo'\].*'speedo'"):
+        StateBuilder.from_config({"sppedo": {"scale": 1.0}})
+    with pytest.raises(EnvConfigError, match=r"rl.state.clash adds fields \['goal'\]"):
+        StateBuilder.from_config({"clash": {}})
 
 
 def test_a_metric_plugin_is_a_column_of_every_table(world):

@@ -5,10 +5,12 @@ Groups (README.md "Plugins"): the model's ``drivelab.encoders``, ``drivelab.temp
 whose forecasts an RL state reads); the world's ``drivelab.scenarios`` (a
 :class:`drivelab.sim.spec.ScenarioSpec`: env class, ability, expert, default suite or not),
 ``drivelab.experts`` (expert factories), ``drivelab.rewards`` (reward factories: what
-``drivelab.rl`` optimises) and ``drivelab.metrics`` (a :class:`drivelab.eval.metric.Metric`:
-episode summary in, named numbers out); and ``drivelab.conf`` (a plugin's own Hydra config
-folder). Any pip-installed distribution that declares an entry point in one of these groups
-is a plugin; drivelab itself imports none of them until asked.
+``drivelab.rl`` optimises), ``drivelab.states`` (pieces of the RL state: ``rl.state``'s keys,
+:class:`drivelab.rl.observation.StatePiece`) and ``drivelab.metrics`` (a
+:class:`drivelab.eval.metric.Metric`: episode summary in, named numbers out); and
+``drivelab.conf`` (a plugin's own Hydra config folder). Any pip-installed distribution that
+declares an entry point in one of these groups is a plugin; drivelab itself imports none of
+them until asked.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ PREDICTORS = "drivelab.predictors"
 SCENARIOS = "drivelab.scenarios"
 EXPERTS = "drivelab.experts"
 REWARDS = "drivelab.rewards"
+STATES = "drivelab.states"
 METRICS = "drivelab.metrics"
 CONF = "drivelab.conf"
 GROUPS = (
@@ -42,6 +45,7 @@ GROUPS = (
     SCENARIOS,
     EXPERTS,
     REWARDS,
+    STATES,
     METRICS,
     CONF,
 )

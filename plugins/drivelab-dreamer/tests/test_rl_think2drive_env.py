@@ -8,19 +8,16 @@ import math
 import numpy as np
 import pytest
 
+from drivelab import registry
 from drivelab.data.schema import BEV_CHANNELS
 from drivelab.errors import DrivelabError
 from drivelab.rl.envs import DrivingEnv, ScenarioSampler, make_vector_env
-from drivelab.rl.observation import (
-    DYNAMIC_CHANNELS,
-    STATIC_CHANNELS,
-    EnvConfigError,
-    StateBuilder,
-)
+from drivelab.rl.observation import EnvConfigError, StateBuilder
 from drivelab.rl.rewards import make_reward
 from drivelab.sim.base import world_to_ego
 from drivelab.sim.bev import BEVRasterizer
 from drivelab_dreamer.reward import Think2DriveReward
+from drivelab_dreamer.state import DYNAMIC_CHANNELS, STATIC_CHANNELS, BEVHistory
 
 BEV = {"size": 32, "resolution": 2.0, "ahead": 48.0, "history": 4, "previous": 4}
 STATE = {"bev": BEV}
@@ -50,6 +47,12 @@ def merge_env():
 
 
 # --------------------------------------------------------------------------- the state
+
+
+def test_rl_state_bev_is_the_dreamer_plugins_state_piece(merge_env):
+    assert registry.get(registry.STATES, "bev") is BEVHistory
+    assert isinstance(merge_env.state.pieces["bev"], BEVHistory)
+    assert merge_env.state.pieces["bev"].every == 2
 
 
 def test_shapes_dtypes_and_space(merge_env):
@@ -231,7 +234,7 @@ def test_policy_agent_reads_the_state_from_the_rl_config():
     sim.reset(seed=0)
     agent.reset(sim)
     agent.act(sim, {})
-    assert agent.state.every == 2 and agent.state.bev.history == T
+    assert agent.state.every == 2 and agent.state.pieces["bev"].spec.history == T
     assert module.seen["bev"].dtype == torch.uint8  # as the env declares and the replay keeps
     assert tuple(module.seen["bev"].shape) == (1, CS + CD * T, 32, 32)
     assert module.seen["ego_history"].dtype == torch.float32
@@ -385,7 +388,7 @@ def test_the_env_records_each_episodes_outcome():
 )
 def test_bad_state_config_raises(bev, match):
     with pytest.raises(ValueError, match=match):
-        StateBuilder(bev=bev)
+        StateBuilder.from_config({"bev": bev})
 
 
 @pytest.mark.parametrize(

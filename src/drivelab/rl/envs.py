@@ -117,7 +117,7 @@ class DrivingEnv(gym.Env):
     """One or several suite scenarios (one sampled per episode) with the RL state.
 
     ``state``: ``rl.state`` (None: the kinematic state; ``{bev: {...}}``: plus the BEV and
-    ego history, :class:`~drivelab.rl.observation.BEVSpec`), ``reward``: ``rl.reward``
+    ego history, the ``drivelab.states`` piece of drivelab-dreamer), ``reward``: ``rl.reward``
     (:func:`drivelab.rl.rewards.make_reward`), ``scenario_sampling``:
     :class:`ScenarioSampler`'s config.
     """

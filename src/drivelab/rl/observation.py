@@ -8,26 +8,22 @@ the past :data:`~drivelab.data.schema.TRACK_IN` samples (one every ``TRACK_STEPS
 steps) of the ego and those neighbours, in the ego frame now (:mod:`drivelab.data.tracks`),
 what a trajectory predictor reads (:mod:`drivelab.rl.envs` adds its ``predictions``).
 
-With ``bev`` (Think2Drive's state, Sec. 5 and Table 5; docs/think2drive-env.md) it adds
-``bev``: the semantic BEV of :class:`drivelab.sim.bev.BEVRasterizer`, static channels
-(:data:`STATIC_CHANNELS`) once and dynamic ones (:data:`DYNAMIC_CHANNELS`) at the current
-and the ``history - 1`` previous policy steps, all in the current ego frame, and
-``ego_history``: the ego speed and the applied action at the ``previous`` last policy steps.
+Every other key of ``rl.state`` names a :class:`StatePiece` in the ``drivelab.states``
+entry-point group, built with that key's options, whose fields the state then adds:
+``bev`` (plugin drivelab-dreamer) is Think2Drive's stacked-history BEV and ego history
+(Sec. 5 and Table 5; docs/think2drive-env.md).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections import deque
 from collections.abc import Mapping
-from types import SimpleNamespace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from drivelab import registry
 from drivelab.data.schema import (
-    BEV_CHANNELS,
     EGO_DIM,
     EGO_FIELDS,
     EGO_SCALE,
@@ -41,18 +37,11 @@ from drivelab.data.schema import (
 from drivelab.data.tracks import to_target_frame
 from drivelab.errors import CompositionError
 from drivelab.sim.base import world_to_ego
-from drivelab.sim.bev import BEVRasterizer
 from drivelab.sim.record import StepRecorder
 
 #: region of interest (lateral, longitudinal half-widths, m) of a scenario without a ``roi`` key
 DEFAULT_ROI = (12.0, 60.0)
-#: BEV channels drawn once, at the current step (in this order, the first of ``bev``)
-STATIC_CHANNELS = ("drivable", "lane_lines", "ego", "route")
-#: BEV channels drawn at every history step (this order within a step, oldest step first)
-DYNAMIC_CHANNELS = ("vehicles", "signal")
-#: ``ego_history`` features per previous policy step
-EGO_HISTORY_FEATURES = ("speed", "acc", "steer")
-#: divide the ego speed (m/s) by this in ``ego_history`` (the ``ego`` vector's speed scale)
+#: the ``ego`` vector's speed scale (m/s): a state piece or a reward normalising a speed uses it
 SPEED_SCALE = float(EGO_SCALE[EGO_FIELDS.index("speed")])
 
 
@@ -72,133 +61,41 @@ def plain(value: Any) -> Any:
     return value
 
 
-@dataclasses.dataclass(frozen=True)
-class BEVSpec:
-    """The stacked-history BEV of the RL state (``rl.state.bev``; docs/think2drive-env.md).
-
-    Args:
-        size: raster pixels, an int (square) or ``[H, W]``. 32 at 2 m/px covers what the
-            dataset's 64 x 64 BEV at 1 m/px covers, at a quarter of the pixels (a CPU world
-            model; Think2Drive's 128 x 128 is ``size=128, resolution=0.5``).
-        resolution: metres per pixel.
-        ahead: metres from the ego centre to the top edge (48: the dataset BEV's, 16 m behind).
-        history: T, the dynamic channels' steps: the current and T-1 previous policy steps
-            (Think2Drive's Table 5: 4).
-        previous: the policy steps of ``ego_history`` (speed and action at each).
-    """
-
-    size: tuple[int, int] = (32, 32)
-    resolution: float = 2.0
-    ahead: float = 48.0
-    history: int = 4
-    previous: int = 4
-
-    @classmethod
-    def parse(cls, bev: Mapping[str, Any]) -> BEVSpec:
-        """Validate ``rl.state.bev`` (raises :class:`EnvConfigError` saying what to fix)."""
-        bev = plain(bev)
-        if not isinstance(bev, Mapping):
-            raise EnvConfigError(
-                f"rl.state.bev must be a mapping such as {{size: 32, resolution: 2.0, "
-                f"ahead: 48.0, history: 4, previous: 4}}, got {bev!r}"
-            )
-        fields = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(bev) - set(fields))
-        if unknown:
-            raise EnvConfigError(f"rl.state.bev has unknown keys {unknown}; valid keys: {fields}")
-        kw = {k: bev[k] for k in fields if k in bev and bev[k] is not None}
-        size = kw.get("size", cls.size)
-        sizes = [size, size] if isinstance(size, (int, np.integer)) else list(size)
-        if len(sizes) != 2 or not all(
-            isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1 for v in sizes
-        ):
-            raise EnvConfigError(
-                f"rl.state.bev.size={size!r}: give a positive pixel count (e.g. 32) or [H, W]"
-            )
-        kw["size"] = (int(sizes[0]), int(sizes[1]))
-        for key in ("resolution", "ahead"):
-            if key in kw:
-                try:
-                    kw[key] = float(kw[key])
-                except (TypeError, ValueError):
-                    raise EnvConfigError(
-                        f"rl.state.bev.{key}={kw[key]!r} must be a number (metres)"
-                    ) from None
-        for key in ("history", "previous"):
-            if key in kw:
-                v = kw[key]
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                    raise EnvConfigError(
-                        f"rl.state.bev.{key}={v!r} must be an integer >= 1 (policy steps)"
-                    )
-                kw[key] = int(v)
-        spec = cls(**kw)
-        if not (math.isfinite(spec.resolution) and spec.resolution > 0):
-            raise EnvConfigError(
-                f"rl.state.bev.resolution={spec.resolution} must be > 0 (metres per pixel)"
-            )
-        extent = spec.size[0] * spec.resolution
-        if not 0 <= spec.ahead <= extent:
-            raise EnvConfigError(
-                f"rl.state.bev.ahead={spec.ahead} m must lie within the raster's {extent} m "
-                f"(size[0] x resolution); lower it or enlarge the raster"
-            )
-        return spec
-
-    @property
-    def channels(self) -> int:
-        return len(STATIC_CHANNELS) + len(DYNAMIC_CHANNELS) * self.history
-
-
-def _others(u: Any) -> list[Any]:
-    """Every other road user: vehicles, and solid static objects (obstacles) at rest."""
+def road_users(u: Any) -> list[Any]:
+    """Every road user but the ego of the (unwrapped) env ``u``: vehicles, and solid static
+    objects (obstacles) at rest."""
     ego = u.vehicle
     others = [v for v in u.road.vehicles if v is not ego]
     return others + [o for o in getattr(u.road, "objects", []) if getattr(o, "solid", True)]
 
 
-@dataclasses.dataclass
-class _Box:
-    """A road user's pose and size at one policy step (what the BEV's box test reads)."""
+class StatePiece(Protocol):
+    """What a ``drivelab.states`` factory returns (called as ``factory(options, every=...)``
+    with its ``rl.state`` key's options and the control steps per policy step): fields the
+    state adds, kept up to date by the same calls as the builder's."""
 
-    position: np.ndarray
-    heading: float
-    LENGTH: float  # highway-env's attribute names for a road object's size
-    WIDTH: float
+    #: field -> shape, and field -> numpy dtype, of what :meth:`observe` returns
+    shapes: dict[str, tuple[int, ...]]
+    dtypes: dict[str, type]
 
+    def reset(self, env: Any) -> None:
+        """An episode starts (after the env's reset)."""
 
-@dataclasses.dataclass
-class _Frame:
-    """The dynamic scene at one policy step: its control step, boxes, signals, ego speed."""
+    def tick(self, env: Any) -> None:
+        """After every control step."""
 
-    step: int
-    boxes: list[_Box]
-    signals: list[Any]
-    speed: float
+    def record_action(self, action: Any) -> None:
+        """The action applied at this policy step."""
 
-
-class _HistoryRasterizer(BEVRasterizer):
-    """The BEV rasterizer plus the dynamic channels of a recorded frame drawn in another
-    (the current) ego pose: the same box and stop-line drawing as the live frame."""
-
-    def dynamic(self, frame: _Frame, road: Any, pos: np.ndarray, heading: float) -> np.ndarray:
-        """``uint8 [len(DYNAMIC_CHANNELS), H, W]`` of ``frame`` seen from ``(pos, heading)``."""
-        out = np.zeros((len(DYNAMIC_CHANNELS), self.height * self.width), dtype=np.uint8)
-        self._draw_boxes(out[DYNAMIC_CHANNELS.index("vehicles")], frame.boxes, pos, heading)
-        scene = SimpleNamespace(signals=lambda: frame.signals, road=road)
-        c, s = math.cos(heading), math.sin(heading)
-        self._draw_signals(out[DYNAMIC_CHANNELS.index("signal")], scene, pos, c, s)
-        return out.reshape(len(DYNAMIC_CHANNELS), self.height, self.width)
-
-
-_STATIC_IDX = [BEV_CHANNELS.index(c) for c in STATIC_CHANNELS]
-_DYNAMIC_IDX = [BEV_CHANNELS.index(c) for c in DYNAMIC_CHANNELS]
+    def observe(self, env: Any) -> dict[str, np.ndarray]:
+        """The piece's fields now."""
 
 
 class StateBuilder:
     """One env's state: :meth:`reset` at an episode start, :meth:`tick` after every control
     step (it samples the tracks every ``TRACK_STEPS`` steps), :meth:`observe` for the state,
-    and with ``bev`` :meth:`record_action` once per policy step with the action applied.
+    and :meth:`record_action` once per policy step with the action applied (for the pieces
+    that keep past actions).
 
     A neighbour with fewer than ``TRACK_IN`` samples (it just came into view, or the episode
     just started) has its track extended backwards at its earliest velocity (constant-velocity
@@ -207,18 +104,17 @@ class StateBuilder:
     Args:
         neighbours: M, the neighbour rows.
         roi: region of interest (lateral, longitudinal half-widths, m); None: the scenario's.
-        bev: None (the state above, unchanged) or ``rl.state.bev`` (:class:`BEVSpec`'s keys):
-            adds ``bev`` and ``ego_history``.
-        every: control steps per policy step (the env's ``action_repeat``): the BEV history
-            and ``ego_history`` are kept at policy steps, the steps a policy observes; only
-            the current frame is rasterised, past ones redraw recorded boxes.
+        pieces: ``{name: StatePiece}`` adding their fields (:meth:`from_config` builds them
+            from ``rl.state``); none: the state above, unchanged.
+        every: control steps per policy step (the env's ``action_repeat``), what the pieces
+            were built for.
     """
 
     def __init__(
         self,
         neighbours: int = 8,
         roi: tuple[float, float] | None = None,
-        bev: Mapping[str, Any] | BEVSpec | None = None,
+        pieces: Mapping[str, StatePiece] | None = None,
         every: int = 1,
     ):
         if int(neighbours) < 1:
@@ -232,13 +128,13 @@ class StateBuilder:
         self.history: deque[dict[int, np.ndarray]] = deque(maxlen=TRACK_IN)
         self.steps = 0
         self.every = int(every)
-        self.bev = bev if bev is None or isinstance(bev, BEVSpec) else BEVSpec.parse(bev)
-        if self.bev is not None:
-            self.rasterizer = _HistoryRasterizer(
-                size=self.bev.size, resolution=self.bev.resolution, ahead=self.bev.ahead
-            )
-            self.frames: deque[_Frame] = deque(maxlen=self.bev.history)
-            self.actions: deque[np.ndarray] = deque(maxlen=self.bev.previous)
+        self.pieces: dict[str, StatePiece] = dict(pieces or {})
+        fields = list(self._base_shapes())
+        for name, piece in self.pieces.items():
+            clash = sorted(set(piece.shapes) & set(fields))
+            if clash:
+                raise EnvConfigError(f"rl.state.{name} adds fields {clash} the state already has")
+            fields += list(piece.shapes)
 
     @classmethod
     def from_config(
@@ -248,7 +144,8 @@ class StateBuilder:
         every: int = 1,
         roi: tuple[float, float] | None = None,
     ) -> StateBuilder:
-        """The builder of ``rl.state`` (None or ``{bev: {...}}``; None/absent bev: today's)."""
+        """The builder of ``rl.state``: None, or ``{name: options}`` with each name a
+        ``drivelab.states`` piece (``bev: {...}``); a name set to None adds nothing."""
         state = plain(state)
         if state is None:
             state = {}
@@ -256,72 +153,70 @@ class StateBuilder:
             raise EnvConfigError(
                 f"rl.state must be a mapping such as {{bev: {{...}}}}, got {state!r}"
             )
-        unknown = sorted(set(state) - {"bev"})
+        valid = registry.available(registry.STATES)
+        unknown = sorted(set(state) - set(valid))
         if unknown:
-            raise EnvConfigError(f"rl.state has unknown keys {unknown}; valid keys: ['bev']")
-        return cls(neighbours=neighbours, roi=roi, bev=state.get("bev"), every=every)
+            raise EnvConfigError(
+                f"rl.state has unknown keys {unknown}; valid keys: {valid} (the installed "
+                f"drivelab.states pieces; `python -m drivelab.plugins` lists them)"
+            )
+        pieces = {
+            name: registry.get(registry.STATES, name)(options, every=every)
+            for name, options in state.items()
+            if options is not None
+        }
+        return cls(neighbours=neighbours, roi=roi, pieces=pieces, every=every)
 
-    @property
-    def shapes(self) -> dict[str, tuple[int, ...]]:
-        shapes: dict[str, tuple[int, ...]] = {
+    def _base_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {
             "ego": (EGO_DIM,),
             "goal": (GOAL_DIM,),
             "neighbours": (self.m, 1 + len(TRACK_FEATURES)),
             "tracks": (self.m + 1, TRACK_IN, len(TRACK_FEATURES)),
         }
-        if self.bev is not None:
-            shapes["bev"] = (self.bev.channels, *self.bev.size)
-            shapes["ego_history"] = (self.bev.previous * len(EGO_HISTORY_FEATURES),)
+
+    @property
+    def shapes(self) -> dict[str, tuple[int, ...]]:
+        shapes = self._base_shapes()
+        for piece in self.pieces.values():
+            shapes.update(piece.shapes)
         return shapes
 
     @property
     def dtypes(self) -> dict[str, type]:
-        """Each field's numpy dtype: ``bev`` is uint8 (0/128/255, as the rasterizer draws)."""
-        return {k: (np.uint8 if k == "bev" else np.float32) for k in self.shapes}
+        """Each field's numpy dtype: float32, or what its piece says (``bev``: uint8)."""
+        dtypes: dict[str, type] = {k: np.float32 for k in self._base_shapes()}
+        for piece in self.pieces.values():
+            dtypes.update(piece.dtypes)
+        return dtypes
 
     def reset(self, env: Any) -> None:
         self.history.clear()
         self.steps = 0
         self._sample(env)
-        if self.bev is not None:
-            self.frames.clear()
-            self.actions.clear()
-            self._record_frame(env)
+        for piece in self.pieces.values():
+            piece.reset(env)
 
     def tick(self, env: Any) -> None:
-        """After one control step: a track sample every ``TRACK_STEPS`` steps, a BEV frame
-        every ``every`` steps (a policy step)."""
+        """After one control step: a track sample every ``TRACK_STEPS`` steps; the pieces'
+        own bookkeeping."""
         self.steps += 1
         if self.steps % TRACK_STEPS == 0:
             self._sample(env)
-        if self.bev is not None and self.steps % self.every == 0:
-            self._record_frame(env)
+        for piece in self.pieces.values():
+            piece.tick(env)
 
     def record_action(self, action: Any) -> None:
-        """The action ``[acc, steer]`` applied at this policy step (clipped to [-1, 1]), with
-        the ego speed the policy saw when it chose it (``ego_history``). No-op without bev."""
-        if self.bev is None:
-            return
-        a = np.clip(np.asarray(action, dtype=np.float32).reshape(2), -1.0, 1.0)
-        speed = self.frames[-1].speed / SPEED_SCALE if self.frames else 0.0
-        self.actions.append(np.array([speed, a[0], a[1]], dtype=np.float32))
+        """The action ``[acc, steer]`` applied at this policy step, for the pieces."""
+        for piece in self.pieces.values():
+            piece.record_action(action)
 
     def _sample(self, env: Any) -> None:
         u = env.unwrapped
-        users = [u.vehicle, *_others(u)]
+        users = [u.vehicle, *road_users(u)]
         self.history.append(
             {id(v): np.array([*v.position, *v.velocity], dtype=np.float64) for v in users}
         )
-
-    def _record_frame(self, env: Any) -> None:
-        u = env.unwrapped
-        boxes = [
-            _Box(np.array(o.position, dtype=np.float64), float(o.heading), o.LENGTH, o.WIDTH)
-            for o in _others(u)
-        ]
-        signals = u.signals() if callable(getattr(u, "signals", None)) else []
-        signals = [dataclasses.replace(sig) for sig in signals]
-        self.frames.append(_Frame(self.steps, boxes, signals, float(u.vehicle.speed)))
 
     def _track(self, key: int, now: np.ndarray) -> np.ndarray:
         """``[TRACK_IN, 4]`` world samples of one road user, oldest first (back-extrapolated;
@@ -342,7 +237,7 @@ class StateBuilder:
         ego_xy, heading = np.asarray(ego.position, dtype=np.float64), float(ego.heading)
         goal_xy = world_to_ego(np.asarray(u.goal_position(), dtype=np.float64), ego_xy, heading)
         ego_v, goal_v = ego_goal_vectors(StepRecorder.ego_state(env), u.command(), goal_xy)
-        others = _others(u)
+        others = road_users(u)
         neighbours = np.zeros((self.m, 1 + len(TRACK_FEATURES)), dtype=np.float32)
         tracks = np.zeros((self.m + 1, TRACK_IN, len(TRACK_FEATURES)), dtype=np.float32)
         users = [ego]
@@ -359,29 +254,6 @@ class StateBuilder:
             now = np.array([*v.position, *v.velocity], dtype=np.float64)
             tracks[row] = to_target_frame(self._track(id(v), now), ego_xy, heading)
         out = {"ego": ego_v, "goal": goal_v, "neighbours": neighbours, "tracks": tracks}
-        if self.bev is not None:
-            out["bev"] = self._bev(env, ego_xy, heading)
-            out["ego_history"] = self._ego_history()
+        for piece in self.pieces.values():
+            out.update(piece.observe(env))
         return out
-
-    def _bev(self, env: Any, pos: np.ndarray, heading: float) -> np.ndarray:
-        """``uint8 [C_s + C_d * T, H, W]``: static channels, then the dynamic ones oldest step
-        first; the current step rasterised live, the past ones from their recorded frames."""
-        now = self.rasterizer(env)
-        current = now[_DYNAMIC_IDX]
-        past = [f for f in self.frames if f.step < self.steps]
-        past = past[max(0, len(past) - (self.bev.history - 1)) :] if self.bev.history > 1 else []
-        road = env.unwrapped.road
-        drawn = [self.rasterizer.dynamic(f, road, pos, heading) for f in past]
-        missing = self.bev.history - 1 - len(drawn)
-        earliest = drawn[0] if drawn else current
-        stack = [now[_STATIC_IDX], *([earliest] * missing), *drawn, current]
-        return np.concatenate(stack, axis=0)
-
-    def _ego_history(self) -> np.ndarray:
-        """``float32 [previous * 3]``: (speed / SPEED_SCALE, acc, steer) per previous policy
-        step, oldest first; zeros before the episode start."""
-        out = np.zeros((self.bev.previous, len(EGO_HISTORY_FEATURES)), dtype=np.float32)
-        if self.actions:
-            out[self.bev.previous - len(self.actions) :] = np.stack(list(self.actions))
-        return out.reshape(-1)

@@ -208,12 +208,12 @@ class BEVRasterizer:
         geom = self.geometry(u.road.network)
 
         self._draw_lanes(out, geom, pos, c, s, self._route_ids(u, geom))
-        self._draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
+        self.draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
         ego_box = (np.abs(self._px) <= ego.LENGTH / 2 + 1e-6) & (
             np.abs(self._py) <= ego.WIDTH / 2 + 1e-6
         )
         out[_CH["ego"], ego_box] = 255
-        self._draw_signals(out[_CH["signal"]], u, pos, c, s)
+        self.draw_signals(out[_CH["signal"]], u, pos, c, s)
         return out.reshape(len(BEV_CHANNELS), self.height, self.width)
 
     def _to_ego(self, wx: np.ndarray, wy: np.ndarray, pos: np.ndarray, c: float, s: float):
@@ -315,9 +315,12 @@ class BEVRasterizer:
         objs += [o for o in getattr(u.road, "objects", []) if getattr(o, "solid", True)]
         return objs
 
-    def _draw_boxes(
+    def draw_boxes(
         self, channel: np.ndarray, objs: list[Any], pos: np.ndarray, heading: float
     ) -> None:
+        """Fill (255) the pixels of ``channel`` ``[H*W]`` covered by the boxes of ``objs``
+        (``position``, ``heading``, ``LENGTH``, ``WIDTH``) seen from the pose ``(pos,
+        heading)``: the ``vehicles`` channel's drawing, for scenes recorded earlier too."""
         if not objs:
             return
         xy = np.array([o.position for o in objs], dtype=np.float64)
@@ -339,9 +342,11 @@ class BEVRasterizer:
         across = np.abs(-ddx * fy[:, None] + ddy * fx[:, None]) <= half_w[:, None] + 1e-6
         channel[(along & across).any(axis=0)] = 255
 
-    def _draw_signals(
+    def draw_signals(
         self, channel: np.ndarray, u: Any, pos: np.ndarray, c: float, s: float
     ) -> None:
+        """Draw the stop lines of ``u.signals()`` (their :data:`SIGNAL_VALUES`) into
+        ``channel`` ``[H*W]`` from the pose ``pos`` (``c, s``: cos, sin of its heading)."""
         if not callable(getattr(u, "signals", None)):
             return
         ds = self.resolution / 2

@@ -1,0 +1,229 @@
+"""Think2Drive's RL state pieces (Sec. 5 and Table 5; docs/think2drive-env.md): ``rl.state.bev``.
+
+A ``drivelab.states`` entry point: :class:`BEVHistory` adds ``bev``, the semantic BEV of
+:class:`drivelab.sim.bev.BEVRasterizer`, static channels (:data:`STATIC_CHANNELS`) once and
+dynamic ones (:data:`DYNAMIC_CHANNELS`) at the current and the ``history - 1`` previous policy
+steps, all in the current ego frame, and ``ego_history``: the ego speed and the applied action
+at the ``previous`` last policy steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Mapping
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from drivelab.data.schema import BEV_CHANNELS
+from drivelab.rl.observation import SPEED_SCALE, EnvConfigError, plain, road_users
+from drivelab.sim.bev import BEVRasterizer
+
+#: BEV channels drawn once, at the current step (in this order, the first of ``bev``)
+STATIC_CHANNELS = ("drivable", "lane_lines", "ego", "route")
+#: BEV channels drawn at every history step (this order within a step, oldest step first)
+DYNAMIC_CHANNELS = ("vehicles", "signal")
+#: ``ego_history`` features per previous policy step
+EGO_HISTORY_FEATURES = ("speed", "acc", "steer")
+
+
+@dataclasses.dataclass(frozen=True)
+class BEVSpec:
+    """The stacked-history BEV of the RL state (``rl.state.bev``; docs/think2drive-env.md).
+
+    Args:
+        size: raster pixels, an int (square) or ``[H, W]``. 32 at 2 m/px covers what the
+            dataset's 64 x 64 BEV at 1 m/px covers, at a quarter of the pixels (a CPU world
+            model; Think2Drive's 128 x 128 is ``size=128, resolution=0.5``).
+        resolution: metres per pixel.
+        ahead: metres from the ego centre to the top edge (48: the dataset BEV's, 16 m behind).
+        history: T, the dynamic channels' steps: the current and T-1 previous policy steps
+            (Think2Drive's Table 5: 4).
+        previous: the policy steps of ``ego_history`` (speed and action at each).
+    """
+
+    size: tuple[int, int] = (32, 32)
+    resolution: float = 2.0
+    ahead: float = 48.0
+    history: int = 4
+    previous: int = 4
+
+    @classmethod
+    def parse(cls, bev: Mapping[str, Any]) -> BEVSpec:
+        """Validate ``rl.state.bev`` (raises :class:`EnvConfigError` saying what to fix)."""
+        bev = plain(bev)
+        if not isinstance(bev, Mapping):
+            raise EnvConfigError(
+                f"rl.state.bev must be a mapping such as {{size: 32, resolution: 2.0, "
+                f"ahead: 48.0, history: 4, previous: 4}}, got {bev!r}"
+            )
+        fields = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(bev) - set(fields))
+        if unknown:
+            raise EnvConfigError(f"rl.state.bev has unknown keys {unknown}; valid keys: {fields}")
+        kw = {k: bev[k] for k in fields if k in bev and bev[k] is not None}
+        size = kw.get("size", cls.size)
+        sizes = [size, size] if isinstance(size, (int, np.integer)) else list(size)
+        if len(sizes) != 2 or not all(
+            isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1 for v in sizes
+        ):
+            raise EnvConfigError(
+                f"rl.state.bev.size={size!r}: give a positive pixel count (e.g. 32) or [H, W]"
+            )
+        kw["size"] = (int(sizes[0]), int(sizes[1]))
+        for key in ("resolution", "ahead"):
+            if key in kw:
+                try:
+                    kw[key] = float(kw[key])
+                except (TypeError, ValueError):
+                    raise EnvConfigError(
+                        f"rl.state.bev.{key}={kw[key]!r} must be a number (metres)"
+                    ) from None
+        for key in ("history", "previous"):
+            if key in kw:
+                v = kw[key]
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                    raise EnvConfigError(
+                        f"rl.state.bev.{key}={v!r} must be an integer >= 1 (policy steps)"
+                    )
+                kw[key] = int(v)
+        spec = cls(**kw)
+        if not (math.isfinite(spec.resolution) and spec.resolution > 0):
+            raise EnvConfigError(
+                f"rl.state.bev.resolution={spec.resolution} must be > 0 (metres per pixel)"
+            )
+        extent = spec.size[0] * spec.resolution
+        if not 0 <= spec.ahead <= extent:
+            raise EnvConfigError(
+                f"rl.state.bev.ahead={spec.ahead} m must lie within the raster's {extent} m "
+                f"(size[0] x resolution); lower it or enlarge the raster"
+            )
+        return spec
+
+    @property
+    def channels(self) -> int:
+        return len(STATIC_CHANNELS) + len(DYNAMIC_CHANNELS) * self.history
+
+
+@dataclasses.dataclass
+class _Box:
+    """A road user's pose and size at one policy step (what the BEV's box test reads)."""
+
+    position: np.ndarray
+    heading: float
+    LENGTH: float  # highway-env's attribute names for a road object's size
+    WIDTH: float
+
+
+@dataclasses.dataclass
+class _Frame:
+    """The dynamic scene at one policy step: its control step, boxes, signals, ego speed."""
+
+    step: int
+    boxes: list[_Box]
+    signals: list[Any]
+    speed: float
+
+
+class _HistoryRasterizer(BEVRasterizer):
+    """The BEV rasterizer plus the dynamic channels of a recorded frame drawn in another
+    (the current) ego pose: the same box and stop-line drawing as the live frame."""
+
+    def dynamic(self, frame: _Frame, road: Any, pos: np.ndarray, heading: float) -> np.ndarray:
+        """``uint8 [len(DYNAMIC_CHANNELS), H, W]`` of ``frame`` seen from ``(pos, heading)``."""
+        out = np.zeros((len(DYNAMIC_CHANNELS), self.height * self.width), dtype=np.uint8)
+        self.draw_boxes(out[DYNAMIC_CHANNELS.index("vehicles")], frame.boxes, pos, heading)
+        scene = SimpleNamespace(signals=lambda: frame.signals, road=road)
+        c, s = math.cos(heading), math.sin(heading)
+        self.draw_signals(out[DYNAMIC_CHANNELS.index("signal")], scene, pos, c, s)
+        return out.reshape(len(DYNAMIC_CHANNELS), self.height, self.width)
+
+
+_STATIC_IDX = [BEV_CHANNELS.index(c) for c in STATIC_CHANNELS]
+_DYNAMIC_IDX = [BEV_CHANNELS.index(c) for c in DYNAMIC_CHANNELS]
+
+
+class BEVHistory:
+    """The ``bev`` piece of the RL state (:class:`drivelab.rl.observation.StatePiece`).
+
+    Args:
+        options: ``rl.state.bev`` (:class:`BEVSpec`'s keys) or a :class:`BEVSpec`.
+        every: control steps per policy step (the env's ``action_repeat``): the BEV history
+            and ``ego_history`` are kept at policy steps, the steps a policy observes; only
+            the current frame is rasterised, past ones redraw recorded boxes.
+    """
+
+    def __init__(self, options: Mapping[str, Any] | BEVSpec, every: int = 1):
+        self.spec = options if isinstance(options, BEVSpec) else BEVSpec.parse(options)
+        self.every = int(every)
+        self.rasterizer = _HistoryRasterizer(
+            size=self.spec.size, resolution=self.spec.resolution, ahead=self.spec.ahead
+        )
+        self.frames: deque[_Frame] = deque(maxlen=self.spec.history)
+        self.actions: deque[np.ndarray] = deque(maxlen=self.spec.previous)
+        self.steps = 0
+        self.shapes = {
+            "bev": (self.spec.channels, *self.spec.size),
+            "ego_history": (self.spec.previous * len(EGO_HISTORY_FEATURES),),
+        }
+        #: ``bev`` is uint8 (0/128/255, as the rasterizer draws)
+        self.dtypes = {"bev": np.uint8, "ego_history": np.float32}
+
+    def reset(self, env: Any) -> None:
+        self.steps = 0
+        self.frames.clear()
+        self.actions.clear()
+        self._record_frame(env)
+
+    def tick(self, env: Any) -> None:
+        """After one control step: a BEV frame every ``every`` steps (a policy step)."""
+        self.steps += 1
+        if self.steps % self.every == 0:
+            self._record_frame(env)
+
+    def record_action(self, action: Any) -> None:
+        """The action ``[acc, steer]`` applied at this policy step (clipped to [-1, 1]), with
+        the ego speed the policy saw when it chose it (``ego_history``)."""
+        a = np.clip(np.asarray(action, dtype=np.float32).reshape(2), -1.0, 1.0)
+        speed = self.frames[-1].speed / SPEED_SCALE if self.frames else 0.0
+        self.actions.append(np.array([speed, a[0], a[1]], dtype=np.float32))
+
+    def _record_frame(self, env: Any) -> None:
+        u = env.unwrapped
+        boxes = [
+            _Box(np.array(o.position, dtype=np.float64), float(o.heading), o.LENGTH, o.WIDTH)
+            for o in road_users(u)
+        ]
+        signals = u.signals() if callable(getattr(u, "signals", None)) else []
+        signals = [dataclasses.replace(sig) for sig in signals]
+        self.frames.append(_Frame(self.steps, boxes, signals, float(u.vehicle.speed)))
+
+    def observe(self, env: Any) -> dict[str, np.ndarray]:
+        ego = env.unwrapped.vehicle
+        pos, heading = np.asarray(ego.position, dtype=np.float64), float(ego.heading)
+        return {"bev": self._bev(env, pos, heading), "ego_history": self._ego_history()}
+
+    def _bev(self, env: Any, pos: np.ndarray, heading: float) -> np.ndarray:
+        """``uint8 [C_s + C_d * T, H, W]``: static channels, then the dynamic ones oldest step
+        first; the current step rasterised live, the past ones from their recorded frames."""
+        now = self.rasterizer(env)
+        current = now[_DYNAMIC_IDX]
+        past = [f for f in self.frames if f.step < self.steps]
+        past = past[max(0, len(past) - (self.spec.history - 1)) :] if self.spec.history > 1 else []
+        road = env.unwrapped.road
+        drawn = [self.rasterizer.dynamic(f, road, pos, heading) for f in past]
+        missing = self.spec.history - 1 - len(drawn)
+        earliest = drawn[0] if drawn else current
+        stack = [now[_STATIC_IDX], *([earliest] * missing), *drawn, current]
+        return np.concatenate(stack, axis=0)
+
+    def _ego_history(self) -> np.ndarray:
+        """``float32 [previous * 3]``: (speed / SPEED_SCALE, acc, steer) per previous policy
+        step, oldest first; zeros before the episode start."""
+        out = np.zeros((self.spec.previous, len(EGO_HISTORY_FEATURES)), dtype=np.float32)
+        if self.actions:
+            out[self.spec.previous - len(self.actions) :] = np.stack(list(self.actions))
+        return out.reshape(-1)
