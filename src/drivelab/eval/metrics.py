@@ -108,6 +108,8 @@ INFRACTIONS = (
     "speeding_s",
 )
 
+#: prefix of the per-episode columns of the ``drivelab.metrics`` plugins' numbers
+PLUGIN = "plugin:"
 #: the keys of every table :func:`aggregate` writes (a metric plugin names others)
 BUILT_IN = (
     "driving_score",
@@ -275,7 +277,8 @@ def _table(
                 "wall_time": float(s["wall_time"]),
                 "distance_m": _distance_m(s),
                 **_counts(s, sim_hz),
-                **episode_numbers(s, scoring, metrics),
+                # the plugins' numbers apart from the columns above, whatever their names
+                **{f"{PLUGIN}{k}": v for k, v in episode_numbers(s, scoring, metrics).items()},
             }
         )
     return pd.DataFrame(rows)
@@ -307,7 +310,7 @@ def _group_metrics(df: pd.DataFrame, plugin_names: Sequence[str] = ()) -> dict[s
         "success_rate": float((outcome == "success").mean()),
         "route_completion": float(df["route_completion"].mean()),
         "infraction_score": float(df["infraction_score"].mean()),
-        **{name: float(df[name].mean()) for name in plugin_names},
+        **{name: float(df[f"{PLUGIN}{name}"].mean()) for name in plugin_names},
         "crash_rate": float((outcome == "crash").mean()),
         "overtime_rate": float((outcome == "overtime").mean()),
         "other_rate": float((outcome == "other").mean()),
