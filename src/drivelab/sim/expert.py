@@ -21,6 +21,7 @@ import numpy as np
 
 from drivelab import registry
 from drivelab.errors import DrivelabError
+from drivelab.sim.suite import SCENARIOS, register_envs
 
 
 class Expert(Protocol):
@@ -32,8 +33,6 @@ class Expert(Protocol):
 def expert_name(env: Any) -> str:
     """The ``drivelab.experts`` name that drives ``env``: its scenario spec's ``expert``
     when gymnasium made it from a registered scenario, else the env's ``expert_kind``."""
-    from drivelab.sim.suite import SCENARIOS
-
     env_id = getattr(getattr(env, "spec", None), "id", None)
     for name in SCENARIOS if env_id is not None else ():
         if SCENARIOS[name].env_id == env_id:
@@ -64,8 +63,6 @@ def measure(
     """Success/crash/timeout rates of the expert (``policy="expert"``) or a zero action
     (``"zero"``) over ``seeds`` per scenario, with wall time per episode; prints a table."""
     import gymnasium as gym
-
-    from drivelab.sim.suite import SCENARIOS, register_envs
 
     register_envs()
     names = names or ["ramp_merge", "main_road_merge", "overtake", "hard_brake", "cut_in"]
