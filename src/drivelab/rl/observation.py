@@ -23,6 +23,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivelab import registry
+from drivelab.data.tracks import to_target_frame
+from drivelab.errors import CompositionError
 from drivelab.runs import to_plain
 from drivelab.schema import (
     EGO_DIM,
