@@ -14,12 +14,12 @@ import pandas as pd
 import pytest
 import torch
 
-from conftest import REPO, cli_ok, read_json, run_cli, run_report
+from drivelab.testing import REPO, cli_ok, read_json, run_cli, run_report
 
 SCENARIOS = "[overtake,hard_brake,cut_in]"
 
 
-_cli = cli_ok  # drivelab commands with paths.root_dir=root (conftest)
+_cli = cli_ok  # drivelab commands with paths.root_dir=root (drivelab.testing)
 
 
 def _tool(root: Path, *args: str):

@@ -12,9 +12,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conftest import REPO, cli_ok, read_json, run_report
+from drivelab.testing import REPO, cli_ok, read_json, run_report
 
-_cli = cli_ok  # drivelab commands with paths.root_dir=root (conftest)
+_cli = cli_ok  # drivelab commands with paths.root_dir=root (drivelab.testing)
 
 
 @pytest.fixture(scope="module")
