@@ -66,6 +66,21 @@ def read_json(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def csv_rows(
+    run_dir: Path, keys: tuple[str, ...] = ("train/loss_step", "train/loss_epoch", "val/loss")
+) -> dict[tuple[str, int], float]:
+    """A run's csv log (``logger=csv``) as {(key, logged step): value} for ``keys``."""
+    import pandas as pd
+
+    frame = pd.read_csv(run_dir / "csv" / "metrics.csv")
+    return {
+        (key, int(step)): float(value)
+        for key in keys
+        if key in frame
+        for step, value in frame[["step", key]].dropna().itertuples(index=False)
+    }
+
+
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory) -> Path:
     """Run dir of one finished smoke training, shared by the session: copy it to modify it."""

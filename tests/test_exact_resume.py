@@ -4,6 +4,7 @@ RNG's state in the checkpoint; the restart repeats the epoch the kill interrupte
 
 from __future__ import annotations
 
+import os
 import random
 import shutil
 import signal
@@ -18,7 +19,7 @@ import torch
 
 from drivelab.config import compose
 
-from conftest import read_json, train
+from conftest import csv_rows, read_json, train
 
 VAL_KEYS = ("val/loss", "val/ade", "val/fde", "val/waypoint_l1", "val/l2_1", "val/l2_4")
 
@@ -163,3 +164,74 @@ def test_sigkilled_run_restarted_with_the_same_command_matches_an_uninterrupted_
     resumed, uninterrupted = read_json(run_dir / "metrics.json"), read_json(whole / "metrics.json")
     assert resumed["resumed"] and not uninterrupted["resumed"]
     _same_metrics(resumed, uninterrupted)
+
+
+# ------------------------------------------------- a SLURM requeue checkpoint, saved anywhere
+
+#: 2 epochs of 4 batches (64 windows in batches of 16); the callback of tests/requeue_at.py
+REQUEUE_RUN = (
+    "trainer.max_epochs=2",
+    "data.source.train_windows=64",
+    "+callbacks.requeue._target_=requeue_at.RequeueAt",
+)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    from drivelab.train import run
+
+    root = tmp_path_factory.mktemp("uninterrupted")
+    run(_smoke(root, *REQUEUE_RUN), root)
+    return read_json(root / "metrics.json"), csv_rows(root)
+
+
+@pytest.mark.parametrize(
+    "at, saved_step",
+    [
+        ("step:1:1", 5),  # mid-epoch, inside a step: that batch trains again on resume
+        ("batch_end:1:1", 6),  # mid-epoch, between batches
+        ("epoch_end_logging:0", 4),  # where the slow CLI test's signal used to land
+        ("epoch_start:1", 4),  # before epoch 1's first batch
+    ],
+)
+def test_a_requeue_checkpoint_saved_anywhere_resumes_to_the_uninterrupted_run(
+    tmp_path, monkeypatch, uninterrupted, at, saved_step
+):
+    """Lightning's SLURM handler saves hpc_ckpt_1.ckpt wherever SIGUSR1 lands. Resumed from
+    it, the run must train the batches the interrupted epoch had left (not its first ones
+    again), log that epoch's mean over all its steps, count each window once, log every row
+    at its global step, and end where an uninterrupted run does. Before the fix: repeated
+    batches and other numbers (batch_end, step), the epoch mean of the steps after the
+    resume only, 16 windows counted twice (step), rows logged one step late (step) or early
+    (epoch_end_logging), and epoch 1 skipped whole (epoch_start)."""
+    import requeue_at
+
+    from drivelab.train import run
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    calls = tmp_path / "scontrol.calls"
+    (bin_dir / "scontrol").write_text(f'#!/bin/sh\necho "$@" >> {calls}\n')
+    (bin_dir / "scontrol").chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}:{os.environ['PATH']}")
+    monkeypatch.setenv("SLURM_JOB_ID", "4242")
+    monkeypatch.setenv(requeue_at.HOW, "call")
+    monkeypatch.setenv(requeue_at.AT, at)
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit):  # Lightning's SIGTERMException
+        run(_smoke(run_dir, *REQUEUE_RUN), run_dir)
+    assert calls.read_text().split() == ["requeue", "4242"]
+    saved = torch.load(run_dir / "hpc_ckpt_1.ckpt", map_location="cpu", weights_only=False)
+    assert saved["global_step"] == saved_step
+
+    monkeypatch.delenv(requeue_at.AT)
+    run(_smoke(run_dir, *REQUEUE_RUN), run_dir)  # the requeued job: same command, same dir
+    metrics, rows = read_json(run_dir / "metrics.json"), csv_rows(run_dir)
+    whole_metrics, whole_rows = uninterrupted
+    assert metrics["resumed"] and not whole_metrics["resumed"]
+    _same_metrics(metrics, whole_metrics)
+    # what the uninterrupted run logged from the saved step on, and nothing else
+    expected = {k: v for k, v in whole_rows.items() if k[1] >= saved_step}
+    assert sorted(rows) == sorted(expected)
+    for key, value in expected.items():
+        assert rows[key] == pytest.approx(value, rel=1e-6), key

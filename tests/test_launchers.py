@@ -9,10 +9,8 @@ import functools
 import importlib.util
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from drivelab.config import CONF_DIR, SWEEPS_DIR, compose, cpu_count
 
-from conftest import REPO, read_json, run_cli
+from conftest import REPO, csv_rows, read_json, run_cli
 
 SWEEPS = sorted(p.stem for p in SWEEPS_DIR.glob("*.yaml"))
 #: launcher choice -> (the plugin module it needs, its pip extra, the launcher class)
@@ -221,27 +219,18 @@ def test_example_sweep_on_a_local_ray_runtime(tmp_path):
 # ------------------------------------------------------------------ SLURM requeue and resume
 
 
-def _wait_for(
-    condition, what: str, proc: subprocess.Popen, log: Path, timeout: float = 300
-) -> None:
-    end = time.monotonic() + timeout
-    while not condition():
-        if proc.poll() is not None:
-            raise AssertionError(
-                f"training exited ({proc.returncode}) before {what}: {log.read_text()[-3000:]}"
-            )
-        if time.monotonic() > end:
-            proc.kill()
-            raise AssertionError(f"no {what} after {timeout} s")
-        time.sleep(0.1)
-
-
-@pytest.mark.slow  # ~1 min: one smoke training stopped by the signal, then resumed
+@pytest.mark.slow  # ~1.5 min: an uninterrupted smoke training, one stopped by the signal, resumed
 def test_slurm_signal_saves_requeues_and_the_requeued_run_resumes(tmp_path):
     """What SLURM does to a job near its time limit or pre-empted (the slurm profile: signal
     USR1@120): SIGUSR1, and SIGTERM once ``scontrol requeue`` took the job back. Lightning's
     SLURM environment (detected from the SLURM_* variables srun sets) saves hpc_ckpt_1.ckpt and
-    requeues; the requeued job (the same command) resumes from it at the same global step."""
+    requeues; the requeued job (the same command) resumes from it at the same global step and
+    ends where an uninterrupted run does. The signals are sent by the run itself
+    (tests/requeue_at.py) inside the training step of epoch 1's batch 3, mid-epoch, where
+    SLURM's signal mostly lands; sent from here when a file appeared, they landed anywhere
+    from epoch 0's end-of-epoch logging to epoch 1's first steps, and the resumed run's rows
+    were logged one step early or late (tests/test_exact_resume.py covers those points)."""
+    import requeue_at
     import torch
 
     bin_dir = tmp_path / "bin"
@@ -250,9 +239,10 @@ def test_slurm_signal_saves_requeues_and_the_requeued_run_resumes(tmp_path):
     (bin_dir / "scontrol").write_text(f'#!/bin/sh\necho "$@" >> {calls}\n')
     (bin_dir / "scontrol").chmod(0o755)
     env = {
-        **os.environ,
         "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
-        "WANDB_MODE": "offline",
+        "PYTHONPATH": os.pathsep.join(
+            p for p in (str(Path(requeue_at.__file__).parent), os.environ.get("PYTHONPATH")) if p
+        ),
         "SLURM_NTASKS": "1",
         "SLURM_JOB_ID": "4242",
         "SLURM_JOB_NAME": "drivelab-test",
@@ -261,52 +251,52 @@ def test_slurm_signal_saves_requeues_and_the_requeued_run_resumes(tmp_path):
         "SLURM_LOCALID": "0",
         "SLURM_NODEID": "0",
     }
+    epochs, per_epoch = 3, 8  # smoke: 128 synthetic windows in batches of 16
+    step = per_epoch + 3  # the step of epoch 1's batch 3, interrupted before its update
+
+    def command(run: Path) -> list[str]:
+        return [
+            "-m",
+            "drivelab.train",
+            "scale=smoke",
+            "data=synthetic",
+            "logger=csv",
+            f"trainer.max_epochs={epochs}",
+            "+callbacks.requeue._target_=requeue_at.RequeueAt",
+            f"hydra.run.dir={run}",
+        ]
+
+    whole = tmp_path / "whole"
+    done = run_cli(command(whole), cwd=tmp_path, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+
     run = tmp_path / "run"
-    epochs, per_epoch = 12, 8  # smoke: 128 synthetic windows in batches of 16
-    cmd = [
-        sys.executable,
-        "-m",
-        "drivelab.train",
-        "scale=smoke",
-        "data=synthetic",
-        "logger=csv",
-        f"trainer.max_epochs={epochs}",
-        f"hydra.run.dir={run}",
-    ]
-    out = tmp_path / "first.log"
-    with out.open("w") as sink:
-        proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=sink, stderr=subprocess.STDOUT)
-    try:
-        _wait_for((run / "checkpoints" / "last.ckpt").is_file, "a first last.ckpt", proc, out)
-        proc.send_signal(signal.SIGUSR1)
-        _wait_for(
-            lambda: calls.is_file() and (run / "hpc_ckpt_1.ckpt").is_file(), "requeue", proc, out
-        )
-        proc.send_signal(signal.SIGTERM)  # SLURM stops the requeued job's running instance
-        proc.wait(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    first = run_cli(command(run), cwd=tmp_path, env={**env, requeue_at.AT: "step:1:3"}, timeout=600)
+    log = first.stdout + first.stderr  # SIGTERM stopped it (Lightning exits with status 0)
+    assert "Handling auto-requeue signal" in log and "Received SIGTERM" in log, log[-3000:]
     assert calls.read_text().split() == ["requeue", "4242"]
     assert read_json(run / "status.json")["status"] == "failed"
     assert not (run / "metrics.json").exists()
     saved = torch.load(run / "hpc_ckpt_1.ckpt", map_location="cpu", weights_only=False)
-    step = int(saved["global_step"])
-    assert per_epoch <= step < epochs * per_epoch
+    assert int(saved["global_step"]) == step
 
-    again = run_cli(cmd[1:], cwd=tmp_path, env=env, timeout=600)  # the requeued job
+    again = run_cli(command(run), cwd=tmp_path, env=env, timeout=600)  # the requeued job
     assert again.returncode == 0, again.stderr[-3000:]
-    log = again.stdout + again.stderr
-    assert f"Resuming from {run / 'hpc_ckpt_1.ckpt'}" in log
-    metrics = read_json(run / "metrics.json")
+    assert f"Resuming from {run / 'hpc_ckpt_1.ckpt'}" in again.stdout + again.stderr
+    metrics, uninterrupted = read_json(run / "metrics.json"), read_json(whole / "metrics.json")
     assert metrics["resumed"] and metrics["steps"] == epochs * per_epoch
-    # the global step went on from the saved one: the resumed run logged no earlier step
-    logged = [
-        int(r.split(",")[2])
-        for r in (run / "csv" / "metrics.csv").read_text().splitlines()[1:]
-        if r.split(",")[2]
-    ]
-    assert min(logged) >= step and max(logged) >= epochs * per_epoch - 1
+    for key in ("steps", "epochs", "train_windows_seen"):
+        assert metrics[key] == uninterrupted[key], key
+    for key in ("val/loss", "val/ade", "val/fde"):
+        assert metrics[key] == pytest.approx(uninterrupted[key], rel=1e-6), key
+    # the resumed run logged, at the same steps, what the uninterrupted one logged from the
+    # interrupted step on (the step trained again, the batches epoch 1 had left, its mean
+    # over all 8 steps), and nothing else
+    rows, expected = csv_rows(run), csv_rows(whole)
+    expected = {k: v for k, v in expected.items() if k[1] >= step}
+    assert sorted(rows) == sorted(expected)
+    for key, value in expected.items():
+        assert rows[key] == pytest.approx(value, rel=1e-6), key
     assert not list(run.glob("hpc_ckpt_*.ckpt"))  # consumed: the final state is last.ckpt
     final = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert final["global_step"] == epochs * per_epoch

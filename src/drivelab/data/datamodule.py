@@ -157,9 +157,15 @@ class DrivingDataModule(L.LightningDataModule):
         # DistributedSampler on one process too: its order is a function of (seed, epoch)
         # (Lightning calls set_epoch), so a run resumed at epoch k shuffles as an
         # uninterrupted one, which a generator seeded once per DataLoader would not
-        order = DistributedSampler(
-            dataset, num_replicas=world, rank=rank, shuffle=shuffle, seed=self.seed, drop_last=False
-        )
+        if split == "train":
+            order = _ResumingSampler(
+                dataset, world, rank, shuffle, self.seed, self.batch_size, self._batches_done
+            )
+            order.set_epoch(self._start_epoch())  # workers draw indices before Lightning's call
+        else:
+            order = DistributedSampler(
+                dataset, num_replicas=world, rank=rank, shuffle=shuffle, seed=self.seed
+            )
         return DataLoader(
             dataset,
             batch_size=self.batch_size,
@@ -175,8 +181,43 @@ class DrivingDataModule(L.LightningDataModule):
             return 0
         return int(trainer.fit_loop.epoch_progress.current.processed)
 
+    def _batches_done(self) -> int:
+        """Batches of the current training epoch the trainer already counts as trained: 0 at
+        an epoch's start, k in an epoch resumed from a checkpoint saved mid-epoch (Lightning's
+        SLURM requeue saves wherever SIGUSR1 lands). Lightning restores that count but starts
+        a plain DataLoader's epoch over, so without the skip a resumed epoch trains its first
+        k batches twice and never its last k. The count is Lightning's own after its restart
+        (``batch_progress.current.ready``; a batch whose optimiser step had not run is
+        trained again), computed from the restored counters as well, which is what a loader
+        with workers sees (they draw indices when Lightning creates the iterator)."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is None or trainer.state.fn != "fit" or trainer.state.status != "running":
+            return 0
+        now = trainer.fit_loop.epoch_loop.batch_progress.current
+        return now.completed + int(now.ready == now.started == now.processed == now.completed + 1)
+
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", shuffle=False)
+
+
+class _ResumingSampler(DistributedSampler):
+    """The train split's (seed, epoch) order without the batches already trained in the
+    current epoch (``batches_done()``, :meth:`DrivingDataModule._batches_done`): a resumed
+    epoch goes on where the interrupted one stopped. ``len`` stays the whole epoch's (what
+    Lightning counts the epoch's batches against); a count that covers the whole epoch (a
+    save after its last step: Lightning goes on with the next epoch) skips nothing."""
+
+    def __init__(self, dataset, world, rank, shuffle, seed, batch_size, batches_done):
+        super().__init__(
+            dataset, num_replicas=world, rank=rank, shuffle=shuffle, seed=seed, drop_last=False
+        )
+        self.batch_size = int(batch_size)
+        self.batches_done = batches_done
+
+    def __iter__(self):
+        indices = list(super().__iter__())
+        skip = self.batches_done() * self.batch_size
+        return iter(indices[skip:] if skip < len(indices) else indices)

@@ -197,47 +197,99 @@ class ImitationModule(L.LightningModule):
             f"loss weights. Nothing was written to metrics.json{kept}."
         )
 
+    def _per_rank(self, value: Any) -> list[Any]:
+        """``value`` of every rank, in rank order (gathered under DDP; Lightning calls
+        :meth:`on_save_checkpoint` on every rank and rank 0 writes the file)."""
+        world = int(self._trainer.world_size) if self._trainer is not None else 1
+        if world <= 1:
+            return [value]
+        gathered: list[Any] = [None] * world
+        torch.distributed.all_gather_object(gathered, value)
+        return gathered
+
+    def _own(self, per_rank: list[Any]) -> Any:
+        """This rank's entry of a :meth:`_per_rank` list (rank 0's for a rank the checkpoint
+        has none of: a run resumed on more processes than it was saved from)."""
+        rank = int(self._trainer.global_rank) if self._trainer is not None else 0
+        return per_rank[rank] if rank < len(per_rank) else per_rank[0]
+
+    def _committed(self) -> tuple[int, dict[str, torch.Tensor], int]:
+        """(windows seen, this epoch's sums, its windows) over the batches Lightning counts as
+        trained. A checkpoint saved inside a training step (Lightning's SLURM handler saves
+        wherever SIGUSR1 lands) resumes by training that batch again, so the batch in
+        progress (started, optimiser step not done) is left out: counted once, not twice."""
+        sums = dict(getattr(self, "_epoch_sums", None) or {})
+        state = (int(self.windows_seen), sums, int(getattr(self, "_epoch_windows", 0)))
+        trainer = self._trainer
+        before = getattr(self, "_before_batch", None)
+        if trainer is None or before is None:
+            return state
+        now = trainer.fit_loop.epoch_loop.batch_progress.current
+        return before if now.started > now.processed else state
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Besides Lightning's state: the windows seen and every RNG's state (tensors and
-        plain data, weights_only-safe), so a resumed run draws what an uninterrupted one
-        would (:mod:`drivelab.training.rng`). ``rng_states`` lists one entry per rank:
-        Lightning calls this hook on every rank (rank 0 then writes the file), so under DDP
-        the states are gathered and each rank gets its own back on resume."""
+        """Besides Lightning's state: the windows seen, every RNG's state (tensors and plain
+        data, weights_only-safe), so a resumed run draws what an uninterrupted one would
+        (:mod:`drivelab.training.rng`), and the current epoch's loss sums, so an epoch resumed
+        mid-way logs its mean over all its steps, not only those after the resume.
+        ``rng_states`` and ``epoch_sums`` list one entry per rank (DDP: each rank gets its own
+        back on resume)."""
         from drivelab.training.rng import collect_rng_states
 
-        checkpoint["windows_seen"] = int(self.windows_seen)
-        states = collect_rng_states()
-        world = int(self._trainer.world_size) if self._trainer is not None else 1
-        if world > 1:
-            gathered: list[Any] = [None] * world
-            torch.distributed.all_gather_object(gathered, states)
-            checkpoint["rng_states"] = gathered
-        else:
-            checkpoint["rng_states"] = [states]
+        _as_saved_between_epochs(checkpoint)
+        seen, sums, windows = self._committed()
+        checkpoint["windows_seen"] = seen
+        checkpoint["rng_states"] = self._per_rank(collect_rng_states())
+        checkpoint["epoch_sums"] = self._per_rank(
+            {"windows": windows, "sums": {k: v.detach().cpu() for k, v in sums.items()}}
+        )
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Restore the windows seen and this rank's RNG states (rank 0's for a rank the
-        checkpoint has none of: a run resumed on more processes than it was saved from)."""
+        """Restore the windows seen, this rank's RNG states and epoch sums (Lightning calls
+        no ``on_train_epoch_start`` for an epoch it resumes mid-way, so they carry on; a
+        resumed epoch end starts the next epoch, which resets them)."""
         from drivelab.training.rng import set_rng_states
 
         self.windows_seen = int(checkpoint.get("windows_seen", 0))
         states = checkpoint.get("rng_states") or []
         if states:
-            rank = int(self._trainer.global_rank) if self._trainer is not None else 0
-            set_rng_states(states[rank] if rank < len(states) else states[0])
+            set_rng_states(self._own(states))
+        epoch = checkpoint.get("epoch_sums") or []
+        if epoch:
+            own = self._own(epoch)
+            self._epoch_sums = dict(own["sums"])
+            self._epoch_windows = int(own["windows"])
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        sums = dict(getattr(self, "_epoch_sums", None) or {})
+        self._before_batch = (self.windows_seen, sums, int(getattr(self, "_epoch_windows", 0)))
         self.windows_seen += int(batch["waypoints"].shape[0])
         return self._step(batch, "train", batch_idx)
 
     def on_train_start(self) -> None:
         est = float(self.trainer.estimated_stepping_batches or 0)
         self._total_steps = int(est) if math.isfinite(est) and est >= 1 else 0
+        self._align_logger_step()
+
+    def _align_logger_step(self) -> None:
+        """Log at the global step. Lightning logs training rows at its own batch counter
+        (``fit_loop.epoch_loop._batches_that_stepped``, the global step in a run without
+        restarts), and a checkpoint saved at an odd moment restores it one off: SIGUSR1
+        inside epoch-end logging (where Lightning holds it one low) makes a resumed run log
+        every row one step early, inside a training step one late. Realigned at the start of
+        training and of each batch (an int comparison)."""
+        loop = getattr(getattr(self._trainer, "fit_loop", None), "epoch_loop", None)
+        if getattr(loop, "_batches_that_stepped", None) not in (None, self.global_step):
+            loop._batches_that_stepped = int(self.global_step)
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        self._align_logger_step()
 
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         """After the optimiser step: the components' hooks (an EMA target network's update,
         its τ scheduled on the fraction of training done, DrivingModel.after_optimizer_step;
         0 throughout when the run has no step budget)."""
+        self._before_batch = None
         total = getattr(self, "_total_steps", 0)
         self.model.after_optimizer_step(min(self.global_step / total, 1.0) if total else 0.0)
 
@@ -273,3 +325,20 @@ class ImitationModule(L.LightningModule):
         steps = self.trainer.estimated_stepping_batches
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(int(steps), 1))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+def _as_saved_between_epochs(checkpoint: dict[str, Any]) -> None:
+    """A checkpoint saved as an epoch starts, before its first batch (in the
+    ``on_train_epoch_start`` hooks, or just after them), holds the new epoch as started and
+    the previous epoch's batch counters as they ended; Lightning 2.6 resumes that as an epoch
+    with every batch done and skips it (a run one epoch short). Nothing of the new epoch
+    had run, so its started marks are taken back: it resumes as saved between the epochs."""
+    fit = (checkpoint.get("loops") or {}).get("fit_loop") or {}
+    epochs, batches = fit.get("epoch_progress"), fit.get("epoch_loop.batch_progress")
+    if not epochs or not batches:
+        return
+    now, done = epochs["current"], batches["current"]
+    starting = now["processed"] == now["completed"] < now["ready"]
+    if starting and batches.get("is_last_batch") and done["completed"] == done["ready"]:
+        for progress in (epochs["current"], epochs["total"]):
+            progress["ready"] = progress["started"] = progress["completed"]
