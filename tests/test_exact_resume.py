@@ -178,7 +178,7 @@ REQUEUE_RUN = (
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    from drivelab.train import run
+    from drivelab.commands.train import run
 
     root = tmp_path_factory.mktemp("uninterrupted")
     run(_smoke(root, *REQUEUE_RUN), root)
@@ -206,7 +206,7 @@ def test_a_requeue_checkpoint_saved_anywhere_resumes_to_the_uninterrupted_run(
     (epoch_end_logging), and epoch 1 skipped whole (epoch_start)."""
     import requeue_at
 
-    from drivelab.train import run
+    from drivelab.commands.train import run
 
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
