@@ -4,10 +4,21 @@
 Needs the bench extra (``pip install -e ".[bench]"``: stable-baselines3). Both sides get:
 
 - the same environment: :class:`drivelab.rl.envs.DrivingEnv` on ``--env``'s scenarios
-  (conf/env/<env>.yaml: ``action_repeat``, ``neighbours``; ``--scenarios`` replaces its list).
+  (``env/<env>.yaml`` of conf/ or of a plugin's config folder on the search path:
+  ``action_repeat``, ``neighbours``; ``--scenarios`` replaces its list).
   SB3 reads it through :class:`FlatState`, which flattens exactly the vector drivelab's SAC
   builds from the state (``SACPlanner.state``: concat[neighbours ``M x 5`` row-major, goal,
-  ego]; tests/test_bench_sac.py checks the two are equal);
+  ego]; tests/test_bench_sac.py checks the two are equal). Except where the env's one
+  scenario wraps a stock highway-env env (its class's ``STOCK_ENV_ID``: ``--env
+  highway_fast``, plugin drivelab-highway, wraps ``highway-fast-v0``): there SB3 trains on
+  that stock env, as an SB3 user would (``--sb3-env stock``, the default ``auto``;
+  ``--sb3-env drivelab`` keeps the DrivingEnv), made with :func:`stock_config`: highway-env's
+  own observation (highway-fast-v0: Kinematics, 5 vehicles, relative, normalised) and reward
+  (speed, right lane, collision), ContinuousAction as drivelab's, and drivelab's rates (10 Hz
+  simulation, one decision every ``action_repeat`` steps), so both sides decide at the same
+  rate in the same world (the scenario is the stock env step for step:
+  plugins/drivelab-highway/tests). In the evaluator SB3's policy then reads that stock
+  observation of the scenario's env (:class:`StockSB3Agent`), on the same episodes;
 - the same networks and hyper-parameters (:data:`HYPER`): MLPs [256, 256] for the actor and
   both critics, gamma 0.98, batch 256, replay 1e5, tau 0.005, 1000 uniform random steps
   before the first update, one gradient update per env transition, initial temperature
@@ -35,7 +46,8 @@ Every trained policy is then driven by drivelab's evaluator
 (:func:`drivelab.commands.evaluate.evaluate`) on the same episodes (``--episodes`` per scenario from
 seed ``--first-seed``): drivelab's checkpoint as ``checkpoint``, SB3's zip through the evaluator's
 ``factory`` agent
-(:func:`sb3_agent`: :class:`SB3Agent` mirrors :class:`drivelab.eval.agent.PolicyAgent`). Per side:
+(:func:`sb3_agent`: :class:`SB3Agent` mirrors :class:`drivelab.eval.agent.PolicyAgent`;
+:func:`sb3_stock_agent` for a policy trained on a stock env). Per side:
 success / crash / overtime rates, driving score, average reward; between sides, the paired
 per-episode differences (same scenario and seed) with a 95% bootstrap interval
 (:func:`drivelab.stats.paired_bootstrap`, training seeds as its first stage).
@@ -44,6 +56,7 @@ per-episode differences (same scenario and seed) with a 95% bootstrap interval
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
@@ -59,9 +72,13 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import highway_env  # noqa: F401 - registers highway-env's ids (highway-fast-v0) with gymnasium
 import numpy as np
 
 from drivelab.eval.agent import StatePolicyAgent
+from drivelab.schema import SIM_HZ
+from drivelab.sim.base import BASE_CONFIG
+from drivelab.sim.suite import SCENARIOS
 
 REPO = Path(__file__).resolve().parent.parent
 SIDES = ("drivelab", "sb3", "sb3_subproc2")
@@ -132,6 +149,41 @@ def make_flat_env(
     return env
 
 
+def stock_env_id(scenarios: Sequence[str]) -> str | None:
+    """The stock highway-env id the env's scenario wraps (its env class's ``STOCK_ENV_ID``),
+    when the env is that one scenario; else None (SB3 trains on the DrivingEnv)."""
+    if len(scenarios) != 1:
+        return None
+    module, _, cls = SCENARIOS[scenarios[0]].entry_point.partition(":")
+    return getattr(getattr(importlib.import_module(module), cls), "STOCK_ENV_ID", None)
+
+
+def stock_config(action_repeat: int) -> dict[str, Any]:
+    """What the stock env's own config changes for the bench: drivelab's ContinuousAction
+    (``BASE_CONFIG["action"]``: +-5 m/s^2, +-pi/4, clipped) and rates (``SIM_HZ`` simulation,
+    a decision every ``action_repeat`` steps: highway-env holds an action for
+    ``simulation_frequency // policy_frequency`` frames). Observation and reward stay the
+    stock env's."""
+    if SIM_HZ % int(action_repeat):
+        raise SystemExit(f"action_repeat={action_repeat} must divide drivelab's {SIM_HZ} Hz")
+    return {
+        "action": dict(BASE_CONFIG["action"]),
+        "simulation_frequency": SIM_HZ,
+        "policy_frequency": SIM_HZ // int(action_repeat),
+    }
+
+
+def make_stock_env(env_id: str, action_repeat: int, monitor: bool = False) -> gym.Env:
+    """The stock highway-env env ``env_id`` with :func:`stock_config` (in SB3's ``Monitor``
+    for a SubprocVecEnv worker)."""
+    env: gym.Env = gym.make(env_id, config=stock_config(action_repeat))
+    if monitor:
+        from stable_baselines3.common.monitor import Monitor
+
+        env = Monitor(env)
+    return env
+
+
 # ---------------------------------------------------------------------- SB3 in the evaluator
 _SB3_MODELS: dict[str, Any] = {}
 
@@ -160,6 +212,59 @@ def sb3_agent(settings: Mapping[str, Any]) -> SB3Agent:
     if path not in _SB3_MODELS:
         _SB3_MODELS[path] = SAC.load(path, device="cpu")
     return SB3Agent(_SB3_MODELS[path], settings["action_repeat"], settings["neighbours"])
+
+
+class StockSB3Agent:
+    """An SB3 policy trained on a stock highway-env env, driving the scenario that wraps it:
+    every ``action_repeat`` control steps it reads the stock env's observation of the
+    scenario's simulator (highway-env's ``observation_factory`` with the stock env's
+    ``config["observation"]``, bound to the scenario env: the same road and vehicles, so the
+    same array the stock env returns) into SB3's deterministic ``predict``; the action is
+    held in between, as highway-env holds it for ``simulation_frequency // policy_frequency``
+    frames. The evaluator's agent interface as :class:`drivelab.eval.agent.StatePolicyAgent`'s."""
+
+    kind = "model"
+    needs_observation = False
+
+    def __init__(self, model: Any, action_repeat: int, observation_config: Mapping[str, Any]):
+        self.model, self.repeat = model, int(action_repeat)
+        self.observation_config = dict(observation_config)
+        self.spec, self.extras, self.waypoints = None, {}, None
+        self.observation: Any = None
+        self.t, self.action = 0, np.zeros(2, np.float32)
+
+    def reset(self, env: Any) -> None:
+        from highway_env.envs.common.observation import observation_factory
+
+        self.observation = observation_factory(env.unwrapped, self.observation_config)
+        self.t, self.action = 0, np.zeros(2, np.float32)
+
+    def act(self, env: Any, record: Mapping[str, np.ndarray]) -> np.ndarray:
+        if self.t % self.repeat == 0:
+            action, _ = self.model.predict(self.observation.observe(), deterministic=True)
+            self.action = np.asarray(action, np.float32).reshape(2)
+        self.t += 1
+        return self.action.copy()  # the env keeps it in its info: a fresh array per step
+
+
+_STOCK_OBSERVATIONS: dict[str, dict[str, Any]] = {}
+
+
+def sb3_stock_agent(settings: Mapping[str, Any]) -> StockSB3Agent:
+    """The evaluator's ``factory`` agent for SB3 trained on ``settings["stock_env_id"]``
+    (``"bench.sac:sb3_stock_agent"``): the zip at ``settings["sb3_model"]`` and that env's
+    observation config, each read once per worker process."""
+    from stable_baselines3 import SAC
+
+    path, env_id = str(settings["sb3_model"]), str(settings["stock_env_id"])
+    repeat = int(settings["action_repeat"])
+    if path not in _SB3_MODELS:
+        _SB3_MODELS[path] = SAC.load(path, device="cpu")
+    if env_id not in _STOCK_OBSERVATIONS:
+        env = make_stock_env(env_id, repeat)
+        _STOCK_OBSERVATIONS[env_id] = dict(env.unwrapped.config["observation"])
+        env.close()
+    return StockSB3Agent(_SB3_MODELS[path], repeat, _STOCK_OBSERVATIONS[env_id])
 
 
 # ---------------------------------------------------------------------- training
@@ -353,7 +458,8 @@ def sb3_sac(venv: Any, seed: int, n_envs: int = 1, h: Mapping[str, Any] = HYPER)
 
 
 class SB3Run:
-    """SB3's SAC (:data:`HYPER`) on ``n_envs`` flattened DrivingEnvs (1: DummyVecEnv, as SB3
+    """SB3's SAC (:data:`HYPER`) on ``n_envs`` flattened DrivingEnvs, or stock envs where
+    ``env["sb3_env"]`` names one (:func:`make_stock_env`) (1: DummyVecEnv, as SB3
     wraps a plain env; more: SubprocVecEnv with ``n_envs`` gradient steps per vector step),
     trained in chunks of steps that take about one slice each (``learn`` continued with
     ``reset_num_timesteps=False``: the same run as one ``learn`` call)."""
@@ -380,17 +486,22 @@ class SB3Run:
 
         torch.set_num_threads(self.h["torch_threads"])
         if self.model is None:
-            kwargs = dict(
-                scenarios=list(self.env["scenarios"]),
-                action_repeat=int(self.env["action_repeat"]),
-                neighbours=int(self.env["neighbours"]),
-                env_overrides=self.env.get("env_overrides") or {},
-            )
+            stock = self.env.get("sb3_env")
+            if stock:  # the stock highway-env env the scenario wraps (module docstring)
+                make: Any = partial(make_stock_env, stock, int(self.env["action_repeat"]))
+            else:
+                make = partial(
+                    make_flat_env,
+                    scenarios=list(self.env["scenarios"]),
+                    action_repeat=int(self.env["action_repeat"]),
+                    neighbours=int(self.env["neighbours"]),
+                    env_overrides=self.env.get("env_overrides") or {},
+                )
             if self.n_envs == 1:
-                venv: Any = make_flat_env(**kwargs)
+                venv: Any = make()
             else:
                 venv = SubprocVecEnv(
-                    [partial(make_flat_env, **kwargs, monitor=True) for _ in range(self.n_envs)],
+                    [partial(make, monitor=True) for _ in range(self.n_envs)],
                     start_method="fork",
                 )
             self.model = sb3_sac(venv, self.seed, self.n_envs, self.h)
@@ -494,6 +605,8 @@ def evaluate_side(
             "action_repeat": int(env["action_repeat"]),
             "neighbours": int(env["neighbours"]),
         }
+        if env.get("sb3_env"):  # trained on the stock env: reads its observation
+            settings.update(agent_factory="bench.sac:sb3_stock_agent", stock_env_id=env["sb3_env"])
         kind = "factory"
     report = ev.evaluate(
         kind,
@@ -581,19 +694,42 @@ def summarise(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def env_config(name: str, scenarios: Sequence[str] | None) -> dict[str, Any]:
-    """``conf/env/<name>.yaml`` (``scenarios`` replaces its list)."""
+def env_folders() -> list[Path]:
+    """The ``env`` config group's folders: conf/env, then each plugin config folder's
+    (the ``drivelab.conf`` entry points, as ``python -m drivelab.rl`` searches them)."""
+    from drivelab.config import plugin_searchpath
+
+    roots = [REPO / "conf", *(Path(p.removeprefix("file://")) for p in plugin_searchpath())]
+    return [root / "env" for root in roots if (root / "env").is_dir()]
+
+
+def env_config(name: str, scenarios: Sequence[str] | None, sb3_env: str = "auto") -> dict[str, Any]:
+    """``env/<name>.yaml`` of :func:`env_folders` (``scenarios`` replaces its list), with
+    ``sb3_env``: the stock env SB3 trains on (``auto``: the one the env's scenario wraps, if
+    any, :func:`stock_env_id`; ``stock``: that one, an error if none; ``drivelab``: None,
+    the DrivingEnv)."""
     from omegaconf import OmegaConf
 
-    path = REPO / "conf" / "env" / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in (REPO / "conf" / "env").glob("*.yaml"))
-        raise SystemExit(f"--env {name}: no conf/env/{name}.yaml; choose one of {known}")
+    folders = env_folders()
+    path = next((f / f"{name}.yaml" for f in folders if (f / f"{name}.yaml").is_file()), None)
+    if path is None:
+        known = sorted({p.stem for f in folders for p in f.glob("*.yaml")})
+        raise SystemExit(
+            f"--env {name}: no env/{name}.yaml in conf/ or a plugin's config folder; "
+            f"choose one of {known}"
+        )
     env = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
     env.pop("defaults", None)
     if scenarios:
         env["scenarios"] = list(scenarios)
     env["name"] = name
+    stock = None if sb3_env == "drivelab" else stock_env_id(env["scenarios"])
+    if sb3_env == "stock" and stock is None:
+        raise SystemExit(
+            f"--sb3-env stock: env {name}'s scenarios {env['scenarios']} wrap no stock "
+            f"highway-env env (one scenario whose class declares STOCK_ENV_ID)"
+        )
+    env["sb3_env"] = stock
     return env
 
 
@@ -643,7 +779,9 @@ def print_table(res: dict[str, Any]) -> None:
     cfg = res["config"]
     table = Table(
         title=f"SAC, {cfg['steps']} env steps on {cfg['env']['name']} "
-        f"({len(cfg['env']['scenarios'])} scenarios), seeds {cfg['seeds']}, "
+        f"({len(cfg['env']['scenarios'])} scenarios"
+        f"{'; SB3 on stock ' + cfg['env']['sb3_env'] if cfg['env'].get('sb3_env') else ''}), "
+        f"seeds {cfg['seeds']}, "
         f"eval {cfg['episodes_per_scenario']}/scenario "
         f"(medians over seeds)"
     )
@@ -696,6 +834,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--env", default="straight", help="conf/env/<name>.yaml")
     parser.add_argument("--scenarios", nargs="+", help="replace the env config's scenario list")
     parser.add_argument(
+        "--sb3-env",
+        choices=("auto", "stock", "drivelab"),
+        default="auto",
+        help="SB3 on the stock highway-env env the scenario wraps (auto: where it wraps one)",
+    )
+    parser.add_argument(
         "--sides",
         nargs="+",
         choices=SIDES,
@@ -726,7 +870,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         hyper["learning_starts"] = min(hyper["learning_starts"], 300)
     if "drivelab" not in args.sides or len(args.sides) < 2:
         raise SystemExit("--sides: drivelab and at least one SB3 side")
-    env = env_config(args.env, args.scenarios)
+    env = env_config(args.env, args.scenarios, args.sb3_env)
     root = args.run_dir or Path(tempfile.mkdtemp(prefix="drivelab-bench-sac-"))
     given = list(sys.argv[1:] if argv is None else argv)
     if "--run-dir" in given:  # where the runs went is not part of the setting

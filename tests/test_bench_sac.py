@@ -161,6 +161,60 @@ def test_the_sb3_agent_drives_as_drivelabs_policy_agent():
     assert not np.array_equal(model.seen[0], model.seen[-1])
 
 
+def test_highway_fast_trains_sb3_on_stock_highway_fast_v0():
+    # env=highway_fast lives in plugin drivelab-highway's config folder, not conf/env
+    env = sac.env_config("highway_fast", None)
+    assert env["scenarios"] == ["highway_fast"] and env["sb3_env"] == "highway-fast-v0"
+    assert sac.env_config("highway_fast", None, "drivelab")["sb3_env"] is None
+    assert sac.env_config("straight", None)["sb3_env"] is None  # five scenarios: none
+    with pytest.raises(SystemExit, match="wrap no stock"):
+        sac.env_config("straight", ["overtake"], "stock")
+    stock = sac.make_stock_env("highway-fast-v0", env["action_repeat"])
+    cfg = stock.unwrapped.config
+    assert (
+        cfg["action"]["type"] == "ContinuousAction" and cfg["observation"]["type"] == "Kinematics"
+    )
+    assert (cfg["simulation_frequency"], cfg["policy_frequency"]) == (10, 5)
+    assert stock.observation_space.shape == (5, 5) and stock.action_space.shape == (2,)
+    stock.close()
+
+
+class _FakeStockSB3(_Recording):
+    def predict(self, obs, deterministic=False):
+        assert deterministic
+        self.seen.append(np.array(obs))
+        # an action that follows the nearest car's relative position (row 1: x, y)
+        return 0.2 * np.tanh(np.array([obs[1, 1] - 0.1, -obs[1, 2]], np.float32)), None
+
+
+def test_the_stock_agent_sees_what_the_stock_env_returns():
+    """In the evaluator, SB3's policy trained on stock highway-fast-v0 reads that env's own
+    observation of the highway_fast scenario, every action_repeat control steps: the same
+    arrays the stock env gives under the same actions (the two worlds are step for step
+    the same: plugins/drivelab-highway/tests)."""
+    from drivelab.sim.suite import make_env
+
+    env = make_env("highway_fast", render=False)
+    stock = sac.make_stock_env("highway-fast-v0", 2)
+    model = _FakeStockSB3()
+    obs_config = dict(stock.unwrapped.config["observation"])
+    agent = sac.StockSB3Agent(model, action_repeat=2, observation_config=obs_config)
+    env.reset(seed=5)
+    expected, _ = stock.reset(seed=5)
+    agent.reset(env)
+    for t in range(40):  # control steps; the stock env steps once per decision
+        action = agent.act(env, {})
+        if t % 2 == 0:
+            np.testing.assert_array_equal(model.seen[-1], expected)
+            expected, _, done, cut, _ = stock.step(action)
+            assert not (done or cut)
+        *_, done, cut, _ = env.step(action)
+        assert not (done or cut)
+    assert len(model.seen) == 20 and not np.array_equal(model.seen[0], model.seen[-1])
+    env.close()
+    stock.close()
+
+
 def _runs(crashes: dict[int, list[int]], seeds=(100, 101, 102)) -> list[dict]:
     return [
         {
@@ -256,3 +310,24 @@ def test_quick_run_trains_and_evaluates_both_on_the_same_episodes(tmp_path: Path
     c = res["paired"]["drivelab-sb3"]["crashed"]
     assert c["n_pairs"] == len(plan)
     assert c["mean"] == pytest.approx(s["drivelab"]["crash_rate"] - s["sb3"]["crash_rate"])
+
+
+@pytest.mark.slow
+def test_quick_run_on_highway_fast_trains_sb3_on_the_stock_env(tmp_path: Path):
+    pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
+    out = tmp_path / "sac.json"
+    args = ["--quick", "--env", "highway_fast", "--slice", "3", "--out", str(out)]
+    sac.main([*args, "--run-dir", str(tmp_path / "runs")])
+    res = json.loads(out.read_text())
+    assert res["config"]["env"]["sb3_env"] == "highway-fast-v0"
+    from stable_baselines3 import SAC
+
+    (run,) = res["runs"]["sb3"]
+    model = SAC.load(tmp_path / "runs" / run["sb3_model"], device="cpu")
+    assert model.observation_space.shape == (5, 5)  # stock Kinematics, not drivelab's state
+    for side in ("drivelab", "sb3"):
+        (run,) = res["runs"][side]
+        assert run["env_steps"] == 400 and abs(run["updates"] - 100) <= 2, side
+        (episode,) = run["eval"]["episodes"]  # both driven on the same highway_fast episode
+        assert (episode["scenario"], episode["seed"]) == ("highway_fast", 100_000)
+    assert res["paired"]["drivelab-sb3"]["crashed"]["n_pairs"] == 1

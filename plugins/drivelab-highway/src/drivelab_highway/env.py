@@ -23,9 +23,11 @@ line without a collision before the 30 s are up** (:class:`~drivelab.sim.scenari
 HighwayScenarioMixin`'s rule, as every straight-road scenario of the suite), not "surviving
 30 s": it makes route completion and the Driving Score mean the same here as in the suite
 (success is RC = 1; an ego that survives but dawdles times out with its RC), and it pays
-an RL policy for progress, not for time spent. 600 m is 30 s at 20 m/s, the bottom of
-highway-env's ``reward_speed_range``: the traffic's own pace (23-25 m/s) gets there with
-time to spare, an ego stuck behind a slower car may not.
+an RL policy for progress, not for time spent. 500 m is 25 s at 20 m/s, the pace this
+traffic settles to (its cars start at 23-25 m/s and bunch up; drivelab's IDM/MOBIL expert
+ends its episodes at 20-24 m/s and finishes in 21-25 s, seeds 0-19), so keeping up with the
+traffic gets there with 5 s to spare and an ego stuck behind a slower car may not. (600 m,
+30 s at 20 m/s, left the expert 0.1 s of margin on seed 2.)
 
 Reward (``env.step``, what ``drivelab.rl`` optimises by default): the mixin's, route progress
 (1 over the whole route) and -1 on a collision; highway-env's own speed / right-lane reward

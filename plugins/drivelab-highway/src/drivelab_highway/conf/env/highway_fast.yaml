@@ -1,5 +1,5 @@
 # highway-env's own highway-fast-v0 (3 lanes, 20 IDM/MOBIL cars, 30 s) with drivelab's
-# scenario contract: finish 600 m down the road without collision (drivelab_highway.env).
+# scenario contract: finish 500 m down the road without collision (drivelab_highway.env).
 #   python -m drivelab.rl env=highway_fast      (make rl ENV=highway_fast)
 #   python -m bench.sac --env highway_fast      (SB3's side trains on stock highway-fast-v0)
 scenarios: [highway_fast]
