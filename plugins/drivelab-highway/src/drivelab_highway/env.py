@@ -43,8 +43,11 @@ from typing import ClassVar
 
 from highway_env.envs.highway_env import HighwayEnvFast
 
+from drivelab.schema import COMMANDS
 from drivelab.sim.base import BASE_CONFIG
-from drivelab.sim.scenarios.highway import STRAIGHT, HighwayScenarioMixin
+from drivelab.sim.scenarios.highway import HighwayScenarioMixin
+
+STRAIGHT = COMMANDS.index("straight")
 
 
 class HighwayFastEnv(HighwayScenarioMixin, HighwayEnvFast):
