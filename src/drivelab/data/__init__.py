@@ -11,6 +11,7 @@ __all__ = ["DrivingDataModule", "WINDOW_FIELDS"]
 
 def __getattr__(name: str):
     if name == "DrivingDataModule":
+        # lazy (import cost): collection/evaluation workers import drivelab.data.* without Lightning
         from drivelab.data.datamodule import DrivingDataModule
 
         return DrivingDataModule

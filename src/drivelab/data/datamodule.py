@@ -17,6 +17,7 @@ loader, and chunk batching is refused for it.
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any
 
 import lightning as L
@@ -25,6 +26,7 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
 from drivelab.contracts import DataSpec
+from drivelab.data.chunks import ChunkBatchSampler, ChunkOrder, collate_chunks
 from drivelab.errors import DataError
 
 BATCHINGS = ("windows", "chunks")
@@ -82,8 +84,6 @@ class DrivingDataModule(L.LightningDataModule):
 
     def _check_declared(self, declared: Any) -> None:
         """``data.spec`` (what the model YAML interpolates) must equal what the source yields."""
-        from dataclasses import asdict
-
         actual = asdict(self.source.spec)
         for key, value in dict(declared).items():
             if key not in actual:
@@ -137,8 +137,6 @@ class DrivingDataModule(L.LightningDataModule):
         dataset = self._datasets[split]
         common = dict(num_workers=self.num_workers, persistent_workers=self.num_workers > 0)
         if self.batching == "chunks":
-            from drivelab.data.chunks import ChunkBatchSampler, ChunkOrder, collate_chunks
-
             order = ChunkOrder(len(dataset), shuffle=shuffle, seed=self.seed)
             sampler = ChunkBatchSampler(
                 order, dataset.window_counts, self.batch_size, rank=rank, world_size=world

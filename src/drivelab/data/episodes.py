@@ -35,6 +35,7 @@ import hashlib
 import os
 from collections import OrderedDict
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,7 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
+from drivelab.data.chunks import EpisodeChunks
 from drivelab.data.labels import episode_past_states, waypoint_labels  # noqa: F401
 from drivelab.data.manifest import Manifest
 from drivelab.data.shards import RECOLLECT, open_shard
@@ -172,8 +174,6 @@ class EpisodeSource:
         """``data.spec.sensor`` must be a camera this dataset recorded; fills
         ``spec.sensor_settings`` from the manifest (the checkpoint then carries them) and
         returns that camera's image size."""
-        from dataclasses import replace
-
         m, sensor = self.manifest, self.spec.sensor
         collection = m.collection or {}
         recorded = collection.get("sensors") or ["topdown"]
@@ -253,8 +253,6 @@ class EpisodeSource:
     def chunks(self, split: str, length: int = 64, step: int | None = None):
         """The windows of ``split`` as chunks of consecutive frames (``data.batching=chunks``,
         :class:`drivelab.data.chunks.EpisodeChunks`): the same windows, labels and checks."""
-        from drivelab.data.chunks import EpisodeChunks
-
         return EpisodeChunks(self.dataset(split), length=length, step=step)
 
     def describe(self) -> str:

@@ -45,11 +45,16 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from torch.utils.data import ConcatDataset, Dataset, Sampler
 
 from drivelab.contracts import DataSpec
+from drivelab.data.episodes import EpisodeSource
+from drivelab.data.manifest import MANIFEST_NAME, Manifest
+from drivelab.data.shards import open_shard
 from drivelab.errors import DataError
 from drivelab.schema import BEV_CHANNELS
+from drivelab.sim.base import world_to_ego
 
 ROLES = ("target", "aux")
 #: auxiliary labels a source may provide (``labels``); trajectories every source has
@@ -103,13 +108,8 @@ class SourceConfig:
 
 def _plain(value: Any) -> Any:
     """DictConfig/ListConfig -> plain containers (resolved); anything else unchanged."""
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(value):
-            return OmegaConf.to_container(value, resolve=True)
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        pass
+    if OmegaConf.is_config(value):
+        return OmegaConf.to_container(value, resolve=True)
     return value
 
 
@@ -251,8 +251,6 @@ def current_boxes(neighbours: np.ndarray, pose: np.ndarray) -> np.ndarray:
     x, y, vx, vy, heading, length; world) and ego ``pose [3]``: the conventions of
     :meth:`drivelab.data.episodes.EpisodeWindows._neighbour_futures` (x forward, y left,
     heading relative to the ego's, + = left); rows of absent neighbours are zeros."""
-    from drivelab.sim.base import world_to_ego
-
     log = np.asarray(neighbours, dtype=np.float64)
     out = np.zeros((log.shape[0], len(BOX_FIELDS)), dtype=np.float32)
     if not len(log):
@@ -535,9 +533,6 @@ class MixtureSource:
     # ---- opening
 
     def _open(self, src: SourceConfig) -> Any:
-        from drivelab.data.episodes import EpisodeSource
-        from drivelab.data.manifest import MANIFEST_NAME, Manifest
-
         if not os.path.isfile(os.path.join(src.root, MANIFEST_NAME)):
             raise DataError(
                 f"The mixture source '{src.name}' ({src.role}"
@@ -575,8 +570,6 @@ class MixtureSource:
 
     def _check_labels(self, src: SourceConfig, episodes: Any) -> None:
         """A declared label must be in the shards (an undeclared one is never read)."""
-        from drivelab.data.shards import open_shard
-
         want = {"bev": ("bev", 4, len(BEV_CHANNELS)), "boxes": ("neighbours", 3, None)}
         for path in self._shards_to_check(src, episodes):
             with open_shard(path) as h5:
@@ -610,8 +603,6 @@ class MixtureSource:
     def _box_slots(self, opened: list[SourceConfig]) -> int:
         """M: the neighbour slots of the sources with boxes (they must agree); without any,
         the target's (only the shape of its log is read)."""
-        from drivelab.data.shards import open_shard
-
         with_boxes = [s for s in opened if "boxes" in s.labels] or [self.target]
         slots = {}
         for src in with_boxes:
@@ -707,8 +698,6 @@ def source_collect_config(cfg: Any, name: str) -> Any:
     ``episodes_per_scenario`` (an int, or ``{scale_name: int}``), ``first_seed``,
     ``camera`` and ``val_fraction`` (default: collect.val_fraction), and
     ``recorder.image_size`` the source's ``image_size`` (null: data.spec's)."""
-    from omegaconf import OmegaConf
-
     sources = {s.name: s for s in parse_sources(cfg.data.source.sources)}
     src = sources[name]
     collect = OmegaConf.to_container(cfg.collect, resolve=True)

@@ -20,6 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from drivelab.contracts import DataSpec
+from drivelab.errors import DataError
 from drivelab.schema import (
     COMMANDS,
     CONTROL_DT,
@@ -67,15 +68,11 @@ class SyntheticSource:
         s["image_size"] = (size, size) if isinstance(size, int) else tuple(size)
         self.spec = DataSpec(**s)
         if self.spec.ego_dim != EGO_DIM or self.spec.goal_dim != GOAL_DIM:
-            from drivelab.errors import DataError
-
             raise DataError(
                 f"The synthetic test data has ego_dim={EGO_DIM} and goal_dim={GOAL_DIM}; the data "
                 f"spec asks for ego_dim={self.spec.ego_dim}, goal_dim={self.spec.goal_dim}."
             )
         if self.spec.image_channels != 3:
-            from drivelab.errors import DataError
-
             raise DataError("The synthetic test data renders 3 channels; set image_channels: 3.")
         self.sizes = {"train": int(train_windows), "val": int(val_windows)}
         self.seed = int(seed)

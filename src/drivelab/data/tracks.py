@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivelab.schema import CONTROL_DT
+
 
 def to_target_frame(tracks: np.ndarray, origin_xy: np.ndarray, heading: float) -> np.ndarray:
     """World tracks ``[..., 4]`` (x, y, vx, vy; highway-env frame, y right) -> the frame of the
@@ -62,8 +64,6 @@ def associate(
     not matched at a step ends there: a vehicle that leaves the M nearest and comes back
     gets a new id (the scenes treat it as a new vehicle).
     """
-    from drivelab.schema import CONTROL_DT
-
     nb = np.asarray(neighbours, dtype=np.float64)
     if nb.ndim != 3 or nb.shape[-1] < 5:
         raise ValueError(
@@ -227,8 +227,6 @@ def cut_scenes(tracks: np.ndarray, valid: np.ndarray, spec: SceneSpec) -> dict[s
     is in the target's frame at the anchor (:func:`to_target_frame`, heading = the target's
     logged heading). Nodes past the real ones are zeros with ``mask`` False.
     """
-    from drivelab.schema import CONTROL_DT
-
     tr = np.asarray(tracks, dtype=np.float64)
     ok = np.asarray(valid, dtype=bool)
     n_steps = tr.shape[1]
