@@ -14,6 +14,10 @@ import logging
 from collections.abc import Mapping
 
 import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from drivelab.errors import ConfigError
 
 #: per-transition fields beside the state fields (``obs/<f>``, ``next/<f>``)
 TRANSITION_FIELDS = ("action", "reward", "terminated")
@@ -23,13 +27,8 @@ class ReplayBuffer:
     """Uniform replay of ``capacity`` transitions ``(s, a, r, s', terminated)``."""
 
     def __init__(self, capacity: int, batch_size: int):
-        from tensordict import TensorDict  # noqa: F401 - fail here if tensordict is missing
-        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-
         logging.getLogger("torchrl").setLevel(logging.WARNING)
         if int(batch_size) < 1 or int(capacity) < int(batch_size):
-            from drivelab.errors import ConfigError
-
             raise ConfigError(
                 f"rl.buffer_size={capacity} is smaller than the batch size {batch_size}: the "
                 f"buffer must hold at least one batch. Raise rl.buffer_size or lower "
@@ -52,8 +51,6 @@ class ReplayBuffer:
         terminated: torch.Tensor,
     ) -> None:
         """A batch of ``n`` transitions (leading dim n on every tensor)."""
-        from tensordict import TensorDict
-
         n = int(action.shape[0])
         data = {f"obs/{k}": v for k, v in obs.items()}
         data.update({f"next/{k}": v for k, v in next_obs.items()})
@@ -93,8 +90,6 @@ class ReplayBuffer:
         return state
 
     def load_state_dict(self, state: Mapping[str, torch.Tensor | int]) -> None:
-        from tensordict import TensorDict
-
         n = int(state.get("size", 0))
         self.added = int(state.get("added", 0))
         if not n:
@@ -132,8 +127,6 @@ class SequenceReplay:
         num_envs: int,
         priority: float = 0.0,
     ):
-        from drivelab.errors import ConfigError
-
         self.envs, self.length = int(num_envs), int(sequence_length)
         self.per_env = int(capacity) // max(1, self.envs)
         if self.per_env < self.length or int(batch_size) < 1:

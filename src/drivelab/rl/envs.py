@@ -21,6 +21,7 @@ an episode on a deviation beyond ``d_max`` or a red light run), and
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -31,6 +32,7 @@ import numpy as np
 from drivelab.rl.observation import EnvConfigError, StateBuilder, plain
 from drivelab.rl.rewards import make_reward
 from drivelab.schema import CONTROL_DT
+from drivelab.sim.suite import make_env
 
 #: what each step's ``info`` carries (ScenarioStatus facts the training module logs)
 INFO_KEYS = ("success", "crashed", "hit_static", "timed_out", "route_completion")
@@ -134,10 +136,6 @@ class DrivingEnv(gym.Env):
         reward: Mapping[str, Any] | None = None,
         scenario_sampling: str | Mapping[str, Any] = "uniform",
     ):
-        import warnings
-
-        from drivelab.sim.suite import make_env
-
         # gymnasium's passive checker flags highway-env's reused info dict; drivelab copies
         # what it keeps (_info), so the warning says nothing here
         warnings.filterwarnings("ignore", message=".*infos returned by `step`.*share an object")

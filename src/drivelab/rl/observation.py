@@ -25,6 +25,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from drivelab.data.tracks import to_target_frame
 from drivelab.errors import CompositionError
@@ -63,10 +64,6 @@ class EnvConfigError(CompositionError, ValueError):
 
 def plain(value: Any) -> Any:
     """A config value as plain Python (an OmegaConf node -> dict/list), for checks and pickling."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf is a core dependency
-        return value
     if isinstance(value, (DictConfig, ListConfig)):
         return OmegaConf.to_container(value, resolve=True)
     return value

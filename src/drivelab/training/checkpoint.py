@@ -11,7 +11,10 @@ from typing import Any
 
 import torch
 
-from drivelab.errors import DataError
+from drivelab.compose import build_component
+from drivelab.errors import CompositionError, DataError
+from drivelab.training.imitation import ImitationModule
+from drivelab.training.reinforcement import ReinforcementModule
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -44,8 +47,6 @@ def load_model(path: str | Path, planner_overrides: dict[str, Any] | None = None
     ``planner_overrides`` (``eval.planner_overrides``): inference-time arguments of the
     planner, passed to its ``set_inference(**kwargs)`` (e.g. the diffusion planner's number
     of proposals), so one checkpoint serves several evaluation rows."""
-    from drivelab.training.imitation import ImitationModule
-
     ckpt = load_checkpoint(path)
     hp = ckpt.get("hyper_parameters") or {}
     if "rl" in hp:  # a policy trained by drivelab.rl (drivelab.training.reinforcement)
@@ -57,8 +58,6 @@ def load_model(path: str | Path, planner_overrides: dict[str, Any] | None = None
     module.load_state_dict(ckpt["state_dict"])
     module.eval()
     if planner_overrides:
-        from drivelab.errors import CompositionError
-
         planner = module.model.planner
         setter = getattr(planner, "set_inference", None)
         if not callable(setter):
@@ -76,9 +75,6 @@ def load_model(path: str | Path, planner_overrides: dict[str, Any] | None = None
 
 def _load_policy(path: str | Path, ckpt: dict[str, Any], planner_overrides: dict | None):
     """The :class:`drivelab.training.reinforcement.ReinforcementModule` of an RL checkpoint."""
-    from drivelab.errors import CompositionError
-    from drivelab.training.reinforcement import ReinforcementModule
-
     if planner_overrides:
         raise CompositionError(
             f"eval.planner_overrides={dict(planner_overrides)} but {path} is an RL policy, "
@@ -102,8 +98,6 @@ def load_predictor(path: str | Path):
     ``state_dict`` its weights (a Lightning checkpoint's ``predictor.`` prefix is stripped).
     Returned in eval mode; the track settings it was trained on are checked by the caller
     against ``hyper_parameters.track`` (steps, in, out)."""
-    from drivelab.compose import build_component
-
     ckpt = load_checkpoint(path)
     hp = ckpt.get("hyper_parameters") or {}
     node = hp.get("predictor")

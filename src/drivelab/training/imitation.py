@@ -14,8 +14,10 @@ import lightning as L
 import torch
 
 from drivelab.contracts import DataSpec
+from drivelab.errors import CompositionError, DivergenceError
 from drivelab.model import build_model
 from drivelab.training.metrics import trajectory_metrics
+from drivelab.training.rng import collect_rng_states, set_rng_states
 
 LR_SCALINGS = ("none", "sqrt", "linear")
 
@@ -25,8 +27,6 @@ def scaled_lr(lr: float, rule: str, batch_size: int | None, reference: int | Non
     becomes lr * (batch_size / reference) ** p, p = 0 (none), 1/2 (sqrt: the rule the
     batching study supports, docs/results.md) or 1 (linear)."""
     if rule not in LR_SCALINGS:
-        from drivelab.errors import CompositionError
-
         raise CompositionError(
             f"model.optimizer.lr_scaling={rule!r} is unknown; use one of {LR_SCALINGS}."
         )
@@ -158,7 +158,6 @@ class ImitationModule(L.LightningModule):
             diverged = trainer.strategy.reduce_boolean_decision(diverged, all=False)
         if not diverged:
             return
-        from drivelab.errors import DivergenceError
 
         bad = {
             n: float(v.detach()) for n, v in terms.items() if not bool(torch.isfinite(v.detach()))
@@ -203,8 +202,6 @@ class ImitationModule(L.LightningModule):
         would (:mod:`drivelab.training.rng`). ``rng_states`` lists one entry per rank:
         Lightning calls this hook on every rank (rank 0 then writes the file), so under DDP
         the states are gathered and each rank gets its own back on resume."""
-        from drivelab.training.rng import collect_rng_states
-
         checkpoint["windows_seen"] = int(self.windows_seen)
         states = collect_rng_states()
         world = int(self._trainer.world_size) if self._trainer is not None else 1
@@ -218,8 +215,6 @@ class ImitationModule(L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Restore the windows seen and this rank's RNG states (rank 0's for a rank the
         checkpoint has none of: a run resumed on more processes than it was saved from)."""
-        from drivelab.training.rng import set_rng_states
-
         self.windows_seen = int(checkpoint.get("windows_seen", 0))
         states = checkpoint.get("rng_states") or []
         if states:
@@ -265,8 +260,6 @@ class ImitationModule(L.LightningModule):
         if schedule in (None, "none", "constant"):
             return opt
         if schedule != "cosine":
-            from drivelab.errors import CompositionError
-
             raise CompositionError(
                 f"model.optimizer.schedule='{schedule}' is unknown; use cosine or constant."
             )

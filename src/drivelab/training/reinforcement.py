@@ -33,7 +33,10 @@ from torch import Tensor, nn
 
 from drivelab.compose import build_component
 from drivelab.errors import CompositionError, DivergenceError
+from drivelab.rl.envs import make_vector_env
+from drivelab.rl.observation import StateBuilder
 from drivelab.schema import EGO_DIM, GOAL_DIM, TRACK_FEATURES, TRACK_OUT
+from drivelab.training.rng import collect_rng_states, set_rng_states
 
 log = logging.getLogger("drivelab.rl")
 
@@ -44,8 +47,6 @@ def state_shapes(
     """The environment's state fields and shapes (:attr:`StateBuilder.shapes`, with the
     ``rl.state`` options: e.g. the BEV history), plus the predictor's ``predictions`` (the
     shape of ``tracks``, over TRACK_OUT steps) with one."""
-    from drivelab.rl.observation import StateBuilder
-
     shapes = dict(StateBuilder.from_config(state or None, neighbours=neighbours).shapes)
     if predictor:
         shapes["predictions"] = (neighbours + 1, TRACK_OUT, len(TRACK_FEATURES))
@@ -208,8 +209,9 @@ class ReinforcementModule(L.LightningModule):
     def on_train_start(self) -> None:
         """The replay (refilled from ``replay.pt`` on resume: Lightning restores the checkpoint
         after ``setup``, so not earlier) and the envs."""
+        # local (import cost): torchrl + tensordict take seconds, and drivelab.training.checkpoint
+        # imports this module, so every evaluation worker loading a checkpoint would pay for them
         from drivelab.rl.buffer import ReplayBuffer, SequenceReplay
-        from drivelab.rl.envs import make_vector_env
 
         n = int(self.rl["num_envs"])
         if self.buffer is None and self.sequences:
@@ -464,8 +466,6 @@ class ReinforcementModule(L.LightningModule):
         return None if self.run_dir is None else self.run_dir / "checkpoints" / "replay.pt"
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        from drivelab.training.rng import collect_rng_states
-
         checkpoint["env_steps"] = int(self.env_steps)
         checkpoint["grad_updates"] = int(self.grad_updates)
         checkpoint["train_seconds"] = float(self.train_seconds())
@@ -479,8 +479,6 @@ class ReinforcementModule(L.LightningModule):
             tmp.replace(path)  # atomic: a kill mid-write leaves the previous replay
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        from drivelab.training.rng import set_rng_states
-
         self.env_steps = int(checkpoint.get("env_steps", 0))
         self.grad_updates = int(checkpoint.get("grad_updates", 0))
         self._seconds_before = float(checkpoint.get("train_seconds", 0.0))
