@@ -19,6 +19,8 @@ import numpy as np
 import torch
 
 from drivelab.data.labels import past_states, past_steps
+from drivelab.errors import DrivelabError
+from drivelab.rl.observation import StateBuilder
 from drivelab.schema import (
     EGO_FIELDS,
     PAST_FIELDS,
@@ -28,6 +30,7 @@ from drivelab.schema import (
     ego_goal_vectors,
 )
 from drivelab.sim.base import world_to_ego
+from drivelab.sim.expert import make_expert
 
 
 def model_inputs(
@@ -291,7 +294,6 @@ class ModelAgent:
         if "pose" in record:
             pose = np.asarray(record["pose"], dtype=np.float64)
             return pose[:2], float(pose[2])
-        from drivelab.errors import DrivelabError
 
         raise DrivelabError(
             "ModelAgent with plan_every > 1 holds its plan in the world frame "
@@ -391,8 +393,6 @@ class ExpertAgent:
         self.extras: dict[str, np.ndarray] = {}
 
     def reset(self, env: Any) -> None:
-        from drivelab.sim.expert import make_expert
-
         self.expert = make_expert(env)
         self.expert.reset(env)
 
@@ -444,8 +444,6 @@ class WaypointOracle:
         self.extras: dict[str, np.ndarray] = {}
 
     def reset(self, env: Any) -> None:
-        from drivelab.sim.expert import make_expert
-
         self.expert = make_expert(env)
         self.expert.reset(env)
         self.controller.reset()
@@ -503,8 +501,6 @@ class StatePolicyAgent(ABC):
         torch_threads: int | None = 1,
         state: Any = None,
     ):
-        from drivelab.rl.observation import StateBuilder
-
         self.spec = None
         self.repeat = int(repeat)
         self.state = StateBuilder.from_config(state, neighbours=neighbours, every=self.repeat)

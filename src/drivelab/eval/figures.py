@@ -14,7 +14,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.patches import Patch
 
 from drivelab.schema import CONTROL_DT
 
@@ -62,11 +65,7 @@ def plot_episode(
     brake_decel: float = 1.0,
 ) -> None:
     """Heatmap of R_t over planning steps, phase bands, and KTP's selected slots."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
 
     planned = np.asarray(
         arrays.get("planned", np.ones(len(arrays["planner__routing"]))), bool

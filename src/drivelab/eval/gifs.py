@@ -36,8 +36,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
+from drivelab.eval.metrics import episode_driving_score, episode_outcome
+from drivelab.runs import write_atomic
 from drivelab.schema import COMMANDS, SIM_HZ, WAYPOINT_STEPS
+from drivelab.sim.record import check_render_driver
 
 #: the square scene, px, and the metres it spans (4 px/m: a car is 20 x 8 px)
 SCENE = 384
@@ -67,8 +71,6 @@ PREFERRED_ROWS = (
 
 
 def _font(size: int) -> Any:
-    from PIL import ImageFont
-
     try:
         return ImageFont.load_default(size=size)
     except (TypeError, OSError):  # Pillow < 10.1 or no FreeType: the fixed bitmap font
@@ -223,9 +225,9 @@ class GifRecorder:
 
     def _render(self, u: Any) -> tuple[np.ndarray, np.ndarray, float]:
         if self.viewer is None:
+            # local (import cost): highway-env's viewer loads pygame, about a second, and this
+            # module is imported by every rollout worker (drivelab.eval.rollout), GIF or not
             from highway_env.envs.common.graphics import EnvViewer
-
-            from drivelab.sim.record import check_render_driver
 
             check_render_driver()
             self.viewer = EnvViewer(
@@ -317,11 +319,6 @@ class GifRecorder:
 
     def write(self, path: Path | str, summary: Mapping[str, Any]) -> None:
         """The GIF at ``path`` (atomically), its last frame with the outcome of ``summary``."""
-        from PIL import Image
-
-        from drivelab.eval.metrics import episode_driving_score, episode_outcome
-        from drivelab.runs import write_atomic
-
         self._flush(final=True)
         blobs = list(self.blobs)
         if self.last is not None:
@@ -357,8 +354,6 @@ def _pack(image: np.ndarray) -> tuple[tuple[int, int], bytes, list[int]]:
     """An RGB frame as a GIF frame: quantised to its own palette (Pillow's fast octree, ~6 ms
     at 384 px against ~30 ms for median cut; highway-env's flat colours need few entries),
     the indices zlib-compressed."""
-    from PIL import Image
-
     quantised = Image.fromarray(image).quantize(method=Image.Quantize.FASTOCTREE)
     return quantised.size, zlib.compress(quantised.tobytes(), 1), quantised.getpalette()
 
@@ -368,8 +363,6 @@ def draw(
 ) -> np.ndarray:
     """One annotated frame ``[S + panel, S, 3]``: route, stop lines, expert and plan on the
     scene, the status panel (and extras strip) below it."""
-    from PIL import Image, ImageDraw
-
     scene = Image.fromarray(frame.image).convert("RGBA")
     width, height = scene.size
     overlay = Image.new("RGBA", scene.size, (0, 0, 0, 0))
@@ -405,8 +398,6 @@ def _panel(
     frame: Frame, name: str, agent: str, rows: int, width: int, outcome: tuple[str, float] | None
 ) -> np.ndarray:
     """The status lines and the extras strip under the scene."""
-    from PIL import Image, ImageDraw
-
     strip = extras_rows(frame.extras)[:rows]
     height = 4 * LINE_H + 8 + rows * ROW_H + (4 if rows else 0)
     img = Image.new("RGB", (width, height), PANEL_BG)
@@ -460,6 +451,8 @@ def _strip(
     d: Any, strip: Sequence[tuple[str, np.ndarray, set[int]]], y: int, width: int, font: Any
 ) -> None:
     """One row of cells per extras array, coloured on the row's own scale."""
+    # local (import cost): matplotlib, a few hundred ms, only when a GIF has an extras strip;
+    # every rollout worker imports this module
     from matplotlib import colormaps
 
     cmap = colormaps["viridis"]

@@ -21,13 +21,16 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from drivelab.data.episodes import EpisodeSource
+from drivelab.data.manifest import Manifest
+from drivelab.schema import EGO_FIELDS, EGO_SCALE
+from drivelab.training.checkpoint import load_model
+
 OFFSETS = (-0.5, -0.2, 0.0, 0.2, 0.5)
 BINS = (-9.0, -1.0, -0.3, -0.05, 0.05, 0.3, 1.0, 9.0)
 
 
 def _windows(root: str, spec: dict, n: int, seed: int = 0) -> list[dict]:
-    from drivelab.data.episodes import EpisodeSource
-
     ds = EpisodeSource(root, spec, verify="none").dataset("train")
     picks = np.random.default_rng(seed).choice(len(ds), min(n, len(ds)), replace=False)
     return [ds[int(i)] for i in picks]
@@ -35,8 +38,6 @@ def _windows(root: str, spec: dict, n: int, seed: int = 0) -> list[dict]:
 
 def label_bins(root: str, n: int = 3000) -> list[dict]:
     """Per offset bin: count, mean label y at 0.5 s and at 2 s (metres, + = left)."""
-    from drivelab.schema import EGO_FIELDS
-
     spec = dict(
         image_channels=3,
         image_size=64,
@@ -50,8 +51,6 @@ def label_bins(root: str, n: int = 3000) -> list[dict]:
     try:
         ws = _windows(root, spec, n)
     except Exception:  # noqa: BLE001 - another image size: read it from the manifest
-        from drivelab.data.manifest import Manifest
-
         spec["image_size"] = tuple(Manifest.load(root).image_size)
         ws = _windows(root, spec, n)
     off = np.array([float(w["ego"][4]) for w in ws])  # scale 1.0: metres
@@ -75,9 +74,6 @@ def label_bins(root: str, n: int = 3000) -> list[dict]:
 @torch.no_grad()
 def copycat(ckpt: str, root: str, n: int = 400) -> list[tuple[float, float]]:
     """(probe offset, mean predicted y at the last waypoint) on lane-keeping windows."""
-    from drivelab.schema import EGO_SCALE
-    from drivelab.training.checkpoint import load_model
-
     module = load_model(ckpt).eval()
     spec = dict(module.hparams["spec"])
     ws = [

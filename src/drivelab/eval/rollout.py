@@ -12,6 +12,7 @@ The reference agents (expert, oracle) act one by one.
 
 from __future__ import annotations
 
+import importlib
 import math
 import time
 from collections.abc import Sequence
@@ -20,19 +21,20 @@ from typing import Any
 
 import numpy as np
 
+from drivelab.eval.agent import ExpertAgent, ModelAgent, PolicyAgent, WaypointOracle
+from drivelab.eval.gifs import GifRecorder
+from drivelab.sim.control import PIDController
+from drivelab.sim.record import StepRecorder, sensor_recorder
+from drivelab.sim.suite import SCENARIOS, make_env
+
 _AGENT_CACHE: dict[str, Any] = {}
 
 
 def build_agent(kind: str, settings: dict[str, Any]) -> Any:
     """The agent for ``kind`` (its module cached per worker process: checkpoints load once,
     and the agents of one lockstep batch share the model)."""
-    from drivelab.eval.agent import ExpertAgent, ModelAgent, WaypointOracle
-    from drivelab.sim.control import PIDController
-
     controller = PIDController(**settings["controller"])
     if kind == "factory":  # an outside agent (e.g. bench/sac.py's SB3 policy): "module:function"
-        import importlib
-
         module, _, name = str(settings["agent_factory"]).partition(":")
         return getattr(importlib.import_module(module), name)(settings)
     if kind == "expert":
@@ -43,10 +45,13 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
     key = f"{kind}:{settings.get('ckpt')}:{sorted(overrides.items())}"
     if key not in _AGENT_CACHE:
         if kind == "checkpoint":
+            # local (import cost): Lightning, seconds; collection and expert/oracle evaluation
+            # workers import this module and never load a checkpoint
             from drivelab.training.checkpoint import load_model
 
             _AGENT_CACHE[key] = load_model(settings["ckpt"], overrides)
         else:  # constant_velocity: the reference planner plugin behind the same Agent
+            # local (import cost): Lightning, as load_model above
             from drivelab.training.imitation import ImitationModule
 
             # it ignores the image: the top-down one, whatever camera data.spec.sensor names
@@ -58,8 +63,6 @@ def build_agent(kind: str, settings: dict[str, Any]) -> Any:
             ).eval()
     module = _AGENT_CACHE[key]
     if getattr(module, "acts", False):  # an RL policy: it sets the action itself
-        from drivelab.eval.agent import PolicyAgent
-
         return PolicyAgent(module)
     return ModelAgent(module, controller, plan_every=settings.get("plan_every", 1))
 
@@ -70,10 +73,6 @@ class Episode:
     def __init__(
         self, kind: str, scenario: str, seed: int, settings: dict[str, Any], gif: bool | str = False
     ):
-        from drivelab.eval.gifs import GifRecorder
-        from drivelab.sim.record import StepRecorder, sensor_recorder
-        from drivelab.sim.suite import make_env
-
         self.kind, self.scenario, self.seed = kind, scenario, int(seed)
         self.name = f"{scenario}-{self.seed:06d}"
         #: the annotated GIF (drivelab.eval.gifs), saved as gifs/<gif_name>.gif; ``gif`` a
@@ -145,8 +144,6 @@ class Episode:
     def summary(self, out_dir: str | None = None, extras: bool = True) -> dict[str, Any]:
         """The episode's summary (ScenarioStatus facts + reward, time); writes its extras
         ``.npz`` (unless ``extras`` is False) and GIF under ``out_dir``."""
-        from drivelab.sim.suite import SCENARIOS
-
         status = dict(self.info.get("drivelab", {}))
         status.pop("extras", None)
         if out_dir and extras and self.extras:
@@ -179,8 +176,6 @@ class Episode:
 
 def _act(live: list[Episode], records: list[dict[str, np.ndarray]]) -> list[np.ndarray]:
     """The live episodes' actions: one batched call when their agents share one model."""
-    from drivelab.eval.agent import ModelAgent
-
     agents = [e.agent for e in live]
     started, cpu = time.perf_counter(), time.process_time()
     if len(agents) > 1 and all(
