@@ -77,6 +77,8 @@ class _Geometry:
 
 def _lane_segments(lane: Any, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Centre-line vertices ``[n+1, 2]`` and per-chord widths ``[n]`` of one lane."""
+    # local (import cost): highway-env takes seconds, and drivelab.data.episodes (dataset
+    # readers, DataLoader workers) and drivelab.rl.observation import this module
     from highway_env.road.lane import StraightLane
 
     length = float(lane.length)

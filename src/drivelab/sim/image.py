@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from PIL import Image
 
 
 def downsample(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -24,7 +25,5 @@ def downsample(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         n = fh * fw
         small = ((acc + n // 2) // n).astype(np.uint8)
     else:
-        from PIL import Image
-
         small = np.asarray(Image.fromarray(image).resize((w, h), Image.Resampling.BOX))
     return np.ascontiguousarray(small.transpose(2, 0, 1))

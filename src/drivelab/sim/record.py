@@ -24,6 +24,7 @@ reason, raising :class:`drivelab.errors.DataError` rather than writing blank tra
 
 from __future__ import annotations
 
+import inspect
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -39,8 +40,9 @@ from drivelab.schema import (
     SENSORS,
     STEP_FIELDS,
 )
-from drivelab.sim.base import world_to_ego
+from drivelab.sim.base import BASE_CONFIG, world_to_ego
 from drivelab.sim.bev import BEVRasterizer
+from drivelab.sim.camera import FrontCamera
 from drivelab.sim.image import downsample  # noqa: F401 - re-exported (its old home)
 
 #: columns of one ``neighbours`` row (STEP_FIELDS["neighbours"])
@@ -122,8 +124,6 @@ class StepRecorder:
         self.sensors = check_sensors(sensors, "sensors")
         self.front = None
         if "front" in self.sensors:
-            from drivelab.sim.camera import FrontCamera
-
             if isinstance(front, FrontCamera):
                 self.front = front
             else:
@@ -318,8 +318,6 @@ def camera_settings(camera: Mapping[str, Any] | None) -> dict[str, Any] | None:
     goes to the scenario env's config at collection only; ``colour_*`` go to the
     :class:`StepRecorder`. The stored image size stays ``collect.recorder.image_size``.
     """
-    from drivelab.sim.base import BASE_CONFIG
-
     if not camera:
         return None
     camera = dict(camera)
@@ -375,10 +373,6 @@ def front_settings(front: Any, image_size: int | Sequence[int] = 64) -> dict[str
     checked and completed: every camera argument, ``size`` defaulting to ``image_size``, as
     plain data (what the manifest's ``collection.front`` and a checkpoint's
     ``spec.sensor_settings`` record)."""
-    import inspect
-
-    from drivelab.sim.camera import FrontCamera
-
     given = dict(front or {})
     known = [p for p in inspect.signature(FrontCamera).parameters]
     unknown = sorted(set(given) - set(known))

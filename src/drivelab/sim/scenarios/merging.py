@@ -18,6 +18,7 @@ from highway_env.road.road import LaneIndex
 from highway_env.vehicle.kinematics import Vehicle
 
 from drivelab.sim.base import BASE_CONFIG
+from drivelab.sim.expert_idm import RampMergeSearchExpert
 from drivelab.sim.scenarios.highway import LEFT, NPC_TYPE, STRAIGHT, HighwayScenarioMixin
 from drivelab.sim.vehicles import PinnedIDMVehicle, idm, neighbours
 
@@ -254,8 +255,6 @@ class RampMergeEnv(MergeScenario):
 
     def make_expert(self) -> Any:
         """The scenario's expert (read by :func:`drivelab.sim.expert.make_expert`)."""
-        from drivelab.sim.expert_idm import RampMergeSearchExpert
-
         return RampMergeSearchExpert()
 
 

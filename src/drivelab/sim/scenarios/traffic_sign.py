@@ -30,6 +30,7 @@ from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from drivelab.sim.base import Signal
+from drivelab.sim.expert_search import LimitAwareIDMExpert
 from drivelab.sim.scenarios.fast_road import FastRoad, FastRoadNetwork
 from drivelab.sim.scenarios.urban import UrbanScenarioMixin
 from drivelab.sim.vehicles import NoReverseIDMVehicle
@@ -419,8 +420,6 @@ class SpeedLimitEnv(_TrafficSignBase):
 
     def make_expert(self) -> Any:
         """The scenario's expert (read by drivelab.sim.expert.make_expert)."""
-        from drivelab.sim.expert_search import LimitAwareIDMExpert
-
         return LimitAwareIDMExpert(target_speed=self.cruise_speed)
 
     def _create_road(self) -> None:
