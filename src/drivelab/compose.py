@@ -14,11 +14,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from drivelab import registry
 from drivelab.contracts import DECLARED_WIDTHS, KIND_TO_BASE, DataSpec
 from drivelab.errors import CompositionError, DrivelabError
+from drivelab.schema import BEV_CHANNELS, PAST_STATES
 
 #: accepted arguments listed in full up to this many (a ``where`` node lists the closest)
 _LISTED = 15
@@ -26,13 +28,8 @@ _LISTED = 15
 
 def _plain(node: Any) -> dict[str, Any]:
     """DictConfig or Mapping -> plain dict (resolved), so plugins never see OmegaConf types."""
-    try:
-        from omegaconf import DictConfig, OmegaConf
-
-        if isinstance(node, DictConfig):
-            return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        pass
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
     if not isinstance(node, Mapping):
         raise CompositionError(
             f"Expected a mapping like {{name: <plugin>, ...arguments}}, got {type(node).__name__}: "
@@ -217,8 +214,6 @@ def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dic
     """A zero chunk batch (:data:`drivelab.schema.CHUNK_FIELDS`) of the data's shapes:
     ``chunks`` chunks of ``length`` frames from an episode start, one window at each chunk's
     last frame, for dry runs of recurrent models (BEV included, as ``data.source.bev``)."""
-    from drivelab.schema import BEV_CHANNELS, PAST_STATES
-
     c, n, h, w = chunks, length, *spec.image_size
     steps = torch.arange(n).repeat(c, 1) * spec.stride
     chunk = {

@@ -11,11 +11,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
+from omegaconf import ListConfig, OmegaConf
 from torch import Tensor, nn
 
 from drivelab.compose import _label, _plain, build_component, check_widths, dry_run
 from drivelab.contracts import DataSpec, Encoder, Planner, TemporalModule
-from drivelab.errors import CompositionError
+from drivelab.errors import CompositionError, DataError
 
 
 class DrivingModel(nn.Module):
@@ -176,8 +177,6 @@ class DrivingModel(nn.Module):
         reads = tuple(getattr(self.planner, "reads", ()))
         missing = [k for k in reads if k not in batch]
         if missing:
-            from drivelab.errors import DataError
-
             raise DataError(
                 f"{_label('planner', self.planner)} reads {missing}, which this batch lacks "
                 f"(it holds {sorted(batch)}): every window source of drivelab.data provides "
@@ -256,13 +255,8 @@ class LossSet(nn.Module):
 
 def build_losses(nodes: Any) -> LossSet:
     """``[{name, weight, ...args}, ...]`` -> LossSet (weight defaults to 1.0)."""
-    try:
-        from omegaconf import ListConfig, OmegaConf
-
-        if isinstance(nodes, ListConfig):
-            nodes = OmegaConf.to_container(nodes, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(nodes, ListConfig):
+        nodes = OmegaConf.to_container(nodes, resolve=True)
     if isinstance(nodes, Mapping):  # {label: {name, weight}} also accepted, so experiments merge
         nodes = list(nodes.values())
     if not isinstance(nodes, Sequence) or isinstance(nodes, str):

@@ -41,6 +41,8 @@ def is_rank_zero() -> bool:
     """Whether this process writes the run dir's files: rank 0 of a distributed run, or the
     only process. Lightning's rank (from the launcher's environment: ``RANK``, ``LOCAL_RANK``,
     ``SLURM_PROCID``; its global rank once the strategy is set up) on node 0 (``NODE_RANK``)."""
+    # local (import cost): Lightning takes seconds; drivelab.runs is imported by collection
+    # and evaluation workers (drivelab.data.manifest, drivelab.eval.gifs); only training asks
     from lightning.fabric.utilities.rank_zero import rank_zero_only
 
     node = int(os.environ.get("NODE_RANK") or os.environ.get("GROUP_RANK") or 0)

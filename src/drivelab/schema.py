@@ -8,6 +8,10 @@ history frame is the one ``stride`` steps before the current frame.
 
 from __future__ import annotations
 
+import numpy as np
+
+from drivelab.errors import DataError
+
 #: field -> (shape description, dtype)
 WINDOW_FIELDS: dict[str, tuple[str, str]] = {
     "image": ("[C,H,W]", "float32"),
@@ -171,12 +175,8 @@ def ego_weights(ego_inputs=EGO_FIELDS):
     model "a lane change is under way", and in closed loop it then continues its own drift
     (the copycat / inertia problem, Wen et al. 2020, Codevilla et al. 2019).
     """
-    import numpy as np
-
     unknown = [f for f in ego_inputs if f not in EGO_FIELDS]
     if unknown:
-        from drivelab.errors import DataError
-
         raise DataError(
             f"data.spec.ego_inputs names unknown fields {unknown}; choose from {list(EGO_FIELDS)}."
         )
@@ -191,8 +191,6 @@ def ego_goal_vectors(ego, command, goal_xy, ego_inputs=EGO_FIELDS):
     one-hot(command) over COMMANDS + goal_xy / GOAL_SCALE. The one normalisation shared by
     the training windows and the closed-loop agent.
     """
-    import numpy as np
-
     ego_v = np.asarray(ego, dtype=np.float32) * ego_weights(ego_inputs)
     goal = np.zeros(GOAL_DIM, dtype=np.float32)
     goal[int(command)] = 1.0
