@@ -20,6 +20,7 @@ from drivelab import registry
 from drivelab.contracts import DECLARED_WIDTHS, KIND_TO_BASE, DataSpec
 from drivelab.errors import CompositionError, DrivelabError
 from drivelab.runs import to_plain
+from drivelab.schema import BEV_CHANNELS, PAST_STATES
 
 #: accepted arguments listed in full up to this many (a ``where`` node lists the closest)
 _LISTED = 15
@@ -213,8 +214,6 @@ def example_chunk_batch(spec: DataSpec, chunks: int = 2, length: int = 3) -> dic
     """A zero chunk batch (:data:`drivelab.schema.CHUNK_FIELDS`) of the data's shapes:
     ``chunks`` chunks of ``length`` frames from an episode start, one window at each chunk's
     last frame, for dry runs of recurrent models (BEV included, as ``data.source.bev``)."""
-    from drivelab.schema import BEV_CHANNELS, PAST_STATES
-
     c, n, h, w = chunks, length, *spec.image_size
     steps = torch.arange(n).repeat(c, 1) * spec.stride
     chunk = {

@@ -14,8 +14,10 @@ import lightning as L
 import torch
 
 from drivelab.contracts import DataSpec
+from drivelab.errors import CompositionError, DivergenceError
 from drivelab.model import build_model
 from drivelab.training.metrics import trajectory_metrics
+from drivelab.training.rng import collect_rng_states, set_rng_states
 
 LR_SCALINGS = ("none", "sqrt", "linear")
 
@@ -25,8 +27,6 @@ def scaled_lr(lr: float, rule: str, batch_size: int | None, reference: int | Non
     becomes lr * (batch_size / reference) ** p, p = 0 (none), 1/2 (sqrt: the rule the
     batching study supports, docs/results.md) or 1 (linear)."""
     if rule not in LR_SCALINGS:
-        from drivelab.errors import CompositionError
-
         raise CompositionError(
             f"model.optimizer.lr_scaling={rule!r} is unknown; use one of {LR_SCALINGS}."
         )
@@ -158,7 +158,6 @@ class ImitationModule(L.LightningModule):
             diverged = trainer.strategy.reduce_boolean_decision(diverged, all=False)
         if not diverged:
             return
-        from drivelab.errors import DivergenceError
 
         bad = {
             n: float(v.detach()) for n, v in terms.items() if not bool(torch.isfinite(v.detach()))
@@ -234,8 +233,6 @@ class ImitationModule(L.LightningModule):
         mid-way logs its mean over all its steps, not only those after the resume.
         ``rng_states`` and ``epoch_sums`` list one entry per rank (DDP: each rank gets its own
         back on resume)."""
-        from drivelab.training.rng import collect_rng_states
-
         _as_saved_between_epochs(checkpoint)
         seen, sums, windows = self._committed()
         checkpoint["windows_seen"] = seen
@@ -248,8 +245,6 @@ class ImitationModule(L.LightningModule):
         """Restore the windows seen, this rank's RNG states and epoch sums (Lightning calls
         no ``on_train_epoch_start`` for an epoch it resumes mid-way, so they carry on; a
         resumed epoch end starts the next epoch, which resets them)."""
-        from drivelab.training.rng import set_rng_states
-
         self.windows_seen = int(checkpoint.get("windows_seen", 0))
         states = checkpoint.get("rng_states") or []
         if states:
@@ -317,8 +312,6 @@ class ImitationModule(L.LightningModule):
         if schedule in (None, "none", "constant"):
             return opt
         if schedule != "cosine":
-            from drivelab.errors import CompositionError
-
             raise CompositionError(
                 f"model.optimizer.schedule='{schedule}' is unknown; use cosine or constant."
             )
