@@ -194,10 +194,60 @@ def test_values_out_of_range_stop_the_command_before_any_worker(
     assert not Path(cfg.data.root).exists()  # no dataset directory was made
 
 
+def test_the_range_checks_are_the_schema_fields_ranges(make, monkeypatch):
+    """One source per key: a range is a schema field's metadata, and the checks follow it
+    (the range of data.batching lives on DataSchema only, its choices with the data layer)."""
+    import dataclasses
+
+    from drivelab.config import schema
+    from drivelab.data.datamodule import BATCHINGS
+
+    rules = {r.path: r for r in schema.range_rules()}
+    batching = next(f for f in dataclasses.fields(schema.DataSchema) if f.name == "batching")
+    assert rules["data.batching"].range is batching.metadata["range"]
+    assert rules["data.batching"].range.want() == f"one of {', '.join(BATCHINGS)}"
+    assert rules["episodes"].section == "evaluate" and rules["seed"].section == "root"
+    assert rules["data.source.train_windows"].section == "data"  # an open node's known keys
+    cfg = make("data=synthetic", "data.batching=sideways", "data.spec.history=-1")
+    problems = [str(p) for p in checks.range_problems(cfg, ["data"])]
+    assert problems == [
+        "data.batching='sideways': it must be one of windows, chunks",
+        "data.spec.history=-1: it must be an integer >= 0 (K1 history frames)",
+    ]
+    monkeypatch.setattr(checks, "RULES", [schema.Rule("data.batch_size", schema.Ints(99), "data")])
+    assert [str(p) for p in checks.range_problems(cfg, ["data"])] == [
+        "data.batch_size=16: it must be an integer >= 99"
+    ]
+
+
+def test_the_data_options_share_the_schema_defaults():
+    """What every data option holds (the spec widths, the DataModule, the seed) is the
+    schema's default, set in no YAML; an option's own values (batch size) are its YAML's."""
+    from drivelab.config.schema import SpecSchema
+
+    widths = {f: getattr(SpecSchema(), f) for f in ("image_channels", "ego_dim", "history")}
+    for option in ("expert", "synthetic", "mixture", "expert_front"):
+        raw = OmegaConf.load(CONF_DIR / "data" / f"{option}.yaml")
+        assert "spec" not in raw or set(raw.spec) <= {"sensor"}, option
+        assert "_target_" not in raw and "seed" not in raw, option
+        cfg = compose([f"data={option}", "seed=7"])
+        assert {k: cfg.data.spec[k] for k in widths} == widths, option
+        assert cfg.data._target_ == "drivelab.data.DrivingDataModule" and cfg.data.seed == 7
+    assert compose(["data=synthetic", "scale=small"]).data.batch_size == 32
+
+
 def test_the_schemas_keep_every_key_and_type_of_the_yaml():
-    """A schema declares types only: the composed groups hold the YAML's keys, and each
-    literal value keeps its Python type (an int stays an int: config hashes are unchanged)."""
+    """A schema adds only its defaults: the composed groups hold the YAML's keys and the
+    schema's defaulted fields, and each literal value keeps its Python type (an int stays an
+    int: config hashes are unchanged)."""
+    import dataclasses
+
+    from omegaconf import MISSING
+
     from drivelab.config.schema import SCHEMAS
+
+    def defaulted(name: str) -> set[str]:
+        return {f.name for f in dataclasses.fields(SCHEMAS[name][1]) if f.default != MISSING}
 
     files = {
         "trainer": "trainer/default.yaml",
@@ -234,7 +284,7 @@ def test_the_schemas_keep_every_key_and_type_of_the_yaml():
         assert raw.defaults[0] == f"/drivelab_schema/{name}@_here_", rel
         del raw["defaults"]
         node = cfg[group]
-        assert list(node.keys()) == list(raw.keys()), rel
+        assert set(node.keys()) == set(raw.keys()) | defaulted(name), rel
 
         def same(a, b, where):
             for key in b:

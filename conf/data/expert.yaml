@@ -1,9 +1,11 @@
 # Expert driving collected from the highway-env scenario suite (`make collect`), served as
 # training windows from one HDF5 shard per episode (drivelab.data.episodes).
-defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
+# Its schema (drivelab.config.schema.ExpertDataSchema) holds each key's type, range and the
+# defaults every data option shares (_target_, seed, the spec widths): a wrong type or value
+# fails before any work.
+defaults:
   - /drivelab_schema/data_expert@_here_
   - _self_
-_target_: drivelab.data.DrivingDataModule
 batch_size: 64   # windows per batch (both batchings; the lr follows: model.optimizer.lr_scaling)
 num_workers: 2   # HDF5 reads in worker processes (one file handle set per worker)
 # chunks: contiguous pieces of episodes, every frame encoded once, the windows inside them
@@ -14,20 +16,8 @@ chunks:
   length: null   # windows per chunk at most (null: min(64, data.batch_size)); a chunk is one
                  # phase t mod step of one episode, cut at this length
   step: null     # control steps between a chunk's frames (null: data.spec.stride)
-seed: ${seed}
 # one dataset per scale (they differ in image size); `data.root=DIR` to use another
 root: ${paths.data_dir}/expert-${scale_name}
-# widths the model YAMLs interpolate; checked against the dataset's manifest.json
-spec:
-  image_channels: 3
-  image_size: 64
-  ego_dim: 5        # speed, heading, steering, acceleration, lateral offset
-  goal_dim: 5       # command one-hot (left, straight, right) + goal (x, y)
-  horizon: 4        # future waypoints at 2 Hz (TEX-Drive Sec. 4.1)
-  history: 4        # K1 history frames per window
-  stride: 5         # one history frame every `stride` control steps
-  # ego measurements the model sees; the others are zeroed (drivelab.data.schema.ego_weights)
-  ego_inputs: [speed, acceleration]   # all five: [speed, heading, steering, acceleration, lateral_offset]
 source:
   _target_: drivelab.data.episodes.EpisodeSource
   root: ${..root}

@@ -1,29 +1,19 @@
 # Open X-AV's dataset mixture (Sec. 2.2, 3.2, Table 1): four expert datasets that differ in
 # camera and in auxiliary labels, one of them the target (drivelab.data.mixture,
 # docs/multi-source.md). Collect them with `python -m drivelab.data.mixture collect scale=...`.
-defaults:  # the typed schema (drivelab.config.schema): a wrong type fails before any work
+# Its schema (drivelab.config.schema.OnDiskDataSchema) holds each key's type, range and the
+# defaults every data option shares (_target_, seed, the spec widths and ego inputs, as
+# conf/data/expert.yaml; a source stored at another image size is resized to
+# spec.image_size): a wrong type or value fails before any work.
+defaults:
   - /drivelab_schema/data_mixture@_here_
   - _self_
-_target_: drivelab.data.DrivingDataModule
 batch_size: 64   # windows per batch; the per-source shares are of this (data.source.target_share)
 num_workers: 2
 # the mixture composes its own batches of windows (MixtureBatchSampler); chunks are refused
 batching: windows
-seed: ${seed}
 # no single dataset: every source has its own root below (the collector reads those)
 root: null
-# widths the model YAMLs interpolate (as conf/data/expert.yaml); a source stored at another
-# image size is resized to spec.image_size
-spec:
-  image_channels: 3
-  image_size: 64
-  ego_dim: 5        # speed, heading, steering, acceleration, lateral offset
-  goal_dim: 5       # command one-hot (left, straight, right) + goal (x, y)
-  horizon: 4        # future waypoints at 2 Hz (TEX-Drive Sec. 4.1)
-  history: 4        # K1 history frames per window
-  stride: 5         # one history frame every `stride` control steps
-  # ego measurements the model sees; the others are zeroed (drivelab.data.schema.ego_weights)
-  ego_inputs: [speed, acceleration]   # all five: [speed, heading, steering, acceleration, lateral_offset]
 source:
   _target_: drivelab.data.mixture.MixtureSource
   spec: ${..spec}

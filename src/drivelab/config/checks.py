@@ -4,11 +4,12 @@ Each drivelab command calls :func:`check_config` first (before a dataset is open
 run or a worker is started, or anything is written besides Hydra's own run-dir files). It
 collects every problem it finds and raises them together, as one paragraph:
 
-* **ranges** (:data:`RULES`, the one place for them): ``workers >= 1``, ``episodes`` null or
-  ``>= 1``, ``collect.episodes_per_scenario >= 1``, ``trainer.max_epochs``, ... Types are
-  Hydra's job (the structured schemas of :mod:`drivelab.config.schema` reject
-  ``trainer.max_epochs=abc`` while composing); the top-level keys have no schema and are
-  type-checked here;
+* **ranges**, from the schemas of :mod:`drivelab.config.schema` (each field's range is its
+  ``metadata["range"]``: :func:`drivelab.config.schema.range_rules`): ``workers >= 1``,
+  ``episodes`` null or ``>= 1``, ``collect.episodes_per_scenario >= 1``,
+  ``trainer.max_epochs``, ... Types are Hydra's job (the structured schemas reject
+  ``trainer.max_epochs=abc`` while composing); the keys of the check-only schemas (the
+  top-level keys, ``model.optimizer``) are type-checked here by their ranges;
 * **the model**: plugin names, their arguments (each plugin's signature), widths and losses,
   built from ``data.spec`` alone (no dataset needed), every component tried so that all
   their errors are reported;
@@ -29,17 +30,16 @@ import difflib
 import errno
 import hashlib
 import json
-import math
 import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from drivelab.config.schema import Rule, range_rules
 from drivelab.errors import DrivelabError
 
 #: the default free-space threshold of an output directory (MiB; env DRIVELAB_MIN_FREE_MB)
@@ -54,149 +54,11 @@ class OutputDirError(DrivelabError):
     """A directory the command writes to is not writable or has too little free space."""
 
 
-# --------------------------------------------------------------------------- range rules
+# --------------------------------------------------------------------------- ranges
 
 
-@dataclass(frozen=True)
-class Rule:
-    """``path`` (dotted; absent in this config: not checked) must satisfy ``ok``."""
-
-    path: str
-    ok: Callable[[Any], bool]
-    want: str
-    section: str
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
-
-
-def _int(lo: int | None = None, *, null: bool = False, also: Sequence[int] = ()):
-    return lambda v: (null and v is None) or (_is_int(v) and (v in also or lo is None or v >= lo))
-
-
-def _num(
-    lo: float | None = None,
-    hi: float | None = None,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    null: bool = False,
-):
-    def ok(v: Any) -> bool:
-        if null and v is None:
-            return True
-        if not _is_num(v):
-            return False
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            return False
-        return not (hi is not None and (v >= hi if hi_open else v > hi))
-
-    return ok
-
-
-def _one_of(*choices: Any):
-    return lambda v: v in choices
-
-
-def _bool(v: Any) -> bool:
-    return isinstance(v, bool)
-
-
-def _image_size(v: Any) -> bool:
-    if _is_int(v):
-        return v >= 1
-    return isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(x) and x >= 1 for x in v)
-
-
-def _rules() -> list[Rule]:
-    from drivelab.data.datamodule import BATCHINGS
-
-    r: list[Rule] = []
-
-    def add(section: str, path: str, ok: Callable[[Any], bool], want: str) -> None:
-        r.append(Rule(path, ok, want, section))
-
-    int1, int0 = "an integer >= 1", "an integer >= 0"
-    add("root", "seed", _int(0), int0)
-    add("root", "workers", _int(1), f"{int1} (worker processes for collection and evaluation)")
-    add("root", "windows_budget", _int(1, null=True), f"null or {int1}")
-    add("root", "torch_threads", _int(1, null=True), f"null or {int1}")
-    add("root", "resume", _bool, "true or false")
-    add(
-        "trainer",
-        "trainer.max_epochs",
-        _int(1, null=True, also=(-1,)),
-        f"null, -1 (no limit) or {int1}",
-    )
-    add("trainer", "trainer.max_steps", _int(1, also=(-1,)), f"-1 (no limit) or {int1}")
-    add("trainer", "trainer.gradient_clip_val", _num(0, null=True), "null or a number >= 0")
-    add("trainer", "trainer.num_sanity_val_steps", _int(-1), "an integer >= -1")
-    add("data", "data.batch_size", _int(1), int1)
-    add("data", "data.num_workers", _int(0), int0)
-    add("data", "data.batching", _one_of(*BATCHINGS), f"one of {', '.join(BATCHINGS)}")
-    for key in ("image_channels", "ego_dim", "goal_dim", "horizon", "stride"):
-        add("data", f"data.spec.{key}", _int(1), int1)
-    add("data", "data.spec.history", _int(0), f"{int0} (K1 history frames)")
-    add("data", "data.spec.image_size", _image_size, "an integer >= 1 or [height, width]")
-    for key in ("length", "step"):
-        add("data", f"data.chunks.{key}", _int(1, null=True), f"null or {int1}")
-    for key in ("train_windows", "val_windows"):
-        add("data", f"data.source.{key}", _int(1, null=True), f"null or {int1}")
-    add("model", "model.optimizer.lr", _num(0), "a finite number >= 0 (0: frozen weights)")
-    add("model", "model.optimizer.weight_decay", _num(0), "a number >= 0")
-    add(
-        "model",
-        "model.optimizer.schedule",
-        _one_of("cosine", "constant", "none", None),
-        "cosine or constant",
-    )
-    add("collect", "collect.episodes_per_scenario", _int(1), int1)
-    add("collect", "collect.first_seed", _int(0), int0)
-    add("collect", "collect.val_fraction", _num(0, 1, hi_open=True), "a number in [0, 1)")
-    add("collect", "collect.recorder.neighbours", _int(0), int0)
-    add("collect", "collect.noise.episode_fraction", _num(0, 1), "a number in [0, 1]")
-    add("collect", "collect.noise.start_prob", _num(0, 1), "a number in [0, 1]")
-    add("collect", "collect.noise.min_steps", _int(1), int1)
-    add("collect", "collect.noise.max_steps", _int(1), int1)
-    add("collect", "collect.noise.steer", _num(0), "a number >= 0")
-    add("collect", "collect.noise.accel", _num(0), "a number >= 0")
-    add("eval", "eval.episodes_per_scenario", _int(1), int1)
-    add("eval", "eval.first_seed", _int(0), int0)
-    add("eval", "eval.gifs_per_scenario", _int(0), int0)
-    add("eval", "eval.plan_every", _int(1), f"{int1} (control steps between planner calls)")
-    add("eval", "eval.batch_envs", _int(1), int1)
-    add(
-        "evaluate",
-        "episodes",
-        _int(1, null=True),
-        f"null (eval.episodes_per_scenario) or {int1} (episodes per scenario)",
-    )
-    add("controller", "controller.buffer", _int(1), int1)
-    for key in ("waypoint_dt", "control_dt"):
-        add("controller", f"controller.{key}", _num(0, lo_open=True), "a number > 0")
-    for key in ("max_throttle", "max_brake"):
-        add("controller", f"controller.{key}", _num(0, 1), "a number in [0, 1]")
-    add("openloop", "openloop.batch_size", _int(1), int1)
-    add("openloop", "openloop.max_windows", _int(1, null=True), f"null or {int1}")
-    add("openloop", "openloop.window_stride", _int(1), int1)
-    add("openloop", "openloop.num_workers", _int(0), int0)
-    add("openloop", "openloop.device", _one_of("cpu", "cuda", "auto"), "cpu, cuda or auto")
-    add("openloop", "openloop.fps.warmup", _int(0), int0)
-    add("openloop", "openloop.fps.min_iters", _int(1), int1)
-    add("openloop", "openloop.fps.min_seconds", _num(0), "a number >= 0")
-    add("raters", "raters.every", _int(1), int1)
-    add("raters", "raters.safety_steps", _int(0), int0)
-    add("raters", "raters.duplicate_m", _num(0), "a number >= 0")
-    add("raters", "raters.pose_tolerance_m", _num(0, lo_open=True), "a number > 0")
-    return r
-
-
-RULES: list[Rule] = []  # filled on first use (BATCHINGS imports the data layer)
+#: the range rules, derived from the schemas' fields (their one definition)
+RULES: list[Rule] = range_rules()
 
 #: the sections of the config each command uses. ``targets``: instantiated nodes by
 #: signature; ``scenarios``: scenario names; ``outputs``: output directories.
@@ -265,9 +127,7 @@ def _get(cfg: DictConfig, path: str) -> Any:
 
 
 def range_problems(cfg: DictConfig, sections: Iterable[str]) -> list[DrivelabError]:
-    """Every :data:`RULES` entry of ``sections`` that the config breaks."""
-    if not RULES:
-        RULES.extend(_rules())
+    """Every range rule of ``sections`` that the config breaks, and the noise steps' order."""
     wanted = set(sections)
     out: list[DrivelabError] = []
     for rule in RULES:
@@ -278,13 +138,12 @@ def range_problems(cfg: DictConfig, sections: Iterable[str]) -> list[DrivelabErr
         except Exception as exc:  # noqa: BLE001 - an interpolation that does not resolve
             out.append(ConfigError(f"{rule.path} does not resolve: {_one_line(exc)}"))
             continue
-        if value is not _MISSING and not rule.ok(value):
-            out.append(ConfigError(f"{rule.path}={value!r}: it must be {rule.want}"))
+        if value is not _MISSING and not rule.range.ok(value):
+            out.append(ConfigError(f"{rule.path}={value!r}: it must be {rule.range.want()}"))
     noise = _get(cfg, "collect.noise") if "collect" in wanted else _MISSING
     if (
         isinstance(noise, Mapping)
-        and _is_int(noise.get("min_steps"))
-        and _is_int(noise.get("max_steps"))
+        and all(type(noise.get(k)) is int for k in ("min_steps", "max_steps"))
         and noise["max_steps"] < noise["min_steps"]
     ):
         out.append(
@@ -293,17 +152,6 @@ def range_problems(cfg: DictConfig, sections: Iterable[str]) -> list[DrivelabErr
                 f"collect.noise.min_steps={noise['min_steps']}"
             )
         )
-    if "model" in wanted:
-        from drivelab.training.imitation import LR_SCALINGS
-
-        scaling = _get(cfg, "model.optimizer.lr_scaling")
-        if scaling is not _MISSING and scaling not in LR_SCALINGS:
-            out.append(
-                ConfigError(
-                    f"model.optimizer.lr_scaling={scaling!r}: it must be one of "
-                    f"{', '.join(LR_SCALINGS)}"
-                )
-            )
     return out
 
 
