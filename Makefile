@@ -87,27 +87,22 @@ ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then t
 	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
 
 BYOL_RUNS = outputs/sweeps/byol_table4-$(SCALE)
-# 12 jobs of ~3 frames per window (collection noise drops 2 of 3 windows, their frames carry
-# the recurrent state): at small each trains 51,200 windows (800 steps of 64), 2/3 of the
-# other studies' budget, so the study fits 90 min on 2 cores (ARGS=windows_budget=... wins)
-BYOL_ARGS_small := windows_budget=51200
+# the study's per-scale windows budget: sweeps/budget/byol_table4/ (ARGS=windows_budget=... wins)
 byol-ablation: ## BYOL-Drive Table 4 on the front camera: 4 rows x 3 seeds, linear probes, Fig. 6, report (SCALE=small)
 	$(PY) -m drivelab.collect scale=$(SCALE) experiment=byol_drive
 	$(call references,byol_table4)
-	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=$(SCALE) $(BYOL_ARGS_$(SCALE)) $(ARGS); \
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=$(SCALE) $(ARGS); \
 	  status=$$?; \
 	  $(PY) -m drivelab_byol.probe --runs $(BYOL_RUNS) --max-chunks 300; \
 	  $(PY) -m drivelab_byol.figures --ckpt $(BYOL_RUNS)/byol_table4/full/seed_0/checkpoints/last.ckpt --out results/byol_table4/fig6.png; \
 	  $(PY) -m drivelab.report sweeps/byol_table4.yaml --scale $(SCALE); exit $$status
 
-# Fig. 3 is 27 jobs (9 points x 3 seeds): at Table 4's budget (76800 windows) they would need
-# about 100 min on 2 cores, so at small each point trains half of it (ARGS=windows_budget=... wins)
-K2K3_ARGS_small := windows_budget=38400
+# Fig. 3's per-scale windows budget: sweeps/budget/tex_k2k3/ (ARGS=windows_budget=... wins)
 sweep-k2k3: ## TEX-Drive Fig. 3: K2 swept (K3=2) and K3 swept (K2=3), 3 seeds, CSVs + curves.png
 	$(PY) -m drivelab.collect scale=$(SCALE)
 	$(call references,tex_k2k3)
-	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k2k3 scale=$(SCALE) $(K2K3_ARGS_$(SCALE)) $(ARGS); \
-	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(K2K3_ARGS_$(SCALE)) $(ARGS); \
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k2k3 scale=$(SCALE) $(ARGS); \
+	  a=$$?; $(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_k3 scale=$(SCALE) $(ARGS); \
 	  b=$$?; $(PY) -m drivelab.report sweeps/tex_k2k3.yaml --scale $(SCALE); exit $$((a || b))
 
 routing: ## TEX-Drive Table 3 variants (E-MoE routing temperature, balance, momentum) into the Table 4 runs, then the report

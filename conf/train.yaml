@@ -1,5 +1,6 @@
 # drivelab's main config: `python -m drivelab.train [overrides]` (see README.md).
-# Order: experiment files change the model; scale (last) sets sizes, so `scale=` changes only sizes.
+# Order: scale sets sizes; experiment (last, as conf/rl.yaml and lightning-hydra-template) wins
+# over it, so an experiment that sets a size (its batch size, a budget) keeps it at every scale.
 defaults:
   - _self_
   - data: expert        # data=synthetic: test data generated in code
@@ -12,8 +13,8 @@ defaults:
   - collect: default
   - eval: default
   - controller: pid
-  - experiment: null
   - scale: small
+  - experiment: null   # last: an experiment wins over the scale
 
 task_name: train
 seed: 0
@@ -27,4 +28,4 @@ resume: true
 # worker processes for collection and closed-loop evaluation (default: the machine's cores)
 workers: ${drivelab_cpus:}
 # Plugin config folders (entry-point group drivelab.conf) join hydra.searchpath through
-# drivelab's CLI (drivelab/config.py: with_plugin_searchpath), for editable and wheel installs.
+# drivelab's CLI (drivelab/config/tree.py: with_plugin_searchpath), for editable and wheel installs.

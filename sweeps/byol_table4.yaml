@@ -2,30 +2,21 @@
 # train + closed-loop evaluation (drivelab.commands.pipeline), one result.json per job; then a linear
 # probe of each job's frozen state (probe.json) and Fig. 6 from the full model.
 #   make byol-ablation SCALE=small     # = collection + references + the sweep + probes + report
-#   python -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=small windows_budget=51200
+#   python -m drivelab.pipeline --config-dir sweeps --config-name byol_table4 scale=small
 #   python -m drivelab_byol.probe --runs outputs/sweeps/byol_table4-small --max-chunks 300
 #   python -m drivelab.report sweeps/byol_table4.yaml --scale small
+# At scale=small each job trains 51,200 windows (sweeps/budget/byol_table4/small.yaml).
 # Re-runnable: finished jobs are skipped, killed ones resume from last.ckpt.
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
+  - optional budget/byol_table4: ${scale}  # its per-scale budget (sweeps/budget/byol_table4/)
   - _self_
 
 task_name: byol_table4
-torch_threads: 1   # one thread per job: the jobs share the cores
-workers: 1         # closed-loop episodes in the job's own process
-data:
-  num_workers: 0   # windows load in the job's own process (no DataLoader workers in loky)
-collect:
-  in_pipeline: false     # the make target collects the front-camera dataset once, first
-eval:
-  references: false      # computed once per study (make byol-ablation: references/)
-  gifs_per_scenario: 0
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/byol_table4-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed_${seed}
   sweeper:
     params:

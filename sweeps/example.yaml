@@ -5,15 +5,13 @@
 # (failed) and the others still finish. On a cluster: hydra/launcher=slurm (docs/scaling.md).
 defaults:
   - train
+  - base/multirun  # what the studies share (sweeps/base/multirun.yaml)
   - override data: synthetic  # the mechanism on test data: no dataset needed
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
   - _self_
 
 task_name: sweep_example
-torch_threads: 1  # one thread per job: the jobs share the cores
 
 hydra:
-  mode: MULTIRUN
   sweeper:
     params:
       model.optimizer.lr: 1.0e-3,3.0e-3

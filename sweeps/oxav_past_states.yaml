@@ -8,25 +8,15 @@
 #   python -m drivelab.report sweeps/oxav_past_states.yaml --scale small
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - _self_
 
 task_name: oxav_past_states
-torch_threads: 1
-workers: 1
-data:
-  num_workers: 0
-collect:
-  in_pipeline: false
 eval:
-  references: false
-  gifs_per_scenario: 0
   openloop: true
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/oxav_past_states-${scale_name}
     subdir: past_${model.planner.past_states}/seed_${seed}
   sweeper:
     params:

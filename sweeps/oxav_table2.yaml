@@ -8,19 +8,11 @@
 #   python -m drivelab.report sweeps/oxav_table2.yaml --scale small
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - _self_
 
 task_name: oxav_table2
-torch_threads: 1
-workers: 1
-data:
-  num_workers: 0
-collect:
-  in_pipeline: false
 eval:
-  references: false
-  gifs_per_scenario: 0
   openloop: true
   # inference variants of the same checkpoint (planner set_inference), each scored like the
   # model; a planner without them (ltf) ignores the list (drivelab.commands.pipeline)
@@ -31,9 +23,7 @@ eval:
     n10: {proposals: 10, ltf_blend: 0.5}
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/oxav_table2-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed_${seed}
   sweeper:
     params:

@@ -9,28 +9,16 @@
 # Sources (synth ~ CARLA, plan ~ NAVSIM, percep ~ WOD-P, target ~ WOD-E2E): docs/multi-source.md.
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - override experiment: oxav/mixture
   - _self_
 
-
 task_name: oxav_table4
-torch_threads: 1
-workers: 1
-data:
-  num_workers: 0
-collect:
-  in_pipeline: false
-eval:
-  references: false
-  gifs_per_scenario: 0
 oxav:
   pretrain: all
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/oxav_table4-${scale_name}
     subdir: ${oxav.post}/seed_${seed}
   sweeper:
     params:

@@ -9,16 +9,13 @@
 # Re-runnable: a finished job (its result.json carries its config hash) is skipped.
 defaults:
   - predictor_train                       # plugins/drivelab-stf/src/drivelab_stf/conf/
-  - override hydra/launcher: joblib_cores # one job per core (conf/hydra/launcher/)
+  - base/study  # what the studies share (sweeps/base/study.yaml)
   - _self_
 
 task_name: stf_predictor
-torch_threads: 1   # one thread per job: the jobs share the cores
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/stf_predictor-${scale_name}
     subdir: ${hydra:runtime.choices.predictor}/seed_${seed}
   sweeper:
     params:

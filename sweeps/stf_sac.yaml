@@ -10,11 +10,10 @@
 # resumes from last.ckpt and its replay.
 defaults:
   - rl
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/study  # what the studies share (sweeps/base/study.yaml)
   - _self_
 
 task_name: stf_sac
-torch_threads: 1   # one thread per job: the jobs share the cores
 workers: 1         # closed-loop episodes in the job's own process
 rl:
   num_envs: 1          # one job per core: the env steps in the job's process,
@@ -29,9 +28,7 @@ eval:
   gifs_per_scenario: 1
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/stf_sac-${scale_name}
     subdir: ${hydra:runtime.choices.env}/${hydra:runtime.choices.experiment}/seed_${seed}
   sweeper:
     params:  # the rows without a predictor first: they need no `make stf-predictor` run

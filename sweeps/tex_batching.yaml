@@ -8,24 +8,13 @@
 #   python -m drivelab.report sweeps/tex_batching.yaml --scale small
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - _self_
 
 task_name: tex_batching
-torch_threads: 1
-workers: 1
-data:
-  num_workers: 0   # windows load in the job's own process (one job per core fills the machine)
-collect:
-  in_pipeline: false     # the make target collects once before the sweep
-eval:
-  references: false
-  gifs_per_scenario: 0
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_batching-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed_${seed}
   sweeper:
     params:

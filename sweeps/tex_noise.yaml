@@ -7,26 +7,16 @@
 #   python -m drivelab.report sweeps/tex_noise.yaml --scale small
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - override experiment: tex_drive
   - _self_
 
 task_name: tex_noise
-torch_threads: 1
-workers: 1
 data:
-  num_workers: 0   # windows load in the job's own process (one job per core fills the machine)
   root: ${paths.data_dir}/expert-${scale_name}-noise${collect.noise.start_prob}
-collect:
-  in_pipeline: false     # the make target collects every dataset once before the sweep
-eval:
-  references: false
-  gifs_per_scenario: 0
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_noise-${scale_name}
     subdir: noise_${collect.noise.start_prob}/seed_${seed}
   sweeper:
     params:

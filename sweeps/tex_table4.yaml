@@ -7,25 +7,13 @@
 # hydra/launcher=slurm (or ray_cluster: docs/scaling.md); seed=... for more seeds.
 defaults:
   - train
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - _self_
 
 task_name: tex_table4
-torch_threads: 1   # one thread per job: the jobs share the cores
-workers: 1         # closed-loop episodes in the job's own process
-data:
-  num_workers: 0   # windows load in the job's own process (DataLoader workers cannot start
-                   # inside joblib's loky workers; one job per core already fills the machine)
-collect:
-  in_pipeline: false     # the make target collects once before the sweep: jobs never race on it
-eval:
-  references: false      # computed once per study (make ablation: references/)
-  gifs_per_scenario: 0
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/tex_table4-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed_${seed}  # one folder per swept point (no "=": paths stay valid override values)
   sweeper:
     params:

@@ -12,19 +12,16 @@
 # a finished job is skipped, a killed one resumes from last.ckpt and its replay.
 defaults:
   - rl
-  - override hydra/launcher: joblib_cores
+  - base/study  # what the studies share (sweeps/base/study.yaml)
   - _self_
 
 task_name: think2drive
-torch_threads: 1
 eval:
   episodes_per_scenario: ${dreamer.episodes}
   gifs_per_scenario: 1   # the reference rows (constant velocity, the expert): make dreamer-study
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/think2drive-${scale_name}
     subdir: ${hydra:runtime.choices.experiment}/seed_${seed}
   sweeper:
     params:

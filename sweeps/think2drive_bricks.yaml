@@ -10,22 +10,19 @@
 # whatever else shares the machine (Fig. 3's x axis is steps).
 defaults:
   - rl
+  - base/study  # what the studies share (sweeps/base/study.yaml)
   - brick: all
   - _self_
   - override /experiment: think2drive/dreamer
-  - override hydra/launcher: joblib_cores
 
 task_name: think2drive_bricks
-torch_threads: 1
 evaluate: false    # the figure reads the training curves (csv/metrics.csv)
 rl:
   env_steps: ${dreamer.bricks_env_steps}
   time_budget_s: null
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/think2drive_bricks-${scale_name}
     subdir: ${hydra:runtime.choices.brick}/seed_${seed}
   sweeper:
     params:

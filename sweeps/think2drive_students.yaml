@@ -7,29 +7,20 @@
 # students, so they differ only in the expert).
 defaults:
   - train
-  - override hydra/launcher: joblib_cores
+  - base/imitation  # what the studies share (sweeps/base/imitation.yaml)
   - _self_
 
 task_name: think2drive_students
-torch_threads: 1
-workers: 1
 data:
-  num_workers: 0
   root: ${paths.data_dir}/expert-${scale_name}-t2d-${student}   # make dreamer-students collects both
   source:
     include_failed: true
-collect:
-  in_pipeline: false   # the make target collects both datasets first
 eval:
   scenarios: [main_road_merge, overtake, hard_brake, cut_in, speed_limit]
   episodes_per_scenario: 20   # the make target passes the study's per-scale count
-  references: false
-  gifs_per_scenario: 0
 
 hydra:
-  mode: MULTIRUN
   sweep:
-    dir: ${oc.env:DRIVELAB_ROOT,.}/outputs/sweeps/think2drive_students-${scale_name}
     subdir: ${student}/seed_${seed}
   sweeper:
     params:

@@ -10,18 +10,16 @@
 # (hydra/launcher=slurm): each batch of n_jobs trials is submitted together.
 defaults:
   - train
+  - base/multirun  # what the studies share (sweeps/base/multirun.yaml)
   - override data: synthetic  # the mechanism on test data: no dataset needed
-  - override hydra/launcher: joblib_cores  # one job per core (conf/hydra/launcher/)
   - override hydra/sweeper: optuna
   - override hydra/sweeper/sampler: tpe
   - _self_
 
 task_name: tune_example
-torch_threads: 1  # one thread per trial: the trials share the cores
 objective: val/loss  # what the trials return (drivelab.commands.train.objective)
 
 hydra:
-  mode: MULTIRUN
   sweeper:
     direction: minimize   # maximize for a score
     n_trials: 6

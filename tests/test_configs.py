@@ -340,14 +340,19 @@ def test_scale_sizes_grow():
     assert episodes[0] < episodes[1] < episodes[2], episodes
 
 
-def test_scale_overrides_experiment_sizes():
-    """train.yaml puts scale after experiment: `scale=` wins for sizes, experiment for model."""
+def test_scale_sets_sizes_and_an_experiment_wins_over_it():
+    """train.yaml puts experiment after scale (as rl.yaml): `scale=` sets the sizes an
+    experiment leaves alone; a size the experiment sets (its batch size) holds at every scale."""
     cfg = compose(["experiment=mean_pool", "scale=smoke"])
     sm = smoke()
     assert cfg.model.planner.pool == "mean" and cfg.model.width == sm.model.width
     assert cfg.data.spec.image_size == sm.data.spec.image_size
     assert cfg.trainer.max_epochs == sm.trainer.max_epochs
     assert cfg.data.source.train_windows == sm.data.source.train_windows
+    assert sm.data.batch_size != 256
+    for scale in ("smoke", "small", "paper"):
+        cfg = compose(["experiment=tex_batching/chunks_b256", f"scale={scale}"])
+        assert cfg.data.batch_size == 256, scale
 
 
 # --------------------------------------------------------------------------- sweeps
@@ -373,6 +378,27 @@ def test_sweep_example_composes():
     assert cfg.task_name == "sweep_example" and cfg.torch_threads == 1
     assert cfg.scale_name == "smoke" and cfg.model.encoder.name == "cnn"
     assert cfg.model.optimizer.lr == 1.0e-3
+
+
+def _compose_study(study: str, *overrides: str) -> DictConfig:
+    return compose(
+        [f"hydra.searchpath=[file://{CONF_DIR}]", *overrides],
+        config_name=study,
+        config_dir=SWEEPS_DIR,
+    )
+
+
+@pytest.mark.parametrize(
+    "study,small", [("byol_table4", 51200), ("tex_k2k3", 38400), ("tex_k3", 38400)]
+)
+def test_a_study_budget_holds_at_its_scale_only(study, small):
+    """sweeps/budget/<study>/<scale>.yaml: the study's own windows budget at `small`; the
+    other scales keep theirs, and windows_budget=... on the command line wins."""
+    assert _compose_study(study, "scale=small").windows_budget == small
+    for scale in ("smoke", "paper"):
+        plain = compose([f"scale={scale}"]).windows_budget
+        assert _compose_study(study, f"scale={scale}").windows_budget == plain
+    assert _compose_study(study, "scale=small", "windows_budget=640").windows_budget == 640
 
 
 def test_sweep_example_with_plugin_config_folder(fake_site):  # noqa: F811

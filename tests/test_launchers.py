@@ -61,13 +61,30 @@ def _default_hydra(sweep: str) -> dict:
     }
 
 
+def _base_chain(name: str) -> list[str]:
+    """``sweeps/base/<name>.yaml`` and the bases it includes, outermost first."""
+    chain = [name]
+    node = yaml.safe_load((SWEEPS_DIR / "base" / f"{name}.yaml").read_text())
+    for entry in node.get("defaults") or []:
+        if isinstance(entry, str) and entry != "_self_":
+            chain += _base_chain(entry)
+    return chain
+
+
 def test_no_sweep_sets_launcher_keys():
-    """Launcher settings live in the launcher profiles: a sweep file only names its default
-    (joblib, one job per core), which any hydra/launcher=... on the command line replaces."""
+    """Launcher settings live in the launcher profiles: the studies' shared base
+    (sweeps/base/multirun.yaml) only names the default (joblib, one job per core), which any
+    hydra/launcher=... on the command line replaces; every sweep includes that base."""
+    multirun = yaml.safe_load((SWEEPS_DIR / "base" / "multirun.yaml").read_text())
+    assert {"override /hydra/launcher": "joblib_cores"} in multirun["defaults"]
     for sweep in SWEEPS:
         node = yaml.safe_load((SWEEPS_DIR / f"{sweep}.yaml").read_text())
         assert "launcher" not in (node.get("hydra") or {}), sweep
-        assert {"override hydra/launcher": "joblib_cores"} in node["defaults"], sweep
+        assert not any(
+            isinstance(d, dict) and "override hydra/launcher" in d for d in node["defaults"]
+        ), sweep
+        bases = [d[len("base/") :] for d in node["defaults"] if str(d).startswith("base/")]
+        assert len(bases) == 1 and "multirun" in _base_chain(bases[0]), sweep
 
 
 @pytest.mark.parametrize("launcher", list(LAUNCHERS), ids=lambda x: x or "default")
