@@ -57,6 +57,7 @@ NOT_IN_A_GROUP = {
     "openloop.yaml",
     "raters.yaml",
     "hydra/default.yaml",
+    "hydra/help/drivelab.yaml",  # --help's text: tests/test_hydra_flags.py
 }
 
 

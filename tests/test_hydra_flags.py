@@ -165,6 +165,34 @@ def test_info_lists_the_plugin_config_folders(cli):
     assert "Defaults List" in out and "drivelab_tex" in out
 
 
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_help_lists_every_group_and_option_the_plugins_included(cli, name):
+    """--help lists the groups and options of the search path the command composes with:
+    conf/ and the plugins' config folders (drivelab.conf entry points), not the internal
+    schema group."""
+    main, _ = COMMANDS[name]
+    code, out = cli(main, "--help")
+    assert code == 0, out[-3000:]
+    assert out.startswith("drivelab: compose the command's config")  # conf/hydra/help/
+    groups = dict(
+        line.split(": ", 1) for line in out.split("== Config ==")[0].splitlines() if ": " in line
+    )
+    assert {"mean_pool", "tex_drive", "wide_encoder"} <= set(groups["experiment"].split(", "))
+    assert "ktp_emoe" in groups["experiment/tex_table4"]  # a plugin's nested group
+    assert "ktp" in groups["model/temporal"] and "scale" in groups and "data" in groups
+    assert not any(g.startswith(("drivelab_schema", "hydra")) for g in groups), sorted(groups)
+
+
+def test_help_of_a_study_hides_the_bases_it_includes(cli):
+    code, out = cli(
+        train.main, "--config-dir", str(SWEEPS_DIR), "--config-name", "tex_k2k3", "--help"
+    )
+    assert code == 0, out[-3000:]
+    listing = out.split("== Config ==")[0]
+    assert "experiment: " in listing and "budget" not in listing and "\nbase" not in listing
+    assert "windows_budget: 38400" in out  # the study's config, at the default scale (small)
+
+
 def test_config_dir_and_config_name(cli):
     code, out = cli(
         train.main,

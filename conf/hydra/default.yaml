@@ -1,3 +1,6 @@
+defaults:
+  - override help: drivelab  # --help: drivelab's header (conf/hydra/help/drivelab.yaml)
+
 run:
   dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}
 sweep:

@@ -15,6 +15,10 @@ Hydra's own flags, and for turning errors into one paragraph and exit status 2.
   ``Hydra.compose_config`` (hydra-core 1.3, pinned in pyproject.toml) while the command runs.
 * **A run dir Hydra cannot create or write** (read-only, a file in the way, disk full)
   becomes an :class:`~drivelab.config.checks.OutputDirError` paragraph instead of a traceback.
+* **``--help`` lists what a user can pick**: every config group and option on the search
+  path the command composes with, the plugins' config folders included (Hydra lists the
+  groups of its initial search path only, which ``hydra.searchpath`` does not change), and
+  no group the configs include themselves (:data:`drivelab.config.tree.INTERNAL_GROUPS`).
 * **Each error is printed once**: in a single run the console copy of a log line that
   repeats the error being raised is dropped (the log file keeps it); in a multirun each
   failed job logs its error once and the end says that a job failed, without repeating it.
@@ -35,6 +39,7 @@ import hydra
 from omegaconf import DictConfig
 
 from drivelab.config import CONF_DIR, with_plugin_searchpath
+from drivelab.config.tree import INTERNAL_GROUPS
 from drivelab.errors import DrivelabError
 
 _ENV_OVERRIDE_ARG = re.compile(r"eval\.(env|planner)_overrides[.=]")
@@ -390,6 +395,62 @@ def _run_dir_errors() -> Iterator[None]:
         hydra_internal.run_job = original
 
 
+def _searchpath_overrides(overrides: Sequence[str]) -> list[str]:
+    """The ``hydra.searchpath=[...]`` override among ``overrides`` (drivelab's CLI adds it)."""
+    return [o for o in overrides if o.partition("=")[0].lstrip("+") == "hydra.searchpath"]
+
+
+@contextlib.contextmanager
+def _help_groups() -> Iterator[None]:
+    """``--help`` and ``--hydra-help``: the config groups and options of the search path the
+    command composes with, plugin config folders included, without :data:`INTERNAL_GROUPS`.
+    Hydra lists them through its config loader with no overrides, so a ``hydra.searchpath``
+    override (where drivelab puts the plugin folders) reaches the composed config but not the
+    listing; the loader gets the line's searchpath override for the listing here."""
+    from hydra._internal.hydra import Hydra
+    from hydra.core.object_type import ObjectType
+
+    originals = {"app_help": Hydra.app_help, "hydra_help": Hydra.hydra_help}
+    list_groups = Hydra.list_all_config_groups
+
+    def with_searchpath(method: Callable[..., None]) -> Callable[..., None]:
+        def help_(self: Any, config_name: Any, args_parser: Any, args: Any) -> None:
+            loader = self.config_loader
+            options = loader.get_group_options
+            searchpath = _searchpath_overrides(args.overrides)
+
+            def get_group_options(
+                group_name: str,
+                results_filter: Any = ObjectType.CONFIG,
+                config_name: str | None = None,
+                overrides: list[str] | None = None,
+            ) -> list[str]:
+                lines = searchpath if overrides is None else overrides
+                return options(group_name, results_filter, config_name, lines)
+
+            loader.get_group_options = get_group_options
+            try:
+                method(self, config_name, args_parser, args)
+            finally:
+                del loader.get_group_options
+
+        return help_
+
+    def list_all_config_groups(self: Any, parent: str = "") -> list[str]:
+        groups = list_groups(self, parent)
+        return [g for g in groups if g.split("/", 1)[0] not in INTERNAL_GROUPS]
+
+    for name, method in originals.items():
+        setattr(Hydra, name, with_searchpath(method))
+    Hydra.list_all_config_groups = list_all_config_groups  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        for name, method in originals.items():
+            setattr(Hydra, name, method)
+        Hydra.list_all_config_groups = list_groups  # type: ignore[method-assign]
+
+
 class _SameErrorOnce(logging.Filter):
     """On the console: in a single run, drops a log record that repeats the DrivelabError
     being handled (drivelab.config.cli prints that error itself when it reaches the command line);
@@ -504,7 +565,7 @@ def hydra_entry(
             sys.argv[1:] = hydra_argv(sys.argv[1:], overrides)
         except DrivelabError as exc:
             report_and_exit(exc)
-        with _config_errors(command), _run_dir_errors(), _multirun_errors():
+        with _config_errors(command), _run_dir_errors(), _multirun_errors(), _help_groups():
             _hydra_main()
 
     return main

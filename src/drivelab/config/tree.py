@@ -18,11 +18,16 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from drivelab import registry
+from drivelab.config import schema
 from drivelab.errors import PluginImportError
 
 #: The repository's config tree (drivelab is installed from its checkout: `make setup`).
 CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 SWEEPS_DIR = CONF_DIR.parent / "sweeps"
+#: config groups that configs include themselves, no option a user picks (``--help`` hides
+#: them): the typed schemas (:data:`drivelab.config.schema.GROUP`) and, with
+#: ``--config-dir sweeps``, the studies' shared bases and per-scale budgets
+INTERNAL_GROUPS = (schema.GROUP, "base", "budget")
 
 
 def plugin_searchpath() -> list[str]:
@@ -160,9 +165,7 @@ def calc(expression: str) -> int | float:
 def register_resolvers() -> None:
     """Register drivelab's resolvers and the core groups' typed schemas (Hydra's
     ConfigStore: :mod:`drivelab.config.schema`) once per process (idempotent)."""
-    from drivelab.config import schema as config_schema
-
-    config_schema.register()
+    schema.register()
     if not OmegaConf.has_resolver("drivelab_cpus"):
         OmegaConf.register_new_resolver("drivelab_cpus", cpu_count)
     if not OmegaConf.has_resolver("drivelab_steps"):
