@@ -47,12 +47,29 @@ def is_rank_zero() -> bool:
     return int(getattr(rank_zero_only, "rank", 0) or 0) == 0 and node == 0
 
 
+#: The version of :func:`config_hash`. The hash covers the resolved config's key names as
+#: well as its values (without :data:`NON_RESULT_KEYS`), so renaming or moving a key in conf/
+#: changes the hash of every config that holds it, and every study job whose result carries
+#: the old hash runs again. That is done on purpose or not at all: a change to conf/ or to
+#: this function that changes the hash of a config whose values stay the same (a rename, a
+#: key moved to another node, another JSON encoding) bumps this version in the same commit,
+#: with a line below saying why, and updates the pinned hashes in tests/test_config_hash.py,
+#: which fail on any such change. A change of a value needs no bump: its hash changes
+#: because the jobs it reaches do change. Version 1 hashes the config alone (the hashes
+#: of the run dirs written before versions existed); from 2 on, the version is hashed too.
+#:
+#: 1. the resolved config without NON_RESULT_KEYS, canonical JSON (sorted keys)
+CONFIG_HASH_VERSION = 1
+
+
 def config_hash(cfg: DictConfig) -> str:
-    """sha256 (12 hex) of the resolved config without the keys that do not affect results."""
+    """sha256 (12 hex) of the resolved config without the keys that do not affect results,
+    at :data:`CONFIG_HASH_VERSION` (its comment says when to bump it)."""
     container = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(container, dict)
-    kept = {k: v for k, v in container.items() if k not in NON_RESULT_KEYS}
-    blob = json.dumps(kept, sort_keys=True, default=str)
+    kept: dict[str, Any] = {k: v for k, v in container.items() if k not in NON_RESULT_KEYS}
+    hashed = kept if CONFIG_HASH_VERSION == 1 else {"version": CONFIG_HASH_VERSION, "config": kept}
+    blob = json.dumps(hashed, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
