@@ -343,3 +343,61 @@ def test_cli_rejects_an_unknown_key_with_status_2(tmp_path):
     assert "Did you mean: cut_gap" in proc.stderr and "Valid keys of cut_in" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run" / "eval.json").exists()
+
+
+def test_evaluate_checkpoint_drives_the_model_references_variants_and_open_loop(
+    tmp_path, monkeypatch
+):
+    """evaluate_checkpoint's parts: the model's closed loop into run_dir/eval, the reference
+    rows from the cache, each eval.variants entry with its planner overrides, the open loop
+    of the model and of each variant."""
+    from drivelab.commands import evaluate as ev
+
+    driven = []
+
+    def fake_evaluate(
+        kind,
+        settings,
+        scenarios,
+        episodes,
+        first_seed,
+        workers,
+        out_dir,
+        gifs,
+        label=None,
+        shard=None,
+    ):
+        driven.append((kind, settings["planner_overrides"], out_dir, gifs, label))
+        tables = {
+            "overall": {"driving_score": float(len(driven))},
+            "per_scenario": {},
+            "per_ability": {},
+        }
+        return {"agent": kind, "label": label, **tables}
+
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    monkeypatch.setattr(ev, "print_report", lambda reports: None)
+    monkeypatch.setattr(ev, "_variants", lambda cfg, ckpt: {"n10": {"proposals": 10}})
+    monkeypatch.setattr(ev, "_openloop", lambda cfg, ckpt, overrides: {"planner": overrides})
+    cfg = _cfg(
+        f"paths.data_dir={tmp_path}/data",
+        "eval.openloop=true",
+        "eval.references=[expert,constant_velocity]",
+        "eval.gifs_per_scenario=2",
+    )
+    report = ev.evaluate_checkpoint(cfg, tmp_path / "best.ckpt", tmp_path / "run")
+    model, expert, cv, variant = driven
+    assert model[0] == "checkpoint" and model[2] == tmp_path / "run" / "eval" and model[3] == 2
+    assert (expert[0], expert[2], expert[3]) == ("expert", None, 0)
+    assert cv[0] == "constant_velocity"
+    assert variant[:4] == ("checkpoint", {"proposals": 10}, None, 0)
+    assert report["overall"] == {"driving_score": 1.0} and report["ckpt"] == str(
+        tmp_path / "best.ckpt"
+    )
+    assert set(report["references"]) == {"expert", "constant_velocity"}
+    assert report["openloop"] == {"planner": {}}
+    assert report["variants"]["n10"]["planner_overrides"] == {"proposals": 10}
+    assert report["variants"]["n10"]["openloop"] == {"planner": {"proposals": 10}}
+    assert report["variants"]["n10"]["overall"] == {"driving_score": 4.0}
+    ev.evaluate_checkpoint(cfg, tmp_path / "best.ckpt", tmp_path / "run")
+    assert [d[0] for d in driven[4:]] == ["checkpoint", "checkpoint"]  # references cached
