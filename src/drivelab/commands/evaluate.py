@@ -47,6 +47,12 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from drivelab.commands.jobs import map_jobs
+from drivelab.commands.openloop import (
+    openloop_report,
+    planner_overrides,
+    reference_model,
+    target_config,
+)
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DrivelabError
@@ -324,17 +330,14 @@ def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
     """Plain-dict agent settings a worker needs (picklable: no OmegaConf objects)."""
     from drivelab.sim.suite import check_env_overrides
 
-    model = to_plain(cfg.model)
-    reference = {**model, "planner": to_plain(cfg.eval.reference_planner)}
     return {
         "controller": to_plain(cfg.controller),
         "recorder": to_plain(cfg.collect.recorder),
         "spec": to_plain(cfg.data.spec),
-        "reference_model": reference,
+        "reference_model": reference_model(cfg),
         "ckpt": ckpt,
         "plan_every": int(cfg.eval.plan_every),
-        # inference-time planner arguments for a checkpoint (training.checkpoint.load_model)
-        "planner_overrides": dict(to_plain(cfg.eval.get("planner_overrides")) or {}),
+        "planner_overrides": planner_overrides(cfg),
         "batch_envs": int(cfg.eval.get("batch_envs", 1)),
         "env_overrides": check_env_overrides(cfg.eval.get("env_overrides")),
     }
@@ -413,7 +416,6 @@ def reference_report(kind: str, settings: EvalSettings, cache_dir: Path) -> dict
 def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
     the val split of the training data's target dataset (drivelab.commands.openloop)."""
-    from drivelab.commands.openloop import openloop_report, target_config
     from drivelab.training.checkpoint import load_model
 
     module = load_model(ckpt, overrides)

@@ -48,8 +48,10 @@ from omegaconf import DictConfig
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import DataError, DrivelabError
-from drivelab.runs import write_json_atomic
+from drivelab.runs import to_plain, write_json_atomic
 from drivelab.schema import PAST_FIELDS
+from drivelab.training.checkpoint import load_model
+from drivelab.training.imitation import ImitationModule
 
 log = logging.getLogger("drivelab.openloop")
 AGENTS = ("checkpoint", "constant_velocity")
@@ -65,9 +67,21 @@ MODEL_KEYS = (
 )
 
 
+def reference_model(cfg: DictConfig) -> dict[str, Any]:
+    """The constant-velocity reference row's model: the job's model with
+    ``eval.reference_planner`` as its planner (plain values; closed and open loop alike)."""
+    return {**to_plain(cfg.model), "planner": to_plain(cfg.eval.reference_planner)}
+
+
+def planner_overrides(cfg: DictConfig) -> dict[str, Any]:
+    """``eval.planner_overrides``: inference-time planner arguments for a checkpoint
+    (:func:`drivelab.training.checkpoint.load_model`)."""
+    return dict(to_plain(cfg.eval.get("planner_overrides")) or {})
+
+
 def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
     """The ImitationModule to evaluate: loaded from ``ckpt``, or the constant-velocity
-    reference built like :func:`drivelab.commands.evaluate.build_agent` does."""
+    reference built as the closed loop builds it (:func:`reference_model`)."""
     if kind not in AGENTS:
         raise DrivelabError(
             f"agent={kind} is unknown for open-loop evaluation; choose one of "
@@ -79,17 +93,9 @@ def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
                 "agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train), "
                 "or use agent=constant_velocity for the reference planner."
             )
-        from drivelab.commands.evaluate import _plain_node
-        from drivelab.training.checkpoint import load_model
-
-        return load_model(ckpt, _plain_node(cfg.eval.get("planner_overrides")))
-    from drivelab.commands.evaluate import eval_settings
-    from drivelab.training.imitation import ImitationModule
-
-    settings = eval_settings(cfg)
-    return ImitationModule(
-        model=settings["reference_model"], spec=settings["spec"], optimizer={}
-    ).eval()
+        return load_model(ckpt, planner_overrides(cfg))
+    spec = to_plain(cfg.data.spec)
+    return ImitationModule(model=reference_model(cfg), spec=spec, optimizer={}).eval()
 
 
 def val_windows(cfg: DictConfig, spec: Mapping[str, Any], every: bool = False) -> Any:
