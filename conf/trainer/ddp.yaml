@@ -3,7 +3,7 @@
 # trainer.accelerator=cpu, gloo). Inside Hydra multiruns prefer ddp_spawn (LHT #393).
 # Only rank 0 writes the run dir. A model with a component that declares
 # `ddp_find_unused_parameters = True` (the MoE planners) gets the strategy's
-# find_unused_parameters variant from drivelab.commands.train: nothing to set here.
+# find_unused_parameters variant from drivelab.training.trainer: nothing to set here.
 defaults:
   - default
 accelerator: auto
