@@ -17,25 +17,9 @@ from drivelab.eval.metrics import (
     episode_penalties,
 )
 from drivelab.sim.base import ABILITIES
+from drivelab.testing import episode_summary
 
-
-def summary(**kw) -> dict:
-    base = {
-        "scenario": "overtake",
-        "ability": "overtaking",
-        "route_completion": 1.0,
-        "success": True,
-        "crashed": False,
-        "hit_static": False,
-        "off_road_steps": 0,
-        "red_light": 0,
-        "speeding_steps": 0,
-        "timed_out": False,
-        "steps": 200,
-        "reward": 10.0,
-        "wall_time": 2.0,
-    }
-    return {**base, **kw}
+summary = episode_summary
 
 
 # ---------------------------------------------------------------------- driving score

@@ -116,3 +116,24 @@ def cli_runner(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., tuple[int
     finally:
         root.handlers[:] = handlers
         root.setLevel(level)
+
+
+def episode_summary(**kw: Any) -> dict[str, Any]:
+    """One closed-loop episode's summary as the evaluator records it (a clean success on
+    ``overtake``), with ``kw`` replacing fields: input for metric tests."""
+    base = {
+        "scenario": "overtake",
+        "ability": "overtaking",
+        "route_completion": 1.0,
+        "success": True,
+        "crashed": False,
+        "hit_static": False,
+        "off_road_steps": 0,
+        "red_light": 0,
+        "speeding_steps": 0,
+        "timed_out": False,
+        "steps": 200,
+        "reward": 10.0,
+        "wall_time": 2.0,
+    }
+    return {**base, **kw}

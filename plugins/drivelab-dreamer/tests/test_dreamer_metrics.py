@@ -7,26 +7,10 @@ import pytest
 from drivelab import registry
 from drivelab.eval.metric import Scoring
 from drivelab.eval.metrics import aggregate, episode_driving_score
+from drivelab.testing import episode_summary
 from drivelab_dreamer.metrics import WEIGHTED_DRIVING_SCORE, episode_weighted_driving_score
 
-
-def summary(**kw) -> dict:
-    base = {
-        "scenario": "overtake",
-        "ability": "overtaking",
-        "route_completion": 1.0,
-        "success": True,
-        "crashed": False,
-        "hit_static": False,
-        "off_road_steps": 0,
-        "red_light": 0,
-        "speeding_steps": 0,
-        "timed_out": False,
-        "steps": 200,
-        "reward": 10.0,
-        "wall_time": 2.0,
-    }
-    return {**base, **kw}
+summary = episode_summary
 
 
 def test_weighted_driving_score_divides_the_infractions_by_the_scenario_density():
