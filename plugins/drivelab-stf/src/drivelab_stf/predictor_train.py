@@ -42,10 +42,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import nn
 
 from drivelab.errors import CompositionError, DataError
+from drivelab.runs import to_plain
 from drivelab.schema import CONTROL_DT, TRACK_FEATURES
 
 log = logging.getLogger("drivelab_stf.predictor_train")
@@ -504,13 +505,9 @@ def save_predictor(path: Path, predictor: torch.nn.Module, node: dict, track: di
     os.replace(tmp, path)
 
 
-def _plain(node: Any) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
-
-
 def job_hash(cfg: DictConfig) -> str:
     """sha256 (12 hex) of what a result depends on: predictor, tracks, fit, measure, seed."""
-    keep = {k: _plain(cfg[k]) for k in ("predictor", "tracks", "fit", "measure")}
+    keep = {k: to_plain(cfg[k]) for k in ("predictor", "tracks", "fit", "measure")}
     keep["tracks"].pop("cache_dir", None)
     keep["seed"] = int(cfg.seed)
     return hashlib.sha256(json.dumps(keep, sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -528,8 +525,8 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     quiet_lightning()
     if cfg.get("torch_threads"):
         torch.set_num_threads(int(cfg.torch_threads))
-    tracks, fit = _plain(cfg.tracks), _plain(cfg.fit)
-    node = _plain(cfg.predictor)
+    tracks, fit = to_plain(cfg.tracks), to_plain(cfg.fit)
+    node = to_plain(cfg.predictor)
     _check_fit(fit)
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     predictor = build_component("predictor", dict(node))
@@ -606,7 +603,7 @@ def run(cfg: DictConfig) -> dict[str, Any] | None:
         result = {
             "experiment": f"stf_predictor/{name}",
             "overrides": {"predictor": name, "seed": str(cfg.seed), **swept["overrides"]},
-            "predictor": _plain(cfg.predictor),
+            "predictor": to_plain(cfg.predictor),
             "seed": int(cfg.seed),
             "scale": str(cfg.get("scale_name", "")),
             **scores,
