@@ -1,15 +1,19 @@
-"""Every option of the RL command's groups (conf/env, conf/rl_scale) composes and builds."""
+"""Every option of the RL command's groups (env, rl_scale: conf/ and the plugins' config
+folders) composes and builds."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
 from drivelab.commands.rl import build_module, rl_problems
-from drivelab.config import CONF_DIR
+from drivelab.config import CONF_DIR, plugin_searchpath
 
 
 def options(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    roots = [CONF_DIR, *(Path(p.removeprefix("file://")) for p in plugin_searchpath())]
+    return sorted({p.stem for root in roots for p in (root / group).glob("*.yaml")})
 
 
 @pytest.mark.parametrize("env", options("env"))
