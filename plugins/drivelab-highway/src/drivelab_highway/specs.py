@@ -6,9 +6,8 @@ By name only (``suite=False``): the default suite and its tables stay the built-
 ``eval.scenarios=[highway_fast]``, ``collect.scenarios=[highway_fast]`` and
 ``python -m drivelab.rl env=highway_fast`` name it. Ability ``overtaking``: highway-fast-v0
 is dense three-lane traffic whose cars start at 23-25 m/s behind and ahead of an ego that
-wants 25 m/s, so keeping speed means passing them by lane changes; the notes' ability table
-(shared/notes/highway-env.md, "Recommendations") files "dense highway-fast" under
-overtaking. It has no merge, junction, sign or scripted hard braking for the other four.
+wants 25 m/s, so keeping speed means passing them by lane changes. It has no merge,
+junction, sign or scripted hard braking for the other four abilities.
 Expert ``idm``: drivelab's IDM/MOBIL expert (:class:`drivelab.sim.expert_idm.IDMExpert`)
 needs no hint from the env on a straight highway.
 """
