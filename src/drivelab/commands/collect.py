@@ -57,12 +57,27 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
 
 from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
+from drivelab.data.manifest import Manifest, ShardSpec, find_parts, merge_parts, part_name
+from drivelab.data.shards import sha256_file, write_episode
 from drivelab.errors import DataError, DrivelabError
+from drivelab.schema import DEFAULT_SENSORS
+from drivelab.sim.noise import ActionNoise
+from drivelab.sim.record import (
+    StepRecorder,
+    camera_settings,
+    collection_sensors,
+    front_settings,
+    sensor_recorder,
+)
+from drivelab.sim.suite import SCENARIOS, make_env, suite_names
 
 log = logging.getLogger("drivelab.collect")
 
@@ -73,8 +88,6 @@ def episode_id(scenario: str, seed: int) -> str:
 
 def planned_episodes(collect: dict[str, Any]) -> list[tuple[str, int]]:
     """(scenario, seed) for every episode the config asks for, in a stable order."""
-    from drivelab.sim.suite import SCENARIOS, suite_names
-
     names = collect.get("scenarios") or suite_names()
     unknown = [n for n in names if n not in SCENARIOS]
     if unknown:
@@ -97,8 +110,8 @@ def expert_meta(cfg: DictConfig) -> dict[str, Any] | None:
     ``ckpt`` (absolute path), ``sha256``, ``planner`` and the ``scenarios`` it trained on.
     Loads the checkpoint, so a missing, unreadable or non-acting one fails here, in the main
     process, before any worker starts."""
-    from drivelab.data.shards import sha256_file
-    from drivelab.errors import DataError
+    # local (import cost): Lightning, seconds; collect's workers import this module and only
+    # expert=checkpoint needs it
     from drivelab.training.checkpoint import load_model
 
     node = cfg.get("expert")
@@ -145,10 +158,13 @@ def expert_agent(expert: dict[str, Any] | None, controller: dict[str, Any] | Non
     record)``): the rule-based expert (:class:`drivelab.eval.agent.ExpertAgent`, i.e.
     ``make_expert``) for None, else the evaluator's agent for the checkpoint of
     :func:`expert_meta` (its module cached per process: loaded once per worker)."""
+    # local (import cost): torch, about a second; `python -m drivelab.collect --help` and
+    # collect's main process never drive
     from drivelab.eval.agent import ExpertAgent
 
     if expert is None:
         return ExpertAgent()
+    # local (import cost): torch, as ExpertAgent above
     from drivelab.eval.rollout import build_agent
 
     return build_agent(
@@ -160,11 +176,8 @@ def _observer(agent: Any, recorder: dict[str, Any]) -> Any:
     """``env -> record`` for ``agent.act``: what the evaluator gives it (its own camera from
     :func:`drivelab.sim.record.sensor_recorder`, no BEV) if it needs an observation, else
     ``{}`` (the expert and RL policies read the simulator)."""
-    import numpy as np
-
     if not getattr(agent, "needs_observation", False):
         return lambda env: {}
-    from drivelab.sim.record import StepRecorder, sensor_recorder
 
     own = StepRecorder(**recorder, bev=False, **sensor_recorder(getattr(agent, "spec", None)))
     no_action = np.zeros(2, np.float32)
@@ -183,12 +196,6 @@ def describe_expert(expert: dict[str, Any] | None) -> str:
 
 def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dict, dict]:
     """Drive one expert episode and record every control step (runs in a worker)."""
-    import numpy as np
-
-    from drivelab.sim.noise import ActionNoise
-    from drivelab.sim.record import StepRecorder
-    from drivelab.sim.suite import SCENARIOS, make_env
-
     started = time.perf_counter()
     camera = settings.get("camera") or {}  # collect.camera, normalised (camera_settings)
     scaling = camera.get("scaling")
@@ -251,8 +258,6 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
 
 def _collect_one(scenario: str, seed: int, root: str, settings: dict[str, Any]) -> dict:
     """Worker task: run, write the shard atomically, return the manifest record."""
-    from drivelab.data.shards import write_episode
-
     arrays, meta = run_episode(scenario, seed, settings)
     info = write_episode(Path(root), meta["episode_id"], arrays, meta)
     return {**meta, **asdict(info)}
@@ -265,9 +270,6 @@ def _collect_job(job: tuple[str, int], root: str, settings: dict[str, Any]) -> d
 
 def collect(cfg: DictConfig) -> dict[str, Any]:
     """Collect every planned episode that is not yet on disk (verified); return a summary."""
-    from drivelab.data.manifest import Manifest, ShardSpec, find_parts, part_name
-    from drivelab.errors import DataError
-
     c = OmegaConf.to_container(cfg.collect, resolve=True)
     assert isinstance(c, dict)
     root = Path(cfg.data.root)
@@ -367,8 +369,6 @@ def collect(cfg: DictConfig) -> dict[str, Any]:
 def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> dict[str, Any]:
     """``merge=true``: fold the shards' part manifests into ``manifest.json`` (every planned
     episode must be on disk, else the missing shards are named and nothing is written)."""
-    from drivelab.data.manifest import merge_parts
-
     manifest, parts = merge_parts(root, [episode_id(s, seed) for s, seed in planned], **meta)
     log.info("merged %d shard part(s) into %s: %s", len(parts), manifest.path, manifest.describe())
     return {**manifest.summary(), "merged_parts": parts}
@@ -376,15 +376,6 @@ def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> d
 
 def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     """Dataset-level manifest fields; a resumed collection must match them."""
-    from drivelab.errors import DataError
-    from drivelab.schema import DEFAULT_SENSORS
-    from drivelab.sim.record import (
-        StepRecorder,
-        camera_settings,
-        collection_sensors,
-        front_settings,
-    )
-
     recorder = StepRecorder(**c.get("recorder", {}))
     collection = {
         "scenarios": c.get("scenarios"),
@@ -418,8 +409,6 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
 
 def _check_same_sensors(manifest: Any, collection: dict[str, Any]) -> None:
     """A resumed collection must render the sensors (and front camera) the dataset has."""
-    from drivelab.errors import DataError
-
     if not manifest.path.is_file():
         return
     old = manifest.collection or {}
@@ -436,8 +425,6 @@ def _check_same_sensors(manifest: Any, collection: dict[str, Any]) -> None:
 def _check_same_expert(manifest: Any, expert: dict[str, Any] | None) -> None:
     """A resumed collection must drive the expert the dataset was made with: the same kind
     and, for a checkpoint, the same weights (sha256; the file may have moved)."""
-    from drivelab.errors import DataError
-
     if not manifest.path.is_file():
         return
     old = (manifest.collection or {}).get("expert")
@@ -455,9 +442,6 @@ def _check_same_expert(manifest: Any, expert: dict[str, Any] | None) -> None:
 
 
 def print_summary(summary: dict[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="expert dataset")
     for col in ("scenario", "episodes", "success", "train", "val", "frames"):
         table.add_column(col, justify="right" if col != "scenario" else "left")
@@ -477,8 +461,8 @@ def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, d
     """Collect every source of ``cfg.data.source`` (``names``, else ``data.source.use``, else
     all) that is missing or incomplete into its root, with :func:`collect`
     (which resumes and skips what is on disk); returns name -> collection summary."""
+    # local (import cost): torch (the mixture's datasets), only for a mixture's sources
     from drivelab.data.mixture import check_use, parse_sources, source_collect_config
-    from drivelab.sim.suite import suite_names
 
     sources = parse_sources(cfg.data.source.sources)
     all_names = [s.name for s in sources]

@@ -37,14 +37,18 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
+import shutil
 import time
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
+from rich.console import Console
+from rich.table import Table
 
 from drivelab.commands.jobs import map_jobs
 from drivelab.commands.openloop import (
@@ -55,12 +59,14 @@ from drivelab.commands.openloop import (
 )
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
+from drivelab.data.manifest import ShardSpec
 from drivelab.errors import CompositionError, DrivelabError
+from drivelab.eval.metrics import aggregate, episode_driving_score
 from drivelab.eval.rollout import build_agent, lockstep_batches, run_episode, run_episodes
 from drivelab.runs import read_json, to_plain, write_json_atomic
-
-if TYPE_CHECKING:
-    from drivelab.data.manifest import ShardSpec
+from drivelab.sim.base import ABILITIES
+from drivelab.sim.suite import check_env_overrides, probe_env_overrides, suite_names
+from drivelab.training.checkpoint import load_model
 
 log = logging.getLogger("drivelab.evaluate")
 #: the reference rows beside a model's: they do not depend on the model (cached)
@@ -100,8 +106,6 @@ def evaluate(
     With ``out_dir`` and ``gifs_per_scenario`` > 0, each scenario's first episodes and its
     worst get a GIF (:func:`episode_gifs`).
     """
-    from drivelab.sim.suite import check_env_overrides, probe_env_overrides
-
     # "factory": an outside agent built in each worker from settings["agent_factory"]
     # ("module:function", drivelab.eval.rollout.build_agent; bench/sac.py's SB3 policy)
     if kind not in AGENTS and not (kind == "factory" and settings.get("agent_factory")):
@@ -182,8 +186,6 @@ def build_report(
 ) -> dict[str, Any]:
     """eval.json from the episode summaries (sorted by scenario and seed): the metric tables
     (:func:`drivelab.eval.metrics.aggregate`), the agent's cost and the bookkeeping."""
-    from drivelab.eval.metrics import aggregate
-
     report = aggregate(summaries)
     sim_cpu = sum(e.get("sim_cpu_s", 0.0) for e in summaries)
     # the agent's CPU time per simulator step, measured in this run (bench/closed_loop.py
@@ -217,10 +219,6 @@ def episode_gifs(
     a copy when it is one of the first, else that episode driven again with its seed (no
     extras written; ``reproduced`` says whether it ended the same, as it does unless the
     model's float rounding differs between batch sizes)."""
-    import shutil
-
-    from drivelab.eval.metrics import episode_driving_score
-
     drawn = {(s, seed) for s, seed, gif in jobs if gif}
     per: dict[str, list[dict[str, Any]]] = {}
     for e in summaries:
@@ -310,8 +308,6 @@ class EvalSettings:
     def from_config(cls, cfg: DictConfig, ckpt: str | None = None) -> EvalSettings:
         """The ``eval`` node's plan (``eval.scenarios``, default the whole suite) and the
         agent settings of :func:`eval_settings`."""
-        from drivelab.sim.suite import suite_names
-
         return cls(
             scenarios=list(cfg.eval.scenarios) if cfg.eval.get("scenarios") else suite_names(),
             episodes=int(cfg.eval.episodes_per_scenario),
@@ -328,8 +324,6 @@ class EvalSettings:
 
 def eval_settings(cfg: DictConfig, ckpt: str | None = None) -> dict[str, Any]:
     """Plain-dict agent settings a worker needs (picklable: no OmegaConf objects)."""
-    from drivelab.sim.suite import check_env_overrides
-
     return {
         "controller": to_plain(cfg.controller),
         "recorder": to_plain(cfg.collect.recorder),
@@ -416,16 +410,12 @@ def reference_report(kind: str, settings: EvalSettings, cache_dir: Path) -> dict
 def _openloop(cfg: DictConfig, ckpt: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """Open-loop scores (FDE, trust-region score) of ``ckpt`` with planner ``overrides`` on
     the val split of the training data's target dataset (drivelab.commands.openloop)."""
-    from drivelab.training.checkpoint import load_model
-
     module = load_model(ckpt, overrides)
     return openloop_report(target_config(cfg), module, "checkpoint", str(ckpt), fps=False)
 
 
 def _variants(cfg: DictConfig, ckpt: Path) -> dict[str, dict[str, Any]]:
     """``eval.variants`` (name -> planner inference arguments) if the planner takes them."""
-    from drivelab.training.checkpoint import load_model
-
     variants = to_plain(cfg.eval.get("variants")) or {}
     if variants and not callable(getattr(load_model(ckpt).model.planner, "set_inference", None)):
         log.info(
@@ -484,11 +474,6 @@ def evaluate_checkpoint(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str,
 def print_report(reports: list[dict[str, Any]]) -> None:
     """DS, SR, per-ability success for each report, side by side, and the agent's CPU time
     per simulator step in that run."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from drivelab.sim.base import ABILITIES
-
     changed = next((r["env_overrides"] for r in reports if r.get("env_overrides")), None)
     table = Table(
         title="closed-loop evaluation"
@@ -535,8 +520,6 @@ def print_report(reports: list[dict[str, Any]]) -> None:
 def run(cfg: DictConfig) -> dict[str, Any]:
     check_config(cfg, "evaluate")  # the whole config (episodes, scenarios), before any worker
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    from drivelab.data.manifest import ShardSpec
-
     shard = ShardSpec.parse(cfg.eval.get("shard"), "eval.shard")
     if cfg.get("merge"):
         if shard is not None:
@@ -552,8 +535,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if kind == "checkpoint":
         if not ckpt:
             raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
-        from drivelab.training.checkpoint import load_model
-
         load_model(ckpt, settings.planner_overrides)  # fail here, not in a worker
     if kind in REFERENCES and shard is None and settings.gifs_per_scenario == 0:
         # a reference row without GIFs (a study's, Makefile): the pipeline's cache
@@ -589,10 +570,6 @@ def merge(run_dir: Path) -> dict[str, Any]:
     them, each scenario's worst GIF the worst of the shards'). Their GIFs and extras move
     into ``run_dir``. A missing shard, a duplicate or a part of another plan is named and
     nothing is written."""
-    import os
-
-    from drivelab.data.manifest import ShardSpec
-
     found = sorted(
         {*run_dir.glob("eval.part-*-of-*.json"), *run_dir.glob("*/eval.part-*-of-*.json")}
     )

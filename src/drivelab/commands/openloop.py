@@ -43,13 +43,23 @@ from typing import Any
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
+from torch.utils.data import DataLoader, Subset
 
+from drivelab.commands.jobs import progress_bar
+from drivelab.commands.raters import LOGGED, build_references, load_references, paths
+from drivelab.config import CONF_DIR
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
+from drivelab.data.episodes import EpisodeSource
+from drivelab.data.manifest import MANIFEST_NAME, Manifest
 from drivelab.errors import DataError, DrivelabError
+from drivelab.eval.metrics import open_loop_metrics
+from drivelab.eval.trust_region import eval_steps, summarise, thresholds, trust_region_scores
 from drivelab.runs import to_plain, write_json_atomic
-from drivelab.schema import PAST_FIELDS
+from drivelab.schema import PAST_FIELDS, WAYPOINT_DT
 from drivelab.training.checkpoint import load_model
 from drivelab.training.imitation import ImitationModule
 
@@ -101,9 +111,6 @@ def build_module(kind: str, cfg: DictConfig, ckpt: str | None) -> Any:
 def val_windows(cfg: DictConfig, spec: Mapping[str, Any], every: bool = False) -> Any:
     """The val windows of the dataset at ``data.root`` with the neighbours' futures (with
     ``every``: all of them, ignoring ``openloop.max_windows`` and ``window_stride``)."""
-    from drivelab.data.episodes import EpisodeSource
-    from drivelab.data.manifest import Manifest
-
     root = cfg.data.get("root")
     if not root:
         raise DataError(
@@ -210,10 +217,6 @@ def predict(
     module: Any, windows: Any, batch_size: int, num_workers: int, device: torch.device
 ) -> dict[str, np.ndarray]:
     """Predicted and logged waypoints, masks and neighbour boxes of every window."""
-    from torch.utils.data import DataLoader
-
-    from drivelab.commands.jobs import progress_bar
-
     model = module.model.to(device).eval()
     loader = DataLoader(windows, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     parts: dict[str, list[np.ndarray]] = {"pred": [], "target": [], "mask": [], "nb": []}
@@ -244,7 +247,6 @@ def score(
     ego_width: float,
 ) -> dict[str, Any]:
     """``overall`` and ``per_scenario`` open-loop metrics plus the log's own collision rate."""
-    from drivelab.eval.metrics import open_loop_metrics
 
     def metrics(idx: np.ndarray) -> dict[str, Any]:
         m = open_loop_metrics(
@@ -280,8 +282,6 @@ def score(
 def references_path(cfg: DictConfig) -> Path:
     """The rater references openloop reads: ``openloop.trust_region.references``, else
     ``<data.root>/raters/references.npz``."""
-    from drivelab.commands.raters import paths
-
     given = (cfg.openloop.get("trust_region") or {}).get("references")
     return Path(given) if given else paths(cfg.data.root)[0]
 
@@ -295,13 +295,6 @@ def trust_region(
     device: torch.device,
 ) -> dict[str, Any] | None:
     """The trust-region score on the annotated val frames, or None without references."""
-    from torch.utils.data import Subset
-
-    from drivelab.commands.raters import LOGGED, build_references, load_references, paths
-    from drivelab.data.manifest import MANIFEST_NAME
-    from drivelab.eval.trust_region import eval_steps, summarise, thresholds, trust_region_scores
-    from drivelab.schema import WAYPOINT_DT
-
     tc = cfg.openloop.get("trust_region") or {}
     path = references_path(cfg)
     if bool(tc.get("compute_references", False)):
@@ -395,9 +388,6 @@ def trust_region(
 
 def print_report(report: Mapping[str, Any]) -> None:
     """L2 per step, Avg. L2, ADE, FDE and collision rate per scenario; FPS below."""
-    from rich.console import Console
-    from rich.table import Table
-
     steps = list(report["overall"]["l2"])
     table = Table(title=f"open-loop, {report['label']}, {report['split']} split")
     tr = report.get("trust_region") or {}
@@ -454,10 +444,6 @@ def target_config(cfg: DictConfig) -> DictConfig:
     """``cfg`` ready for :func:`openloop_report` from any job's config: the ``openloop`` and
     ``raters`` nodes of conf/openloop.yaml where it has none (a training job), and for a
     multi-source job (``data=mixture``, no ``data.root``) the target source's dataset."""
-    from omegaconf import OmegaConf
-
-    from drivelab.config import CONF_DIR
-
     extra: dict[str, Any] = {}
     for name, node in (("openloop", "openloop"), ("raters", "raters")):
         if cfg.get(node) is None:
@@ -486,8 +472,6 @@ def openloop_report(
 ) -> dict[str, Any]:
     """Every open-loop metric of ``module`` on the val split of ``cfg.data.root`` (the module
     docstring's ``openloop.json``; ``fps=False`` skips the speed measurement)."""
-    from drivelab.schema import WAYPOINT_DT
-
     started = time.perf_counter()
     oc = cfg.openloop
     spec = asdict(module.spec)

@@ -28,11 +28,18 @@ from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
+from drivelab import registry
+from drivelab.commands import train as tr
+from drivelab.commands.collect import collect, collect_sources, print_summary
 from drivelab.commands.evaluate import evaluate_checkpoint
+from drivelab.commands.report import episode_records
+from drivelab.commands.stages import run_stages
+from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import DrivelabError
+from drivelab.eval.metric import extras_numbers
 from drivelab.runs import (
     RunStatus,
     config_hash,
@@ -42,6 +49,7 @@ from drivelab.runs import (
     run_status,
     write_json_atomic,
 )
+from drivelab.sim.suite import check_env_overrides, probe_env_overrides
 
 log = logging.getLogger("drivelab.pipeline")
 #: eval keys newer than the studies' results, with their defaults (see result_hash)
@@ -72,8 +80,6 @@ def result_hash(cfg: DictConfig) -> str:
     """The training config hash plus the evaluation and controller settings: what a
     ``result.json`` depends on (``config_hash`` leaves eval and controller out, because a
     checkpoint does not depend on them)."""
-    from omegaconf import OmegaConf
-
     extra = {
         k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("eval", "controller") if k in cfg
     }
@@ -103,9 +109,6 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
     driving_score, success, route_completion, crashed;
     :func:`drivelab.commands.report.episode_records`, scored by :mod:`drivelab.eval.metrics`), which
     the report pairs across rows."""
-    from drivelab.commands.report import episode_records
-    from drivelab.eval.metric import extras_numbers
-
     metrics = read_json(run_dir / "metrics.json") or {}
     result = {
         **study_coordinates(cfg),
@@ -172,10 +175,6 @@ def prepare_plugins(cfg: DictConfig) -> None:
     """Let each model component prepare what it reads before training: a plugin class with a
     ``prepare(node, cfg)`` static method gets its config node and the job's config (the
     diffusion planner builds its trajectory vocabulary from the training split there)."""
-    from omegaconf import OmegaConf
-
-    from drivelab import registry
-
     for kind in ("encoder", "temporal", "planner"):
         node = OmegaConf.to_container(cfg.model[kind], resolve=True)
         factory = registry.get(registry.KIND_TO_GROUP[kind], node["name"])
@@ -206,10 +205,6 @@ def main_job(cfg: DictConfig) -> dict[str, Any]:
 
 def _run_job(cfg: DictConfig, run_dir: Path, status: RunStatus) -> dict[str, Any]:
     """Collect if needed, train (or run the stages), evaluate, write result.json."""
-    from drivelab.commands import train as tr
-    from drivelab.config.checks import check_config
-    from drivelab.sim.suite import check_env_overrides, probe_env_overrides
-
     check_config(cfg, "pipeline")  # the whole config, before collection and training
     # a bad evaluation override fails now, not after collection and training
     probe_env_overrides(
@@ -218,13 +213,9 @@ def _run_job(cfg: DictConfig, run_dir: Path, status: RunStatus) -> dict[str, Any
     if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
         log.info("collect.in_pipeline=false: using the dataset at %s as it is", cfg.data.root)
     elif _uses_expert_data(cfg):
-        from drivelab.commands.collect import collect, print_summary
-
         print_summary(collect(cfg))
     elif "sources" in (cfg.data.get("source") or {}):  # several datasets (data=mixture)
         if cfg.collect.get("in_pipeline", True):
-            from drivelab.commands.collect import collect_sources
-
             collect_sources(cfg)
     else:
         log.warning(
@@ -236,8 +227,6 @@ def _run_job(cfg: DictConfig, run_dir: Path, status: RunStatus) -> dict[str, Any
     if cfg.get(
         "stages"
     ):  # a multi-stage recipe (drivelab.commands.stages): the last stage is evaluated
-        from drivelab.commands.stages import run_stages
-
         status.running()  # the job's own status (its stages keep theirs in their dirs)
         stages = run_stages(cfg, run_dir)
         train_dir = Path(list(stages.values())[-1]["dir"])

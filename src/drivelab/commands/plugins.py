@@ -11,7 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from typing import Any
+
+from rich.console import Console
+from rich.table import Table
 
 from drivelab import registry
 from drivelab.errors import PluginError
@@ -60,16 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--group", choices=registry.GROUPS, help="only this entry-point group")
     args = parser.parse_args(argv)
     table_rows = rows(args.group)
-    from collections import Counter
-
     counts = Counter((r["group"], r["name"]) for r in table_rows)
     duplicates = {key for key, n in counts.items() if n > 1}
     if args.json:
         print(json.dumps(table_rows, indent=2))
     else:
-        from rich.console import Console
-        from rich.table import Table
-
         table = Table(title="drivelab plugins")
         for col in ("group", "name", "distribution", "version", "doc"):
             table.add_column(col, overflow="fold")

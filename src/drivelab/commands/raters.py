@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import json
 import logging
 import time
 from collections.abc import Mapping
@@ -46,11 +47,21 @@ from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
 
 from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
+from drivelab.data.manifest import Manifest
+from drivelab.data.shards import RECOLLECT, open_shard
 from drivelab.errors import DataError, DrivelabError
+from drivelab.runs import write_atomic, write_json_atomic
+from drivelab.schema import WAYPOINT_STEPS
+from drivelab.sim.base import world_to_ego
+from drivelab.sim.expert import make_expert
+from drivelab.sim.noise import ActionNoise
+from drivelab.sim.suite import make_env
 
 log = logging.getLogger("drivelab.raters")
 
@@ -151,6 +162,8 @@ def rollout(
     ``max(steps, check)`` steps: (outcome, world xy ``[steps // every, 2]`` at every
     ``every``-th step up to ``steps``, counters over ``steps``). Outcome: ``ok``, ``crash`` or
     ``off_road`` (within ``max(steps, check)`` steps), or ``ended`` (before ``steps``)."""
+    # local (import cost): highway-env and pygame, half a second; `--help` and the openloop
+    # command (it imports this module for its references) never re-simulate
     from drivelab.sim.expert_search import _counters, advance, route_follow_action
 
     sim = copy.deepcopy(u, {id(u.road.network): u.road.network})
@@ -178,6 +191,7 @@ def rollout(
 
 def candidates(u: Any, settings: Mapping[str, Any]) -> list[tuple[float, int]]:
     """The search expert's behaviours: (target speed, lane shift), fastest first."""
+    # local (import cost): highway-env, as in rollout
     from drivelab.sim.expert_search import SearchExpert
 
     speeds = settings.get("speeds")
@@ -189,7 +203,7 @@ def candidates(u: Any, settings: Mapping[str, Any]) -> list[tuple[float, int]]:
 
 def _annotate(u: Any, settings: Mapping[str, Any], counts: dict[str, int]) -> list[dict]:
     """Roll out every candidate from the current state; the kept ones (world xy, counters)."""
-    from drivelab.schema import WAYPOINT_STEPS
+    # local (import cost): highway-env, as in rollout
     from drivelab.sim.expert_search import follow_lane_index
 
     steps = WAYPOINT_STEPS * int(settings["horizon"])
@@ -228,14 +242,10 @@ def annotate_episode(
     record: Mapping[str, Any], root: str, settings: Mapping[str, Any]
 ) -> dict[str, Any]:
     """Re-simulate one episode and annotate its frames (runs in a worker): per-frame lists."""
+    # local (import cost): torch (drivelab.data.episodes) and highway-env, as in rollout;
+    # the workers that run this pay for them, `--help` does not
     from drivelab.data.episodes import waypoint_labels
-    from drivelab.data.shards import RECOLLECT, open_shard
-    from drivelab.schema import WAYPOINT_STEPS
-    from drivelab.sim.base import world_to_ego
-    from drivelab.sim.expert import make_expert
     from drivelab.sim.expert_search import _counters
-    from drivelab.sim.noise import ActionNoise
-    from drivelab.sim.suite import make_env
 
     started = time.perf_counter()
     scenario, seed, eid = str(record["scenario"]), int(record["seed"]), str(record["episode_id"])
@@ -409,15 +419,11 @@ def stack(results: list[dict[str, Any]], horizon: int, manifest_sha: str) -> dic
 
 
 def save_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    from drivelab.runs import write_atomic
-
     write_atomic(path, lambda fh: np.savez(fh, **arrays), mode="wb")
 
 
 def cached(root: Path | str, manifest_sha: str, settings: Mapping[str, Any]) -> dict | None:
     """raters.json when the references on disk match this dataset and these settings."""
-    import json
-
     npz, meta = paths(root)
     if not (npz.is_file() and meta.is_file()):
         return None
@@ -435,16 +441,11 @@ def cached(root: Path | str, manifest_sha: str, settings: Mapping[str, Any]) -> 
 def _as_json(value: Any) -> Any:
     """``value`` as it reads back from JSON (tuples as lists, other objects as strings), so
     settings compare with the ones stored in raters.json."""
-    import json
-
     return json.loads(json.dumps(value, default=str))
 
 
 def build_references(cfg: DictConfig, force: bool = False) -> dict[str, Any]:
     """Write ``<data.root>/raters/references.npz`` + ``raters.json`` (or reuse them)."""
-    from drivelab.data.manifest import Manifest
-    from drivelab.runs import write_json_atomic
-
     root = cfg.data.get("root")
     if not root:
         raise DataError(
@@ -572,9 +573,6 @@ def load_references(
 
 
 def print_summary(info: Mapping[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="rater references")
     for col in ("scenario", "frames", "references"):
         table.add_column(col, justify="left" if col == "scenario" else "right")

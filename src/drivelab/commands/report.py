@@ -62,6 +62,8 @@ from omegaconf import OmegaConf
 
 from drivelab import registry, stats
 from drivelab.errors import DrivelabError
+from drivelab.eval.metrics import episode_driving_score, episode_outcome
+from drivelab.sim.base import ABILITIES
 
 METRICS = {"ds": "driving_score", "sr": "success_rate", "ma": "multi_ability"}
 PERCENT = {"sr", "ma"}  # rates are fractions in result.json; the paper prints percent
@@ -82,8 +84,6 @@ def episode_records(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     ``success``, ``route_completion`` (clipped to [0, 1]) and ``crashed`` (the episode's
     outcome is a crash, :func:`drivelab.eval.metrics.episode_outcome`: its mean is
     ``crash_rate``), from the evaluator's episode summaries."""
-    from drivelab.eval.metrics import episode_driving_score, episode_outcome
-
     out = []
     for s in summaries:
         seed = s.get("seed")
@@ -541,8 +541,6 @@ def _contrast_lines(df: pd.DataFrame) -> list[str]:
 def abilities_table(results: list[dict], spec: dict) -> pd.DataFrame:
     """Table 2: success rate (percent) per ability and their mean, mean over seeds; then the
     t intervals over seeds and each ability's Wilson interval over its pooled episodes."""
-    from drivelab.sim.base import ABILITIES
-
     rows, extras = [], []
     for entry in spec["rows"]:
         runs = _select(results, entry)
@@ -877,6 +875,8 @@ def to_markdown(
 def plot_curves(tables: dict[str, pd.DataFrame], spec: dict, path: Path) -> None:
     """Fig. 3: DS against each swept hyper-parameter: the mean over seeds with its 95% t
     interval as error bars (none where one seed ran)."""
+    # local: the Agg backend is chosen before pyplot loads, and matplotlib (half a second)
+    # only when a study draws its figure, not for `--help` or the tables alone
     import matplotlib
 
     matplotlib.use("Agg")
@@ -977,6 +977,7 @@ def report(
         plot_curves(tables, fspec, path)
         written["figure"] = path
     if "routing_figures" in spec:
+        # local (import cost): matplotlib's pyplot, as in plot_curves
         from drivelab.eval.figures import routing_figures
 
         fspec = spec["routing_figures"]

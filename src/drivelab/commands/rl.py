@@ -20,6 +20,8 @@ from typing import Any
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from drivelab.commands.train import resume_path, start_run
+from drivelab.config.checks import ConfigError, check_config, raise_all, unknown_scenarios
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DrivelabError
 from drivelab.runs import (
@@ -30,6 +32,9 @@ from drivelab.runs import (
     to_plain,
     write_json_atomic,
 )
+from drivelab.schema import EGO_DIM, GOAL_DIM
+from drivelab.sim.suite import check_env_overrides
+from drivelab.training.trainer import build_trainer, finish_loggers
 
 log = logging.getLogger("drivelab.rl")
 
@@ -53,6 +58,8 @@ def predictor_node(cfg: DictConfig) -> dict[str, Any] | None:
             f"rl.predictor={node!r}: give the trajectory predictor's checkpoint as "
             f"rl.predictor.ckpt=PATH (`make stf-predictor` trains them), or rl.predictor=null."
         )
+    # local (import cost): Lightning takes seconds; `python -m drivelab.rl --help` and the
+    # config checks do not pay for it
     from drivelab.training.checkpoint import load_checkpoint
 
     hp = load_checkpoint(ckpt).get("hyper_parameters") or {}
@@ -66,12 +73,14 @@ def predictor_node(cfg: DictConfig) -> dict[str, Any] | None:
 
 def build_module(cfg: DictConfig):
     """The :class:`ReinforcementModule`, the predictor's weights loaded from its checkpoint."""
+    # local (import cost): Lightning, as in predictor_node
     from drivelab.training.reinforcement import ReinforcementModule
 
     model = to_plain(cfg.model)
     predictor = predictor_node(cfg)
     module = ReinforcementModule(model=model, rl=rl_settings(cfg), predictor=predictor)
     if predictor is not None:
+        # local (import cost): Lightning, as in predictor_node
         from drivelab.training.checkpoint import load_predictor
 
         trained = load_predictor(cfg.rl.predictor.ckpt)
@@ -83,8 +92,6 @@ def build_module(cfg: DictConfig):
 def rl_problems(cfg: DictConfig) -> list[DrivelabError]:
     """Everything checkable before an env starts: scenarios, the policy against the state,
     the replay against the batch."""
-    from drivelab.config.checks import ConfigError, unknown_scenarios
-
     problems: list[DrivelabError] = list(unknown_scenarios(cfg.env.scenarios, "env.scenarios"))
     if cfg.eval.get("scenarios"):
         problems += unknown_scenarios(cfg.eval.scenarios, "eval.scenarios")
@@ -113,9 +120,6 @@ def rl_problems(cfg: DictConfig) -> list[DrivelabError]:
 
 def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
     """What :func:`drivelab.commands.evaluate.evaluate` needs to drive an RL checkpoint."""
-    from drivelab.schema import EGO_DIM, GOAL_DIM
-    from drivelab.sim.suite import check_env_overrides
-
     return {
         "controller": to_plain(cfg.controller),
         "recorder": {},
@@ -131,9 +135,8 @@ def eval_settings(cfg: DictConfig, ckpt: str) -> dict[str, Any]:
 
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build, train (resuming), return the metrics.json content."""
-    from drivelab.commands.train import resume_path, start_run
+    # local (import cost): Lightning, as in predictor_node
     from drivelab.training.reinforcement import epochs_for
-    from drivelab.training.trainer import build_trainer, finish_loggers
 
     started = time.perf_counter()
     start_run(cfg)
@@ -171,6 +174,7 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any]:
     """The trained policy through the evaluator on ``eval.scenarios`` (default the training
     scenarios), into ``run_dir/eval``."""
+    # local (import cost): the evaluate command imports Lightning (its checkpoint rows)
     from drivelab.commands import evaluate as ev
 
     settings = ev.EvalSettings(
@@ -190,6 +194,8 @@ def evaluate_policy(cfg: DictConfig, ckpt: Path, run_dir: Path) -> dict[str, Any
 
 
 def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: str) -> dict:
+    # local (import cost): the pipeline imports the evaluate command (Lightning), the report
+    # pandas; only a finished run writes its result
     from drivelab.commands.pipeline import study_coordinates
     from drivelab.commands.report import episode_records
 
@@ -218,8 +224,6 @@ def write_result(cfg: DictConfig, run_dir: Path, report: dict[str, Any], chash: 
 
 def run(cfg: DictConfig) -> dict[str, Any] | None:
     """The Hydra task: check, train (resuming), evaluate, write the run dir's files."""
-    from drivelab.config.checks import check_config, raise_all
-
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     chash = config_hash(cfg)
     done = read_json(run_dir / "result.json")

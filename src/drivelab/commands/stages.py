@@ -37,8 +37,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from drivelab.commands import train as tr
 from drivelab.errors import CompositionError
-from drivelab.runs import NON_RESULT_KEYS, read_json
+from drivelab.runs import NON_RESULT_KEYS, config_hash, read_json
 
 log = logging.getLogger("drivelab.stages")
 STAGE_KEYS = ("overrides", "shared", "init_from")
@@ -125,8 +126,6 @@ def _locked(path: Path):
 def run_stages(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Train every stage in order; returns ``{stage: {"dir", "metrics"}}`` (the last stage's
     checkpoints are what the pipeline evaluates)."""
-    from drivelab.commands import train as tr
-
     done: dict[str, Any] = {}
     for name in stage_names(cfg):
         scfg = stage_config(cfg, name, run_dir)
@@ -137,8 +136,6 @@ def run_stages(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             OmegaConf.update(scfg, "init_from", str(init), force_add=True)
         with _locked(sdir.with_name(sdir.name + ".lock")):
             metrics = read_json(sdir / "metrics.json")
-            from drivelab.runs import config_hash
-
             if metrics and metrics.get("config_hash") == config_hash(scfg):
                 log.info("stage %s: done in %s, skipping", name, sdir)
             else:

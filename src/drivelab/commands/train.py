@@ -10,13 +10,17 @@ again in the same run dir, a killed run resumes from ``last.ckpt``.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
 
+from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
 from drivelab.errors import CompositionError, DivergenceError, DrivelabError
 from drivelab.runs import config_hash, git_revision, is_rank_zero, run_status, write_json_atomic
@@ -35,6 +39,8 @@ class _DropTips(logging.Filter):
 def quiet_lightning() -> None:
     """One copy of each Lightning log line: through Hydra's handlers (console + train.log).
     Public (docs/plugin-api.md): a plugin's own Lightning command calls it too."""
+    # local (import cost): Lightning takes seconds; `--help`, and the rl and stages commands
+    # (they import this module) until they train, do not pay for it
     import lightning  # noqa: F401 - its __init__ adds a console handler of its own
 
     logging.getLogger("lightning").handlers.clear()
@@ -43,9 +49,6 @@ def quiet_lightning() -> None:
 
 
 def _summary(lit: Any, dm: Any, cfg: DictConfig, run_dir: Path) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title=f"drivelab run ({cfg.get('scale_name', '?')} scale)", show_header=True)
     table.add_column("part")
     table.add_column("plugin / setting")
@@ -68,6 +71,7 @@ def _init_weights(lit: Any, path: str) -> None:
     """Start from another run's weights (``init_from``: a stage's ``last.ckpt``): every
     parameter and buffer whose name and shape match is copied, the rest keep their
     initialisation and are listed; optimiser and schedule start fresh."""
+    # local (import cost): Lightning, as in quiet_lightning
     from drivelab.training.checkpoint import load_checkpoint
 
     state = load_checkpoint(path)["state_dict"]
@@ -92,8 +96,6 @@ def _init_weights(lit: Any, path: str) -> None:
 def _check_finite_metrics(metrics: dict[str, float]) -> None:
     """A final validation metric that is NaN or infinite fails the run (no metrics.json a
     sweep report would rank)."""
-    import math
-
     bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
     if bad:
         raise DivergenceError(
@@ -131,6 +133,7 @@ def _drop_hpc_checkpoints(trainer: Any, run_dir: Path) -> None:
 
 def start_run(cfg: DictConfig) -> None:
     """What every training command does first: quiet Lightning, torch threads, the seed."""
+    # local (import cost): Lightning and torch, as in quiet_lightning
     import lightning as L
     import torch
 
@@ -144,6 +147,7 @@ def resume_path(cfg: DictConfig, last: Path) -> str | None:
     """``last`` when the run resumes (``resume``, the file exists), checked readable first."""
     if not (cfg.get("resume", True) and last.is_file()):
         return None
+    # local (import cost): Lightning, as in quiet_lightning
     from drivelab.training.checkpoint import verify_checkpoint
 
     verify_checkpoint(last)
@@ -153,6 +157,7 @@ def resume_path(cfg: DictConfig, last: Path) -> str | None:
 
 def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Build everything, check it, train, validate; return the metrics.json content."""
+    # local (import cost): Lightning, as in quiet_lightning
     from drivelab.training.imitation import ImitationModule
 
     started = time.perf_counter()
@@ -220,8 +225,6 @@ def run(cfg: DictConfig, run_dir: Path | None = None) -> float | None:
     :mod:`drivelab.commands.stages` passes its own). Under DDP only rank 0 writes the run dir's
     files (the other ranks train and validate alongside it)."""
     run_dir = Path(run_dir) if run_dir is not None else Path(HydraConfig.get().runtime.output_dir)
-    from drivelab.config.checks import check_config
-
     with run_status(run_dir, writes=is_rank_zero()) as status:
         try:
             check_config(cfg, "train", run_dir)  # the whole config, before any data or logger
