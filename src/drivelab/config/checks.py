@@ -32,11 +32,14 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_object
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from drivelab.config.schema import Rule, range_rules
@@ -96,8 +99,6 @@ _MISSING = object()
 
 def command_of(task: Callable[..., Any]) -> str:
     """The command a Hydra task function belongs to (``generic`` for other modules)."""
-    import sys
-
     module = getattr(task, "__module__", "")
     if module == "__main__":  # python -m drivelab.train: the module's own name is its spec's
         spec = getattr(sys.modules.get("__main__"), "__spec__", None)
@@ -150,6 +151,8 @@ def range_problems(cfg: DictConfig, sections: Iterable[str]) -> list[DrivelabErr
 
 
 def _spec(cfg: DictConfig):
+    # local (import cost): torch, about a second; every command imports this module, collect's
+    # workers and `--help` included, and only the model checks build a model
     from drivelab.contracts import DataSpec
 
     s = dict(OmegaConf.to_container(cfg.data.spec, resolve=True))  # type: ignore[arg-type]
@@ -164,6 +167,7 @@ def _spec(cfg: DictConfig):
 def model_problems(cfg: DictConfig) -> list[DrivelabError]:
     """The model built from ``cfg.model`` and ``data.spec`` (widths, dry run, losses); when
     it fails, every component and loss on its own, so that all their errors are listed."""
+    # local (import cost): torch, as in _spec
     from drivelab.compose import build_component
     from drivelab.model import build_losses, build_model
 
@@ -248,6 +252,7 @@ def requirement_problems(cfg: DictConfig, model: Any, losses: Any) -> list[Drive
 
 def reference_planner_problems(cfg: DictConfig) -> list[DrivelabError]:
     """``eval.reference_planner`` (the constant-velocity row) builds."""
+    # local (import cost): torch, as in _spec
     from drivelab.compose import build_component
 
     if "eval" not in cfg or cfg.eval.get("reference_planner") is None:
@@ -279,8 +284,7 @@ def _target_nodes(node: Any, path: str) -> Iterable[tuple[str, dict[str, Any]]]:
 def target_problems(cfg: DictConfig) -> list[DrivelabError]:
     """Arguments of every node Hydra instantiates (``trainer``, ``data``, ``callbacks.*``,
     ``logger.*``) against the ``_target_``'s signature (keys only: nothing is resolved)."""
-    from hydra.utils import get_object
-
+    # local (import cost): torch, as in _spec
     from drivelab.compose import check_arguments
 
     out: list[DrivelabError] = []
@@ -310,6 +314,8 @@ def target_problems(cfg: DictConfig) -> list[DrivelabError]:
 
 def unknown_scenarios(names: Any, where: str) -> list[DrivelabError]:
     """``names`` (a list, or null: the whole suite) that are not scenarios of the suite."""
+    # local (import cost): the suite brings gymnasium and numpy, a quarter second, and every
+    # command imports this module (`--help` too); only the scenario checks need it
     from drivelab.sim.suite import SCENARIOS
 
     if names is None:
@@ -428,8 +434,6 @@ def _output_dirs(cfg: DictConfig, command: str, run_dir: Path | None) -> list[tu
 
 
 def _hydra_run_dir() -> Path | None:
-    from hydra.core.hydra_config import HydraConfig
-
     if not HydraConfig.initialized():
         return None
     out = HydraConfig.get().runtime.output_dir

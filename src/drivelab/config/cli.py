@@ -36,11 +36,29 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import hydra
-from omegaconf import DictConfig
+import hydra._internal.hydra as hydra_internal
+from hydra._internal.hydra import Hydra
+from hydra._internal.utils import get_args_parser
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.object_type import ObjectType
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import ConfigCompositionException, HydraException, MissingConfigException
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
+from drivelab import registry
 from drivelab.config import CONF_DIR, with_plugin_searchpath
+from drivelab.config.checks import (
+    SELF_CHECKING,
+    check_config,
+    command_of,
+    config_problems,
+    raise_all,
+)
+from drivelab.config.schema import describe_type
 from drivelab.config.tree import INTERNAL_GROUPS
-from drivelab.errors import DrivelabError
+from drivelab.errors import ConfigError, DrivelabError, OutputDirError
 
 _ENV_OVERRIDE_ARG = re.compile(r"eval\.(env|planner)_overrides[.=]")
 #: plugin nodes: a key they lack is one of the plugin's constructor arguments
@@ -72,8 +90,6 @@ def hydra_argv(args: Sequence[str], fixed: Sequence[str] = ()) -> list[str]:
     user's and the plugin config folders in ``hydra.searchpath``, all inside the overrides
     Hydra reads, wherever its flags stand. A line Hydra's parser refuses is returned as it
     is, so that Hydra reports it in its own words."""
-    from hydra._internal.utils import get_args_parser
-
     parser = get_args_parser()
     args = list(args)
 
@@ -124,8 +140,6 @@ def _one_line(text: str) -> str:
 
 
 def _override_value(line: str) -> Any:
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     return OverridesParser.create().parse_override(line).value()
 
 
@@ -137,9 +151,8 @@ def _parent_path(full_key: str) -> str:
 
 def _plugin_message(parent_path: str, parent: Any, key: str, line: str) -> DrivelabError | None:
     """A plugin node's own argument check for ``key`` (as ``+key=value`` would get)."""
-    from omegaconf import OmegaConf
-
-    from drivelab import registry
+    # local (import cost): torch, about a second; every command's entry imports this module,
+    # and only an override a plugin rejects gets here
     from drivelab.compose import check_arguments
 
     m = _PLUGIN_NODE.match(parent_path)
@@ -162,16 +175,12 @@ def _plugin_message(parent_path: str, parent: Any, key: str, line: str) -> Drive
 
 def _missing_key(exc: BaseException, line: str) -> DrivelabError:
     """``Could not override 'a.b'``: the plugin's argument check, or a did-you-mean."""
-    from omegaconf import DictConfig as _Dict
-
-    from drivelab.errors import ConfigError
-
     cause = exc.__cause__
     key = str(getattr(cause, "key", "") or "")
     full = str(getattr(cause, "full_key", "") or key)
     parent = getattr(cause, "parent_node", None)
     where = _parent_path(full)
-    if isinstance(parent, _Dict):
+    if isinstance(parent, DictConfig):
         try:
             found = _plugin_message(where, parent, key, line)
         except Exception:  # noqa: BLE001 - fall back to the did-you-mean below
@@ -196,9 +205,6 @@ def _missing_key(exc: BaseException, line: str) -> DrivelabError:
 
 def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
     """``Error merging override trainer.max_epochs=abc``: what the schema's field takes."""
-    from drivelab.config.schema import describe_type
-    from drivelab.errors import ConfigError
-
     full = str(getattr(cause, "full_key", "") or "")
     want = describe_type(getattr(cause, "object_type", None), str(getattr(cause, "key", "")))
     if want and full:
@@ -213,8 +219,6 @@ def _wrong_value(cause: BaseException | None, line: str) -> DrivelabError:
 def _typed_deletion(line: str) -> DrivelabError:
     """``~eval.variants``: a field of a typed schema cannot be deleted (OmegaConf refuses
     deletion from a structured config); its entries can, and its values can be set."""
-    from drivelab.errors import ConfigError
-
     key = line.lstrip("~").split("=")[0]
     return ConfigError(
         f"{line}: {key} is a field of drivelab's typed config schema and cannot be deleted. "
@@ -227,8 +231,6 @@ def _missing_option(
     exc: BaseException, overrides: Sequence[str]
 ) -> tuple[DrivelabError, str | None]:
     """``Could not find 'experiment/tex_drvie'``: the group's options, a did-you-mean."""
-    from drivelab.errors import ConfigError
-
     text = str(exc)
     m = re.search(r"Could not find '([^']+)'", text)
     missing = m.group(1) if m else ""
@@ -260,11 +262,6 @@ def composition_problem(
 ) -> tuple[DrivelabError, str | None] | None:
     """What a composition failure means for the user, and the override that caused it
     (None when no single override did); None for an exception that is no config error."""
-    from hydra.errors import HydraException, MissingConfigException
-    from omegaconf.errors import OmegaConfBaseException
-
-    from drivelab.errors import ConfigError
-
     if isinstance(exc, DrivelabError):
         return exc, None
     if not isinstance(exc, (HydraException, OmegaConfBaseException)):
@@ -297,8 +294,6 @@ def _config_errors(command: str) -> Iterator[None]:
     """While Hydra composes a command's config: a failure becomes one paragraph that lists
     every bad override and every problem :func:`drivelab.config.checks.config_problems` finds in
     the config composed without them; exit status 2."""
-    from hydra._internal.hydra import Hydra
-
     original = Hydra.compose_config
 
     def compose_config(
@@ -345,8 +340,6 @@ def _config_errors(command: str) -> Iterator[None]:
                 line = again[1]
         if cfg is not None:
             problems += _more_problems(cfg, command)
-        from drivelab.config.checks import raise_all
-
         try:
             raise_all(problems)
         except DrivelabError as err:
@@ -362,10 +355,6 @@ def _config_errors(command: str) -> Iterator[None]:
 
 def _more_problems(cfg: DictConfig, command: str) -> list[DrivelabError]:
     """The up-front checks on a config composed without the bad overrides."""
-    from hydra.core.hydra_config import HydraConfig
-
-    from drivelab.config.checks import config_problems
-
     try:
         HydraConfig.instance().set_config(cfg)
         return config_problems(cfg, command)
@@ -379,10 +368,6 @@ def _more_problems(cfg: DictConfig, command: str) -> list[DrivelabError]:
 def _run_dir_errors() -> Iterator[None]:
     """Hydra's own writes before the task (the run dir, ``.hydra/``, the log file) that fail
     with an OSError: an :class:`~drivelab.config.checks.OutputDirError` paragraph, exit status 2."""
-    import hydra._internal.hydra as hydra_internal
-
-    from drivelab.errors import OutputDirError
-
     original = hydra_internal.run_job
 
     def run_job(*args: Any, **kwargs: Any) -> Any:
@@ -422,9 +407,6 @@ def _help_groups() -> Iterator[None]:
     Hydra lists them through its config loader with no overrides, so a ``hydra.searchpath``
     override (where drivelab puts the plugin folders) reaches the composed config but not the
     listing; the loader gets the line's searchpath override for the listing here."""
-    from hydra._internal.hydra import Hydra
-    from hydra.core.object_type import ObjectType
-
     originals = {"app_help": Hydra.app_help, "hydra_help": Hydra.hydra_help}
     list_groups = Hydra.list_all_config_groups
 
@@ -510,9 +492,6 @@ def _multirun_errors() -> Iterator[None]:
     the batch (a traceback); each failed job has logged its error with its overrides, so
     the end is one line that does not repeat it, exit status 2. A job's config that does
     not compose (a swept value of the wrong type) is one paragraph too."""
-    from hydra._internal.hydra import Hydra
-    from hydra.errors import ConfigCompositionException
-
     original = Hydra.multirun
 
     def multirun(self: Any, *args: Any, **kwargs: Any) -> Any:
@@ -553,15 +532,10 @@ def hydra_entry(
     a command whose task does not call :func:`drivelab.config.checks.check_config` itself is
     checked here before its task.
     """
-    from drivelab.config.checks import SELF_CHECKING, check_config, command_of
-
     command = command_of(task)
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=config_name)
     def _hydra_main(cfg: DictConfig) -> Any:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
         multirun = HydraConfig.get().mode == RunMode.MULTIRUN
         with _errors_once(multirun) as once:
             try:

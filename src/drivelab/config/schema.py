@@ -32,6 +32,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 #: the ConfigStore group the YAMLs name in their defaults lists
@@ -501,8 +502,6 @@ def schema_node(name: str) -> DictConfig:
 
 def register() -> None:
     """Store every schema in Hydra's ConfigStore (idempotent; before any composition)."""
-    from hydra.core.config_store import ConfigStore
-
     store = ConfigStore.instance()
     for name in SCHEMAS:
         store.store(group=GROUP, name=name, node=schema_node(name), provider="drivelab")

@@ -11,15 +11,19 @@ the same.
 
 from __future__ import annotations
 
+import ast
 import importlib.util
+import operator
 import os
 from pathlib import Path
 
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
 from omegaconf import OmegaConf
 
 from drivelab import registry
 from drivelab.config import schema
-from drivelab.errors import PluginImportError
+from drivelab.errors import CompositionError, PluginImportError
 
 #: The repository's config tree (drivelab is installed from its checkout: `make setup`).
 CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
@@ -83,9 +87,6 @@ def compose(
     return_hydra_config: bool = False,
 ):
     """Hydra's compose API over drivelab's config tree, with the plugin config folders."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
     with initialize_config_dir(version_base="1.3", config_dir=str(config_dir or CONF_DIR)):
         return hydra_compose(
             config_name=config_name,
@@ -111,8 +112,6 @@ def steps_for(windows: int | None, batch_size: int, parts: int = 1) -> int:
         return -1
     windows, batch_size, parts = int(windows), int(batch_size), int(parts)
     if windows < 1 or batch_size < 1 or parts < 1:
-        from drivelab.errors import CompositionError
-
         raise CompositionError(
             f"windows_budget={windows} and data.batch_size={batch_size} "
             f"must be >= 1 (or windows_budget: null)."
@@ -125,14 +124,11 @@ def calc(expression: str) -> int | float:
     booleans (``+ - * / // % **``, comparisons, ``a if c else b``), for a width that follows
     from others (e.g. a state token's width from the neighbour count). Evaluated on the
     parsed expression, never with ``eval``."""
-    import ast
-    import operator as op
-
     ops = {
-        ast.Add: op.add, ast.Sub: op.sub, ast.Mult: op.mul, ast.Div: op.truediv,
-        ast.FloorDiv: op.floordiv, ast.Mod: op.mod, ast.Pow: op.pow, ast.USub: op.neg,
-        ast.Gt: op.gt, ast.GtE: op.ge, ast.Lt: op.lt, ast.LtE: op.le, ast.Eq: op.eq,
-        ast.NotEq: op.ne,
+        ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+        ast.Div: operator.truediv, ast.FloorDiv: operator.floordiv, ast.Mod: operator.mod,
+        ast.Pow: operator.pow, ast.USub: operator.neg, ast.Gt: operator.gt, ast.GtE: operator.ge,
+        ast.Lt: operator.lt, ast.LtE: operator.le, ast.Eq: operator.eq, ast.NotEq: operator.ne,
     }  # fmt: skip
 
     def ev(node: ast.AST):
@@ -153,8 +149,6 @@ def calc(expression: str) -> int | float:
     try:
         value = ev(ast.parse(str(expression), mode="eval"))
     except (SyntaxError, ValueError, ZeroDivisionError) as exc:
-        from drivelab.errors import CompositionError
-
         raise CompositionError(
             f"${{drivelab_calc:{expression}}}: {exc}. It takes numbers, true/false and "
             f"+ - * / // % **, comparisons and `a if c else b`."
