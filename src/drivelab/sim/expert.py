@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from typing import Any, Protocol
 
+import gymnasium as gym
 import numpy as np
 
 from drivelab import registry
@@ -62,8 +63,6 @@ def measure(
 ) -> dict[str, dict[str, float]]:
     """Success/crash/timeout rates of the expert (``policy="expert"``) or a zero action
     (``"zero"``) over ``seeds`` per scenario, with wall time per episode; prints a table."""
-    import gymnasium as gym
-
     register_envs()
     names = names or ["ramp_merge", "main_road_merge", "overtake", "hard_brake", "cut_in"]
     table = {}

@@ -14,9 +14,16 @@ from __future__ import annotations
 
 import copy
 import difflib
+import importlib
+import os
+import tempfile
 from collections.abc import Iterator, Mapping
 from functools import cache
 from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from omegaconf import OmegaConf
 
 from drivelab import registry
 from drivelab.errors import DrivelabError, PluginError
@@ -87,8 +94,6 @@ def suite_names() -> list[str]:
 
 def register_envs() -> None:
     """Register every scenario with gymnasium (idempotent) under its spec's ``env_id``."""
-    import gymnasium as gym
-
     for name, spec in SCENARIOS.items():
         known = gym.registry.get(spec.env_id)
         if known is None:
@@ -109,8 +114,6 @@ def by_ability() -> dict[str, list[str]]:
 
 def make_env(name: str, config: dict | None = None, render: bool = True):
     """``gym.make`` one scenario by short name (rgb rendering on for the recorder)."""
-    import gymnasium as gym
-
     spec = SCENARIOS[name]  # an unknown name: the registry's error, with close matches
     register_envs()
     _quiet_sdl()
@@ -128,8 +131,6 @@ FIXED_KEYS = frozenset(BASE_CONFIG)
 
 def default_config(name: str) -> dict[str, Any]:
     """The scenario's highway-env ``default_config()`` (a fresh dict; no env is built)."""
-    import importlib
-
     module, _, cls = SCENARIOS[name].entry_point.partition(":")
     return getattr(importlib.import_module(module), cls).default_config()
 
@@ -172,8 +173,6 @@ def check_env_overrides(
     plain ``{scenario: {key: value}}`` without empty entries; a :class:`DrivelabError`
     naming the scenario, its valid keys and the closest matches otherwise.
     """
-    from omegaconf import OmegaConf
-
     if overrides is None:
         return {}
     if OmegaConf.is_config(overrides):
@@ -233,8 +232,6 @@ def probe_env_overrides(
     """Build, reset (``seed``) and step once each overridden scenario, so that a value the
     scenario cannot use (a choice it does not know, a fractional count) is a
     :class:`DrivelabError` naming it before any episode runs, not a crash in a worker."""
-    import numpy as np
-
     for name, keys in overrides.items():
         if not keys:
             continue
@@ -256,9 +253,6 @@ def probe_env_overrides(
 
 def _quiet_sdl() -> None:
     """Give SDL a private runtime dir (headless machines have none; SDL prints an error)."""
-    import os
-    import tempfile
-
     if not os.environ.get("XDG_RUNTIME_DIR"):
         path = os.path.join(tempfile.gettempdir(), f"drivelab-xdg-{os.getuid()}")
         os.makedirs(path, mode=0o700, exist_ok=True)
