@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from drivelab.contracts import Encoder
+from drivelab.errors import CompositionError
 
 from .backbone import ResNetBackbone
 from .lift import LiftSplat
@@ -97,8 +98,6 @@ class SpatialStateEncoder(Encoder):
     def check_spec(self, spec: Any) -> None:
         """The lift's geometry is the front camera's: the data must come from that camera,
         with the settings the lift assumes (where the dataset's manifest records them)."""
-        from drivelab.errors import CompositionError
-
         sensor = getattr(spec, "sensor", "topdown")
         if sensor != "front":
             raise CompositionError(

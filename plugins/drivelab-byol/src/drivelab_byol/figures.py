@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from drivelab.errors import CompositionError, DrivelabError
+from drivelab_byol.probe import _collate, _Frames, chunk_indices, load_module, open_source
 
 #: RGB (0-1) of each BEV channel (drivelab.schema.BEV_CHANNELS)
 COLOURS = {
@@ -63,6 +64,8 @@ def plot_fig6(
 ) -> Path:
     """Write the figure: ``images [N,3,H,W]`` uint8 (camera frames), ``truth`` and ``pred``
     ``[N,C,h,w]`` in [0, 1] (the BEV channels ``names``); one row per frame."""
+    # local: the Agg backend is chosen before pyplot loads, and matplotlib only when a
+    # figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
@@ -146,8 +149,6 @@ def figure(
     length: int = 16,
 ) -> Path:
     """Fig. 6 of one checkpoint (module docstring) on ``frames`` val frames."""
-    from drivelab_byol.probe import _collate, _Frames, chunk_indices, load_module, open_source
-
     module = load_module(ckpt)
     bev_head(module)  # the clear error before any data is opened
     source = open_source(module, ckpt, data, bev=True)

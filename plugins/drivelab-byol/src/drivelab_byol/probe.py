@@ -45,7 +45,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from torch.utils.data import DataLoader
 
+from drivelab.data.chunks import collate_chunks
+from drivelab.data.episodes import EpisodeSource
 from drivelab.errors import DataError, DrivelabError
 from drivelab.sim.base import world_to_ego
 
@@ -160,8 +165,6 @@ def run_data_config(ckpt: str | os.PathLike) -> dict[str, Any] | None:
     ``RUN/checkpoints/*.ckpt``; None if the run dir has none. ``paths.root_dir`` is taken
     as Hydra resolved it: ``DRIVELAB_ROOT``, else the run's working directory
     (``.hydra/hydra.yaml``), else the current one."""
-    from omegaconf import OmegaConf
-
     run = Path(ckpt).resolve().parent.parent
     path = run / ".hydra" / "config.yaml"
     if not path.is_file():
@@ -184,6 +187,8 @@ def run_data_config(ckpt: str | os.PathLike) -> dict[str, Any] | None:
 
 def load_module(ckpt: str | os.PathLike) -> Any:
     """The checkpoint's ImitationModule (eval mode); a DataError unless it is BYOL-Drive's."""
+    # local (import cost): Lightning takes seconds; `--help` (of this probe and of
+    # drivelab_byol.figures, which imports it) does not pay for it
     from drivelab.training.checkpoint import load_model
 
     module = load_model(ckpt)
@@ -201,8 +206,6 @@ def open_source(
 ) -> Any:
     """An EpisodeSource with the neighbour log (and the BEV) over ``data``, or the run's own
     dataset, with the run's source settings (failed episodes, caps) and the model's spec."""
-    from drivelab.data.episodes import EpisodeSource
-
     saved = run_data_config(ckpt) or {}
     root = data or saved.get("root")
     if not root:
@@ -236,8 +239,6 @@ class _Frames(torch.utils.data.Dataset):
 
 
 def _collate(items: list[dict[str, Any]]) -> dict[str, Any]:
-    from drivelab.data.chunks import collate_chunks
-
     batch = collate_chunks(items)
     big = batch["chunk"]["mask"].shape[1]
     speed = np.zeros((len(items), big))
@@ -266,8 +267,6 @@ def split_frames(
     progress: Any = None,
 ) -> dict[str, np.ndarray]:
     """Features and targets of every distinct real frame of ``split`` (module docstring)."""
-    from torch.utils.data import DataLoader
-
     chunks = source.chunks(split, length=length)
     loader = DataLoader(
         _Frames(chunks, chunk_indices(len(chunks), max_chunks)),
@@ -311,8 +310,6 @@ def probe(
     show_progress: bool = True,
 ) -> dict[str, Any]:
     """The probe of one checkpoint (module docstring) as the JSON's dict."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     module = load_module(ckpt)
     source = open_source(module, ckpt, data)
     if cap is None:  # the state's range: the encoder's `ahead`

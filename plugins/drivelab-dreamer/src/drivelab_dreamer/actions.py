@@ -23,6 +23,8 @@ from itertools import product
 import torch
 from torch import Tensor
 
+from drivelab.errors import CompositionError
+
 ACC = (-1.0, -0.6, -0.25, 0.0, 0.3, 0.6)
 STEER = (-0.06, -0.02, 0.0, 0.02, 0.06)
 DEFAULT_TABLE = [[a, s] for a, s in product(ACC, STEER)]
@@ -30,8 +32,6 @@ DEFAULT_TABLE = [[a, s] for a, s in product(ACC, STEER)]
 
 def action_table(entries: Sequence[Sequence[float]] | None) -> Tensor:
     """The table ``[A, 2]``; an entry outside [-1, 1] or not a pair is refused."""
-    from drivelab.errors import CompositionError
-
     rows = [list(map(float, e)) for e in (DEFAULT_TABLE if entries is None else entries)]
     bad = [(i, e) for i, e in enumerate(rows) if len(e) != 2 or any(abs(v) > 1.0 for v in e)]
     if bad:

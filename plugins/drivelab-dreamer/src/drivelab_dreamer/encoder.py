@@ -12,9 +12,10 @@ import torch
 from torch import Tensor
 
 from drivelab.contracts import Encoder
+from drivelab.errors import CompositionError
 from drivelab.schema import EGO_DIM, GOAL_DIM
 from drivelab_dreamer.dists import symlog
-from drivelab_dreamer.networks import BEVEncoder, dense
+from drivelab_dreamer.networks import BEVEncoder, conv_stages, dense
 
 
 class BEVStateEncoder(Encoder):
@@ -36,9 +37,6 @@ class BEVStateEncoder(Encoder):
         stages: int | None = None,
     ):
         super().__init__()
-        from drivelab.errors import CompositionError
-        from drivelab_dreamer.networks import conv_stages
-
         try:
             want = conv_stages(int(size))
         except ValueError as exc:

@@ -22,7 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
+
+from drivelab.errors import CompositionError, DataError, DrivelabError
+from drivelab.rl.envs import DrivingEnv
 
 #: RGB of the BEV's channels when drawn (drivelab.rl.observation: static 4, then per frame
 #: vehicles and signal); later channels paint over earlier ones
@@ -53,8 +57,6 @@ def to_rgb(bev: np.ndarray, history: int) -> np.ndarray:
 def record_episode(module: Any, scenario: str, seed: int, steps: int) -> dict[str, Any]:
     """Drive one episode (at most ``steps`` decisions) with the policy (deterministic): BEV
     frames, the one-hot actions taken, the embeddings, and the outcome."""
-    from drivelab.rl.envs import DrivingEnv
-
     rl = module.rl
     env = DrivingEnv(
         [scenario],
@@ -120,18 +122,20 @@ def figure_imagine(
 ) -> Path:
     """Fig. 2 (module docstring): whole episodes are driven (up to ``max_steps`` decisions) so
     their outcome is known; the first ``steps`` + 1 frames are drawn."""
+    # local: the Agg backend is chosen before pyplot loads, and matplotlib only when a
+    # figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # local (import cost): Lightning takes seconds; `--help` and the bricks figure do not
+    # pay for it
     from drivelab.training.checkpoint import load_model
 
     torch.set_num_threads(1)
     module = load_model(ckpt)
     if getattr(module.planner, "heads", None) is None or module.planner.heads.bev is None:
-        from drivelab.errors import CompositionError
-
         raise CompositionError(f"{ckpt} is not a Dreamer checkpoint with a BEV decoder.")
     history = int(module.rl["state"]["bev"].get("history", 4))
     found: dict[bool, dict[str, Any]] = {}
@@ -185,8 +189,6 @@ def figure_imagine(
 
 def bricks_curves(runs: Path) -> Any:
     """One row per (job, logged step): env steps and the running training success rate."""
-    import pandas as pd
-
     frames = []
     for csv in sorted(runs.rglob("csv/metrics.csv")):
         job = csv.parent.parent
@@ -198,13 +200,13 @@ def bricks_curves(runs: Path) -> Any:
         df.insert(0, "job", str(job.relative_to(runs)))
         frames.append(df)
     if not frames:
-        from drivelab.errors import DataError
-
         raise DataError(f"no job under {runs} has a csv/metrics.csv with rl/episode_success yet.")
     return pd.concat(frames, ignore_index=True)
 
 
 def figure_bricks(runs: Path, out: Path) -> Path:
+    # local: the Agg backend is chosen before pyplot loads, and matplotlib only when a
+    # figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
@@ -242,8 +244,6 @@ def main(argv: list[str] | None = None) -> int:
     br.add_argument("--runs", required=True)
     br.add_argument("--out", default="results/think2drive/bricks.png")
     args = ap.parse_args(argv)
-    from drivelab.errors import DrivelabError
-
     try:
         if args.cmd == "imagine":
             out = figure_imagine(

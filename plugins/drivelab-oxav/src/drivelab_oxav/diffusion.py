@@ -13,6 +13,7 @@ optional blend with the LTF head that shares the backbone.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -24,10 +25,13 @@ from drivelab.schema import PAST_FIELDS
 from drivelab_oxav.ensemble import GROUP_SCORES, ensemble
 from drivelab_oxav.ltf import LTFHead
 from drivelab_oxav.status import StatusContext
+from drivelab_oxav.vocab import ensure_vocab, load_vocab
 
 
 def ddim_scheduler(train_timesteps: int):
     """diffusers' DDIM with the squared-cosine schedule (Nichol & Dhariwal) predicting x0."""
+    # local (import cost): diffusers takes seconds, and `python -m drivelab.plugins` imports
+    # this module to list the planner
     from diffusers import DDIMScheduler
 
     return DDIMScheduler(
@@ -264,8 +268,6 @@ class DiffusionLTFPlanner(Planner):
     @staticmethod
     def prepare(node: dict[str, Any], cfg: Any) -> None:
         """Before training (drivelab.pipeline): build the vocabulary if missing or stale."""
-        from drivelab_oxav.vocab import ensure_vocab
-
         if not node.get("dataset"):
             raise DataError(
                 "The diffusion planner builds its vocabulary from a dataset's train "
@@ -282,12 +284,8 @@ class DiffusionLTFPlanner(Planner):
 
     def _load_vocab(self) -> None:
         """Read the vocabulary file when it exists (training); a checkpoint brings its own."""
-        from pathlib import Path
-
         if not self.vocab_file or not Path(self.vocab_file).is_file():
             return
-        from drivelab_oxav.vocab import load_vocab
-
         v = load_vocab(self.vocab_file, self.dataset)
         anchors = torch.as_tensor(v["anchors"], dtype=torch.float32)
         if tuple(anchors.shape) != (self.num_anchors, self.horizon, 2):

@@ -22,6 +22,7 @@ drivelab, and these 30 lines are all it would be used for.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
@@ -30,7 +31,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from omegaconf import OmegaConf
 
+from drivelab.data.episodes import EpisodeSource, waypoint_labels
+from drivelab.data.manifest import Manifest
+from drivelab.data.shards import open_shard
 from drivelab.errors import CompositionError, DataError
 
 log = logging.getLogger("drivelab_oxav.vocab")
@@ -39,8 +44,6 @@ METHODS = ("fps", "kmeans")
 
 def dataset_fingerprint(root: str | os.PathLike) -> str:
     """sha256 over the sorted (episode id, shard sha256) of the dataset's train split."""
-    from drivelab.data.manifest import Manifest
-
     manifest = Manifest.load(root)
     items = sorted(
         (r.episode_id, r.sha256) for r in manifest.records.values() if r.split == "train"
@@ -96,9 +99,6 @@ def kmeans(trajs: np.ndarray, k: int, seed: int = 0, iters: int = 50) -> np.ndar
 
 def train_futures(cfg_data: Any, max_trajectories: int | None, seed: int) -> np.ndarray:
     """The waypoint labels ``[M,H,2]`` of the train windows of the dataset (poses only)."""
-    from drivelab.data.episodes import EpisodeSource, waypoint_labels
-    from drivelab.data.shards import open_shard
-
     src = dict(cfg_data.get("source") or {})
     source = EpisodeSource(
         cfg_data.root,
@@ -215,8 +215,6 @@ def load_vocab(path: str | os.PathLike, dataset: str | os.PathLike | None = None
 def ensure_vocab(path: str, dataset: str, method: str, k: int, cfg: Any) -> Path:
     """The vocabulary at ``path``, built from ``dataset``'s train split if missing or stale
     (the training pipeline calls this through the planner's ``prepare``)."""
-    import fcntl
-
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with open(p.with_suffix(".lock"), "w") as lock:  # parallel jobs: one builds, the rest wait
@@ -254,8 +252,6 @@ def _data_node(cfg: Any, root: str) -> _Node:
 
 
 def _task(cfg: Any) -> Path:
-    from omegaconf import OmegaConf
-
     v = cfg.vocab
     # an Open X-AV experiment names its vocabulary's dataset (the mixture's target source)
     root = OmegaConf.select(cfg, "oxav.vocab_root") or cfg.data.root
@@ -283,6 +279,8 @@ def _task(cfg: Any) -> Path:
 
 
 def main() -> None:
+    # local (import cost): Hydra's entry, only for `python -m drivelab_oxav.vocab`; the
+    # diffusion planner imports this module wherever it is built (evaluation workers too)
     from drivelab.config.cli import hydra_entry
 
     hydra_entry(_task, config_name="train", overrides=["+oxav_vocab=default"])()

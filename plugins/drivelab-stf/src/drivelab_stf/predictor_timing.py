@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from drivelab.errors import DrivelabError
+from drivelab.runs import write_json_atomic
 from drivelab_stf.predictor_train import CHECKPOINT, MEASURE_SCENE, inference_ms
 
 TIMING = "timing.json"
@@ -28,7 +29,7 @@ TIMING = "timing.json"
 def time_jobs(runs: Path, warmup: int = 50, repeats: int = 500) -> list[Path]:
     """Write ``timing.json`` in every job folder under ``runs`` that has a checkpoint and a
     measurement scene; returns those files."""
-    from drivelab.runs import write_json_atomic
+    # local (import cost): Lightning takes seconds; `--help` does not pay for it
     from drivelab.training.checkpoint import load_predictor
 
     jobs = sorted(p.parent.parent for p in runs.rglob(CHECKPOINT.split("/")[-1]))

@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Mapping
@@ -42,11 +43,20 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
-from drivelab.errors import CompositionError, DataError
-from drivelab.runs import to_plain
+from drivelab.commands.train import quiet_lightning
+from drivelab.compose import build_component
+from drivelab.config.cli import hydra_entry
+from drivelab.data.manifest import Manifest
+from drivelab.data.shards import read_episode
+from drivelab.data.tracks import SceneSpec, cut_scenes, episode_tracks
+from drivelab.errors import CompositionError, DataError, DivergenceError
+from drivelab.runs import git_revision, read_json, run_status, to_plain, write_json_atomic
 from drivelab.schema import CONTROL_DT, TRACK_FEATURES
 
 log = logging.getLogger("drivelab_stf.predictor_train")
@@ -88,8 +98,6 @@ def _settings(tracks: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _spec(tracks: Mapping[str, Any], roi: Any) -> Any:
-    from drivelab.data.tracks import SceneSpec
-
     try:
         return SceneSpec(
             steps=int(tracks["steps"]),
@@ -111,10 +119,6 @@ def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 def extract_scenes(root: Path, tracks: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """``{split: {part: scenes}}`` (:data:`drivelab.data.tracks.SCENE_FIELDS` arrays) of the
     dataset at ``root``, cut as ``tracks`` says; errors say what to collect or change."""
-    from drivelab.data.manifest import Manifest
-    from drivelab.data.shards import read_episode
-    from drivelab.data.tracks import cut_scenes, episode_tracks
-
     manifest = Manifest.load(root)
     records = manifest.episodes(None, include_failed=bool(tracks["include_failed"]))
     wanted = {s: str(split) for split, node in tracks["splits"].items() for s in node["scenarios"]}
@@ -171,8 +175,6 @@ def extract_scenes(root: Path, tracks: Mapping[str, Any]) -> dict[str, dict[str,
 
 def scene_cache_key(root: Path, tracks: Mapping[str, Any]) -> str:
     """sha256 (16 hex) of the extraction settings and the dataset's episode shards."""
-    from drivelab.data.manifest import Manifest
-
     manifest = Manifest.load(root)
     shards = sorted((r.episode_id, r.sha256) for r in manifest.records.values())
     blob = json.dumps(
@@ -268,8 +270,6 @@ def _cpu_attention_flops(query: Any, key: Any, value: Any, *args: Any, **kwargs:
     """FLOPs of ``aten._scaled_dot_product_flash_attention_for_cpu`` (the CPU attention
     kernel, absent from the counter's table): torch's own formula for the other attention
     kernels (``Q K^T`` and ``softmax V``)."""
-    from torch.utils.flop_counter import sdpa_flop_count
-
     return int(sdpa_flop_count(query, key, value))
 
 
@@ -282,8 +282,6 @@ def count_flops(predictor: torch.nn.Module, tracks: torch.Tensor, mask: torch.Te
     encoder layers as one fused kernel (``_transformer_encoder_layer_fwd``) that the counter
     has no formula for, while the training path does the same arithmetic in counted matmuls
     (the predictors have no dropout at our scales, and a dropout changes no FLOP count)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
     mapping = {
         torch.ops.aten.mkldnn_rnn_layer: _rnn_layer_flops,
         torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _cpu_attention_flops,
@@ -324,6 +322,8 @@ def inference_ms(
 def lightning_module(predictor: torch.nn.Module, fit: Mapping[str, Any], total_steps: int):
     """The LightningModule that trains ``predictor`` (built here so that importing this
     module does not import Lightning)."""
+    # local (import cost): Lightning takes seconds; `--help` and predictor_timing (it imports
+    # this module) do not pay for it
     import lightning as L
 
     class PredictorModule(L.LightningModule):
@@ -358,8 +358,6 @@ def lightning_module(predictor: torch.nn.Module, fit: Mapping[str, Any], total_s
         def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
             loss = self._loss(batch)
             if not torch.isfinite(loss):
-                from drivelab.errors import DivergenceError
-
                 raise DivergenceError(
                     f"The predictor's loss is {loss.item()} at step {self.global_step}: lower "
                     f"fit.lr / fit.gcn_lr or keep fit.gradient_clip_val."
@@ -426,10 +424,10 @@ def train_predictor(
     each, a fixed random subset: the intersection split is much the smaller, so capping the
     highway keeps both in the batches), validate on their val scenes; returns the best
     validation epoch's state dict and a summary (scenes, epochs, best val metrics)."""
+    # local (import cost): Lightning, as in lightning_module
     import lightning as L
     from lightning.pytorch.callbacks import RichProgressBar
     from lightning.pytorch.loggers import CSVLogger
-    from torch.utils.data import DataLoader, TensorDataset
 
     cap = fit["max_train_scenes_per_split"]
     parts = []
@@ -515,10 +513,9 @@ def job_hash(cfg: DictConfig) -> str:
 
 def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Scenes, training, checkpoint, test scores and measurements of one job."""
+    # local (import cost): Lightning, as in lightning_module
     import lightning as L
 
-    from drivelab.commands.train import quiet_lightning
-    from drivelab.compose import build_component
     from drivelab.training.checkpoint import load_predictor
 
     started = time.perf_counter()
@@ -584,10 +581,8 @@ def fit_and_score(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
 def run(cfg: DictConfig) -> dict[str, Any] | None:
     """The Hydra task: skip a finished job, else train and write status.json / result.json."""
-    from hydra.core.hydra_config import HydraConfig
-
+    # local (import cost): the pipeline command imports the evaluate command (Lightning)
     from drivelab.commands.pipeline import study_coordinates
-    from drivelab.runs import git_revision, read_json, run_status, write_json_atomic
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     chash = job_hash(cfg)
@@ -639,10 +634,6 @@ def main() -> None:
     to Hydra's search path as an override; Hydra looks the primary config up before it reads
     that override, so the folder is also passed as ``--config-dir`` (unless the command line
     names one itself, as a sweep does: ``--config-dir sweeps --config-name stf_predictor``)."""
-    import sys
-
-    from drivelab.config.cli import hydra_entry
-
     argv = sys.argv[1:]
     if not any(a in ("--config-dir", "-cd") or a.startswith("--config-dir=") for a in argv):
         sys.argv[1:] = ["--config-dir", str(Path(__file__).parent / "conf"), *argv]

@@ -56,6 +56,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from drivelab.errors import DrivelabError
 from drivelab.sim.base import BASE_CONFIG
+from drivelab.sim.expert_search import SearchExpert
 from drivelab.sim.scenarios.fast_road import FastNeighboursMixin, FastRoadNetwork
 from drivelab.sim.scenarios.highway import StraightRoadScenario
 from drivelab.sim.scenarios.intersection import FastRegulatedRoad, JunctionIDMVehicle
@@ -730,6 +731,4 @@ class STFIntersectionEnv(STFRewardMixin, UrbanScenarioMixin, AbstractEnv):
 
     def make_expert(self) -> Any:
         """The look-ahead search over 3 s (the crossing takes ~2.5 s at cruise speed)."""
-        from drivelab.sim.expert_search import SearchExpert
-
         return SearchExpert(horizon=30)

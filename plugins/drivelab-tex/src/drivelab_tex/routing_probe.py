@@ -22,14 +22,16 @@ from typing import Any
 
 import torch
 
+from drivelab.data.episodes import EpisodeSource
+from drivelab.errors import DrivelabError
+from drivelab_tex.emoe import ExperienceMoEPlanner
+
 TAUS = (1.0, 0.5, 0.3, 0.1)
 
 
 def probe(module: Any, loader: Any, taus: Sequence[float] = TAUS) -> dict[str, Any]:
     """The Eq. 4 statistics (module docstring) of ``module`` (an ImitationModule whose planner
     is E-MoE) over the batches of ``loader`` (window or chunk batches)."""
-    from drivelab_tex.emoe import ExperienceMoEPlanner
-
     model = module.model.eval()
     planner = model.planner
     if not isinstance(planner, ExperienceMoEPlanner):
@@ -94,9 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--split", default="val", choices=("train", "val"))
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args(argv)
+    # local (import cost): the DataModule and the checkpoint import Lightning (seconds);
+    # `--help` does not pay for it
     from drivelab.data import DrivingDataModule
-    from drivelab.data.episodes import EpisodeSource
-    from drivelab.errors import DrivelabError
     from drivelab.training.checkpoint import load_model
 
     try:
