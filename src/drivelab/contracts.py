@@ -15,6 +15,9 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from drivelab.errors import DataError
+from drivelab.schema import PAST_STATES, SENSORS
+
 #: what a plugin may import (docs/plugin-api.md); KIND_TO_BASE and DECLARED_WIDTHS are
 #: composition's own tables
 __all__ = [
@@ -329,11 +332,8 @@ class DataSpec:
 
     def __post_init__(self):
         object.__setattr__(self, "ego_inputs", tuple(self.ego_inputs))
-        from drivelab.schema import SENSORS
 
         if self.sensor not in SENSORS:
-            from drivelab.errors import DataError
-
             raise DataError(
                 f"data.spec.sensor={self.sensor!r} is unknown; the known sensors are "
                 f"{list(SENSORS)} (topdown: the top-down render, front: the forward camera)."
@@ -341,7 +341,6 @@ class DataSpec:
 
     def example_batch(self, batch_size: int = 2) -> dict[str, Tensor]:
         """A zero batch of the right shapes, for dry runs of a composed model."""
-        from drivelab.schema import PAST_STATES
 
         h, w = self.image_size
         k = self.history
