@@ -18,7 +18,7 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report claims bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -201,6 +201,9 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 
 report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_students SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
+
+claims: ## the claims ledger: every paper's claimed orderings against the committed tables -> docs/claims.md, docs/claims.csv
+	$(PY) -m drivelab.claims
 
 bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl
 	$(PY) -m bench

@@ -27,6 +27,9 @@ from typing import Any
 import numpy as np
 
 NAN = float("nan")
+#: the fewest paired training seeds a verdict (a finding, reproduced or refuted) rests on:
+#: with fewer, a seed-level t interval has too few degrees of freedom to cover reliably
+MIN_SEEDS = 5
 
 
 def _betacf(a: float, b: float, x: float) -> float:
@@ -190,4 +193,66 @@ def paired_bootstrap(
     lo, hi = np.quantile(stats, [alpha, 1.0 - alpha])
     out["ci_low"], out["ci_high"] = float(lo), float(hi)
     out["significant"] = bool(lo > 0 or hi < 0)
+    return out
+
+
+def t_test_from_interval(
+    mean: float, ci_low: float, ci_high: float, n: int, level: float = 0.95
+) -> dict[str, float]:
+    """A Student-t interval's own test, recovered from what a table keeps: the mean over
+    ``n`` per-seed values and its ``level`` interval give ``se = (hi - lo) / (2 t)``,
+    ``sd = se sqrt(n)`` and the two-sided ``p`` of ``mean / se`` on ``n - 1`` degrees of
+    freedom (NaN below two seeds or without an interval)."""
+    out = {"se": NAN, "sd": NAN, "p": NAN}
+    if n < 2 or any(math.isnan(float(v)) for v in (mean, ci_low, ci_high)):
+        return out
+    se = (ci_high - ci_low) / (2.0 * t_quantile(0.5 + level / 2.0, n - 1))
+    if se <= 0:
+        return {"se": 0.0, "sd": 0.0, "p": 0.0 if mean != 0 else 1.0}
+    tail = 1.0 - t_cdf(abs(mean) / se, n - 1)
+    return {"se": se, "sd": se * math.sqrt(n), "p": min(1.0, 2.0 * tail)}
+
+
+def seeds_for_power(
+    effect: float,
+    sd: float,
+    alpha: float = 0.05,
+    power: float = 0.8,
+    min_n: int = 5,
+    max_n: int = 10_000,
+) -> int | None:
+    """The fewest paired seeds ``n >= min_n`` whose two-sided t test at ``alpha`` finds a
+    mean difference ``effect`` with probability ``power``, when per-seed differences spread
+    with ``sd``: the first ``n`` with ``|effect| sqrt(n) / sd >= t_{1-alpha/2, n-1} +
+    t_{power, n-1}`` (the usual bound with t quantiles; at 80% power and 0.05 it gives the
+    noncentral-t answer for effects of 1 and 0.5 sd, 10 and 34 seeds). None when ``effect``
+    is 0 or ``max_n`` does not suffice."""
+    if effect == 0 or math.isnan(effect) or math.isnan(sd):
+        return None
+    if sd <= 0:
+        return min_n
+    # t quantiles exceed the normal ones, so the normal answer is a lower bound to start at
+    z = NormalDist().inv_cdf(1.0 - alpha / 2.0) + NormalDist().inv_cdf(power)
+    start = max(2, min_n, int((z * sd / abs(effect)) ** 2))
+    if start > max_n:
+        return None
+    for n in range(start, max_n + 1):
+        need = t_quantile(1.0 - alpha / 2.0, n - 1) + t_quantile(power, n - 1)
+        if abs(effect) * math.sqrt(n) / sd >= need:
+            return n
+    return None
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (Holm 1979), in the input order: sorted
+    ascending, the k-th smallest (from 0) is multiplied by ``m - k``, made monotone and
+    capped at 1; NaN stays NaN and does not count in ``m``."""
+    idx = [i for i, p in enumerate(pvalues) if not math.isnan(float(p))]
+    order = sorted(idx, key=lambda i: float(pvalues[i]))
+    m = len(order)
+    out = [NAN] * len(pvalues)
+    running = 0.0
+    for k, i in enumerate(order):
+        running = max(running, min(1.0, (m - k) * float(pvalues[i])))
+        out[i] = running
     return out
