@@ -145,7 +145,8 @@ def estimate(spec: dict[str, Any], results: Path) -> dict[str, Any]:
         r = _read_row(path, ev["row"], spec["id"])
         sign = float(ev.get("sign", 1))
         mean = _num(r.get(f"{metric}_diff_mean"))
-        stem = f"{metric}_diff_seed_ci" if f"{metric}_diff_seed_ci_low" in r else f"{metric}_diff_ci"
+        seed_stem = f"{metric}_diff_seed_ci"  # beside a bootstrap; alone, the t interval
+        stem = seed_stem if f"{seed_stem}_low" in r else f"{metric}_diff_ci"
         lo, hi = _num(r.get(f"{stem}_low")), _num(r.get(f"{stem}_high"))
         n = _num(r.get(f"{metric}_diff_n_seeds", r.get("n_seeds")))
         if sign < 0:
