@@ -87,16 +87,46 @@ def results(tmp_path: Path) -> Path:
     _table(
         tmp_path / "study" / "c.csv",
         [
-            {"contrast": "clear win", **row, "ds_diff_mean": 5.0, "ds_diff_seed_ci_low": 3.0,
-             "ds_diff_seed_ci_high": 7.0, "ds_diff_n_seeds": 6},
-            {"contrast": "clear loss", **row, "ds_diff_mean": -5.0, "ds_diff_seed_ci_low": -7.0,
-             "ds_diff_seed_ci_high": -3.0, "ds_diff_n_seeds": 6},
-            {"contrast": "noise", **row, "ds_diff_mean": 0.5, "ds_diff_seed_ci_low": -4.0,
-             "ds_diff_seed_ci_high": 5.0, "ds_diff_n_seeds": 6},
-            {"contrast": "three seeds", **row, "ds_diff_mean": 5.0, "ds_diff_seed_ci_low": 4.0,
-             "ds_diff_seed_ci_high": 6.0, "ds_diff_n_seeds": 3},
-            {"contrast": "borderline", **row, "ds_diff_mean": 2.0, "ds_diff_seed_ci_low": 0.05,
-             "ds_diff_seed_ci_high": 3.95, "ds_diff_n_seeds": 6},
+            {
+                "contrast": "clear win",
+                **row,
+                "ds_diff_mean": 5.0,
+                "ds_diff_seed_ci_low": 3.0,
+                "ds_diff_seed_ci_high": 7.0,
+                "ds_diff_n_seeds": 6,
+            },
+            {
+                "contrast": "clear loss",
+                **row,
+                "ds_diff_mean": -5.0,
+                "ds_diff_seed_ci_low": -7.0,
+                "ds_diff_seed_ci_high": -3.0,
+                "ds_diff_n_seeds": 6,
+            },
+            {
+                "contrast": "noise",
+                **row,
+                "ds_diff_mean": 0.5,
+                "ds_diff_seed_ci_low": -4.0,
+                "ds_diff_seed_ci_high": 5.0,
+                "ds_diff_n_seeds": 6,
+            },
+            {
+                "contrast": "three seeds",
+                **row,
+                "ds_diff_mean": 5.0,
+                "ds_diff_seed_ci_low": 4.0,
+                "ds_diff_seed_ci_high": 6.0,
+                "ds_diff_n_seeds": 3,
+            },
+            {
+                "contrast": "borderline",
+                **row,
+                "ds_diff_mean": 2.0,
+                "ds_diff_seed_ci_low": 0.05,
+                "ds_diff_seed_ci_high": 3.95,
+                "ds_diff_n_seeds": 6,
+            },
         ],
     )
     return tmp_path
@@ -112,8 +142,12 @@ def test_ledger_verdicts_holm_and_costs(tmp_path: Path, results: Path):
             _claim("noise", "noise"),
             _claim("few", "three seeds"),
             _claim("border", "borderline"),  # p just under 0.05 alone, not after Holm
-            {**_claim("never", "x"), "evidence": None, "why": "not run yet",
-             "cost": {"jobs_per_seed": 2, "cpu_hours_per_job": 0.5, "sd": 1.0}},
+            {
+                **_claim("never", "x"),
+                "evidence": None,
+                "why": "not run yet",
+                "cost": {"jobs_per_seed": 2, "cpu_hours_per_job": 0.5, "sd": 1.0},
+            },
         ],
     )
     rows = {r["id"]: r for r in claims.ledger([path], results)}
