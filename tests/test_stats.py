@@ -7,7 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from drivelab.stats import betainc, mean_ci, paired_bootstrap, t_cdf, t_quantile, wilson_interval
+from drivelab.stats import (
+    MIN_SEEDS,
+    betainc,
+    holm,
+    mean_ci,
+    paired_bootstrap,
+    paired_t,
+    seed_verdict,
+    t_cdf,
+    t_quantile,
+    wilson_interval,
+)
 
 
 def test_t_quantile_matches_closed_forms_and_table_values():
@@ -125,3 +136,85 @@ def test_paired_bootstrap_resamples_training_seeds_too():
     assert (one["ci_low"], one["ci_high"]) == pytest.approx(expected)
     empty = paired_bootstrap({0: [], 1: []})
     assert empty["n_pairs"] == 0 and math.isnan(empty["mean"]) and empty["significant"] is None
+
+
+def test_paired_t_is_the_one_sample_t_test_of_the_seed_differences():
+    from scipy import stats as sps  # a dependency of the dev tools; the reference values
+
+    d = [9.0, 10.0, 11.0]
+    res = paired_t(d)
+    t = 10.0 / (1.0 / math.sqrt(3))
+    assert res["n"] == 3 and res["mean"] == pytest.approx(10.0)
+    assert res["p"] == pytest.approx(1 - t / math.sqrt(2 + t * t), rel=1e-8)  # df = 2 closed form
+    half = 4.302653 / math.sqrt(3)
+    assert (res["ci_low"], res["ci_high"]) == pytest.approx((10 - half, 10 + half), abs=1e-5)
+    rng = np.random.default_rng(3)
+    for n in (2, 5, 9):
+        x = list(rng.normal(0.4, 1.0, n))
+        ref = sps.ttest_1samp(x, 0.0)
+        got = paired_t(x)
+        assert got["p"] == pytest.approx(ref.pvalue, rel=1e-7)
+        lo, hi = ref.confidence_interval(0.95)
+        assert (got["ci_low"], got["ci_high"]) == pytest.approx((lo, hi), rel=1e-7)
+    one = paired_t([3.0])
+    assert one["n"] == 1 and one["mean"] == 3.0 and math.isnan(one["p"])
+    assert math.isnan(one["ci_low"])
+    assert paired_t([2.0, 2.0, 2.0])["p"] == 0.0 and paired_t([0.0, 0.0])["p"] == 1.0
+    assert paired_t([1.0, float("nan"), None, 3.0])["n"] == 2  # NaN / None dropped
+    assert math.isnan(paired_t([])["mean"])
+
+
+def test_seed_verdict_needs_min_seeds_and_an_interval_off_zero():
+    assert MIN_SEEDS == 5
+    clear = [4.0, 4.5, 5.0, 5.5]
+    assert seed_verdict(paired_t(clear)) == "undecided"  # 4 seeds: too few
+    assert seed_verdict(paired_t([*clear, 4.2])) == "a > b"
+    assert seed_verdict(paired_t([-v for v in [*clear, 4.2]])) == "a < b"
+    assert seed_verdict(paired_t([-1.0, 1.0, -2.0, 2.0, 0.5])) == "undecided"  # includes 0
+    assert seed_verdict(paired_t(clear), min_seeds=4) == "a > b"
+    assert seed_verdict({"n": 0, "ci_low": float("nan"), "ci_high": float("nan")}) == "undecided"
+
+
+def test_holm_step_down_is_monotone_and_capped():
+    got = holm([0.01, 0.04, 0.03, 0.005])
+    # sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1: 0.02, 0.03, 0.06, 0.04 -> running max
+    assert got == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.5, 0.6]) == [1.0, 1.0]
+    assert holm([0.2]) == [0.2] and holm([]) == []
+    mixed = holm([0.01, float("nan"), 0.02])  # NaN: not a test of the family
+    assert mixed[0] == pytest.approx(0.02) and math.isnan(mixed[1]) and mixed[2] == 0.02
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 0.2, 12)
+    adj = np.array(holm(list(p)))
+    order = np.argsort(p)
+    assert (np.diff(adj[order]) >= 0).all() and (adj >= p).all() and (adj <= 1).all()
+
+
+def _coverage(n_seeds: int, studies: int = 300, resamples: int = 500) -> tuple[float, float]:
+    """How often the two-stage bootstrap CI and the seed-level t CI cover the true mean
+    difference, over ``studies`` simulated studies: per training seed an effect drawn
+    from N(2, 4^2) (the seed spread dominates), 20 episodes around it with N(0, 2^2)."""
+    true, seed_sd, episode_sd, episodes = 2.0, 4.0, 2.0, 20
+    rng = np.random.default_rng(0)
+    boot = t = 0
+    for i in range(studies):
+        effect = true + rng.normal(0.0, seed_sd, n_seeds)
+        diffs = {k: effect[k] + rng.normal(0.0, episode_sd, episodes) for k in range(n_seeds)}
+        b = paired_bootstrap(diffs, resamples, rng_seed=i)
+        s = paired_t([float(d.mean()) for d in diffs.values()])
+        boot += b["ci_low"] <= true <= b["ci_high"]
+        t += s["ci_low"] <= true <= s["ci_high"]
+    return boot / studies, t / studies
+
+
+def test_coverage_the_t_interval_holds_95_the_bootstrap_does_not_with_3_seeds():
+    """Measured (this test, 300 studies, 500 resamples): 3 seeds: bootstrap 0.69, t 0.95;
+    5 seeds: bootstrap 0.85, t 0.95. With 3 seeds the first stage of the bootstrap has
+    three values to draw from, so its interval is too narrow; the t interval is exact for
+    normal seed effects, so it decides (drivelab.stats.seed_verdict)."""
+    tolerance = 3 * math.sqrt(0.95 * 0.05 / 300)  # 3 binomial standard errors: 0.038
+    boot3, t3 = _coverage(3)
+    boot5, t5 = _coverage(5)
+    assert abs(t3 - 0.95) <= tolerance and abs(t5 - 0.95) <= tolerance
+    assert boot3 < 0.95 - 2 * tolerance  # clearly below: 0.69 measured
+    assert boot3 < t3 - 0.15 and boot5 < t5

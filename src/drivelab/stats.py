@@ -14,7 +14,18 @@
   replacement, then, within every drawn seed, that seed's episode differences with
   replacement; the statistic is the mean over the drawn seeds of their resampled episode
   means (each training seed weighs the same), the interval the 2.5 / 97.5 percentiles of
-  ``resamples`` such statistics. A fixed ``rng_seed`` makes it reproducible.
+  ``resamples`` such statistics. A fixed ``rng_seed`` makes it reproducible. It describes
+  the difference; it does not decide it: with few training seeds the first stage has only
+  that many values to draw from, so its interval is too narrow when the seeds disagree
+  (``tests/test_stats.py`` measures its coverage against the t interval's).
+- :func:`paired_t`: the paired Student-t test over per-seed mean differences, ``{mean,
+  ci_low, ci_high, p, n}`` (two-sided ``p`` of ``t = mean / (s / sqrt(n))`` on ``n - 1``
+  degrees of freedom); :func:`seed_verdict` turns it into the reports' verdict: ``"a > b"``
+  or ``"a < b"`` where the t interval excludes 0 with at least :data:`MIN_SEEDS` paired
+  seeds, else ``"undecided"``.
+- :func:`holm`: Holm-Bonferroni step-down adjusted p-values of a family of tests (Holm
+  1979): the ``i``-th smallest of ``m`` becomes ``max_{j <= i} min(1, (m - j + 1) p_(j))``,
+  so the adjusted values keep the order of the raw ones and never exceed 1.
 """
 
 from __future__ import annotations
@@ -27,6 +38,10 @@ from typing import Any
 import numpy as np
 
 NAN = float("nan")
+
+#: paired training seeds a verdict needs: fewer leave a difference "undecided"
+MIN_SEEDS = 5
+UNDECIDED = "undecided"
 
 
 def _betacf(a: float, b: float, x: float) -> float:
@@ -190,4 +205,53 @@ def paired_bootstrap(
     lo, hi = np.quantile(stats, [alpha, 1.0 - alpha])
     out["ci_low"], out["ci_high"] = float(lo), float(hi)
     out["significant"] = bool(lo > 0 or hi < 0)
+    return out
+
+
+def paired_t(seed_diffs: Sequence[float], level: float = 0.95) -> dict[str, Any]:
+    """Paired Student-t test of per-seed mean differences (``a - b`` per training seed).
+
+    Returns ``mean``, ``ci_low``, ``ci_high`` (the Student-t ``level`` interval of the mean,
+    :func:`mean_ci`), ``p`` (two-sided, of ``mean = 0``) and ``n`` (the seeds; NaN and None
+    values dropped). Interval and ``p`` are NaN below two seeds; with no spread at all the
+    interval is the mean itself and ``p`` is 0 (1 where the mean is 0 too).
+    """
+    x = [float(v) for v in seed_diffs if v is not None and not math.isnan(float(v))]
+    n = len(x)
+    mean, std, lo, hi = mean_ci(x, level)
+    p = NAN
+    if n >= 2:
+        if std == 0.0:
+            p = 1.0 if mean == 0.0 else 0.0
+        else:
+            t = mean / (std / math.sqrt(n))
+            p = min(1.0, 2.0 * t_cdf(-abs(t), n - 1))
+    return {"mean": mean, "ci_low": lo, "ci_high": hi, "p": p, "n": n}
+
+
+def seed_verdict(test: Mapping[str, Any], min_seeds: int = MIN_SEEDS) -> str:
+    """``"a > b"`` / ``"a < b"`` where the seed-level t interval of :func:`paired_t`
+    (``ci_low``, ``ci_high``, ``n``) excludes 0 with at least ``min_seeds`` seeds, else
+    ``"undecided"``."""
+    n, lo, hi = test.get("n") or 0, test.get("ci_low"), test.get("ci_high")
+    if n < min_seeds or lo is None or hi is None or math.isnan(lo) or math.isnan(hi):
+        return UNDECIDED
+    if lo > 0:
+        return "a > b"
+    if hi < 0:
+        return "a < b"
+    return UNDECIDED
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values, in the input's order (module docstring). NaN
+    entries stay NaN and do not count in the family size."""
+    known = sorted(
+        (float(p), i) for i, p in enumerate(pvalues) if p is not None and not math.isnan(p)
+    )
+    out = [NAN] * len(pvalues)
+    m, running = len(known), 0.0
+    for rank, (p, i) in enumerate(known):
+        running = max(running, min(1.0, (m - rank) * p))
+        out[i] = running
     return out
