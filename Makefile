@@ -181,7 +181,7 @@ dreamer: ## Think2Drive: the Dreamer planner on the straight roads (30 min at sm
 
 T2D_REFS = outputs/sweeps/think2drive-$(SCALE)/references
 T2D_EVAL = eval.scenarios=[main_road_merge,overtake,hard_brake,cut_in,speed_limit] eval.episodes_per_scenario=$(if $(filter smoke,$(SCALE)),1,$(if $(filter paper,$(SCALE)),100,20)) eval.gifs_per_scenario=0
-dreamer-study: ## Think2Drive Table 2: Dreamer vs model-free SAC, same wall-clock budget, 3 seeds -> results/think2drive (+ Fig. 2)
+dreamer-study: ## Think2Drive Table 1: Dreamer vs model-free SAC, same wall-clock budget, 3 seeds -> results/think2drive (+ Fig. 2)
 	$(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/constant_velocity
 	$(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_REFS)/expert
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \

@@ -1,4 +1,5 @@
-# Think2Drive's Table 2 on drivelab's straight roads (Li et al. 2024, Sec. 4.4;
+# Think2Drive's Table 1 (Tab. 1: DS and weighted DS, Roach against Think2Drive) on drivelab's
+# straight roads (Li et al. 2024, Sec. 4.4;
 # docs/results-think2drive.md): the Dreamer planner against model-free SAC (the paper's Roach
 # row: its model-free baseline with everything else the same), both trained for the same
 # wall-clock budget (dreamer.time_budget_s: 30 minutes at small) on the five straight-road
@@ -33,11 +34,11 @@ report:
   runs: outputs/sweeps/think2drive-{scale}
   command: make dreamer-study SCALE={scale}
   tables:
-    table2:
+    table1:  # the paper's Tab. 1 (its Tab. 2 is CARLA's per-scenario success)
       kind: ablation
-      title: "Think2Drive Table 2 on the straight roads: per-scenario success (%) of Dreamer and model-free SAC trained for the same wall-clock budget, DS, SR and the weighted DS (Eq. 7); mean, std and 95% CI over 3 seeds; paper_*: the paper's Table 1 rows (CARLA, not comparable in value)"
+      title: "Think2Drive Table 1 on the straight roads: per-scenario success (%) of Dreamer and model-free SAC trained for the same wall-clock budget, DS, SR and the weighted DS (Eq. 7); mean, std and 95% CI over 3 seeds; paper_*: the paper's Table 1 rows (CARLA, not comparable in value)"
       out: results/think2drive
-      file: table2
+      file: table1
       digits: 1
       label_columns: [model]
       reference: {select: {experiment: think2drive/dreamer}}

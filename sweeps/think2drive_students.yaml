@@ -46,4 +46,6 @@ report:
         - {column: speed_limit, path: per_scenario.speed_limit.success_rate, scale: 100.0}
       rows:
         - {select: {student: rule}, student: "trained on the rule-based expert's data"}
-        - {select: {student: dreamer}, student: "trained on the Dreamer's data (Think2Drive+TCP)"}
+        # paper_*: the paper's Tab. 1 row "Think2Drive+TCP" (TCP on 200K frames of the Think2Drive
+        # expert, raw sensors; CARLA, not comparable in value): DS, weighted DS, route completion
+        - {select: {student: dreamer}, student: "trained on the Dreamer's data (Think2Drive+TCP)", paper: {ds: 36.40, ds_std: 12.23, wds: 29.6, wds_std: 0.2, rc: 85.88, rc_std: 8.26}}

@@ -202,7 +202,7 @@ def test_study_jobs_and_the_report_compare_dreamer_with_sac(tmp_path):
         assert result["train"]["train_seconds"] > 0
     rep = run_report(sweep, runs, tmp_path)
     assert rep.returncode == 0, rep.stderr[-3000:]
-    table = pd.read_csv(tmp_path / "results" / "think2drive" / "table2.csv")
+    table = pd.read_csv(tmp_path / "results" / "think2drive" / "table1.csv")
     assert {"main_road_merge_mean", "speed_limit_mean", "wds_mean", "ds_mean"} <= set(table.columns)
     dreamer = table[table["model"].str.startswith("Think2Drive")].iloc[0]
     assert dreamer["paper_ds"] == pytest.approx(83.8)

@@ -1,5 +1,5 @@
 # @package _global_
-# Think2Drive's model-free baseline (its Table 2 row "Roach": PPO with everything else the
+# Think2Drive's model-free baseline (its Table 1 row "Roach": PPO with everything else the
 # same): SAC (drivelab-stf) on the same env, reward (Eq. 8), scenarios and wall-clock budget
 # as experiment=think2drive/dreamer. SAC reads the kinematic state (ego, goal, neighbours),
 # not the BEV. Needs drivelab-stf installed (make setup installs every plugin).
