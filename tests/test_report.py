@@ -198,6 +198,8 @@ NEW_TABLE4_COLUMNS = [
     "ds_diff_n_pairs",
     "ds_diff_n_seeds",
     "ds_diff_significant",
+    "ds_diff_seed_p",
+    "ds_diff_verdict",
 ]
 T975_2 = 4.302653  # Student t, 0.975 quantile, df = 2 (= 0.95 / sqrt(2 * 0.975 * 0.025))
 ALT = np.array([1.0, -1.0] * 5)  # zero-mean episode pattern over 10 episodes
@@ -305,7 +307,10 @@ def test_table4_confidence_intervals_and_paired_differences(tmp_path):
     tp = by["tp_moe"]
     assert tp["ds_diff_mean"] == pytest.approx(10.0)
     assert tp["ds_diff_ci_low"] < 10.0 < tp["ds_diff_ci_high"] and tp["ds_diff_ci_low"] > 0
-    assert bool(tp["ds_diff_significant"]) is True
+    # a clear difference, but 3 seeds < MIN_SEEDS: undecided (the bootstrap excludes 0)
+    assert bool(tp["ds_diff_significant"]) is False and tp["ds_diff_verdict"] == "undecided"
+    t = 10.0 / (1.0 / np.sqrt(3))  # df = 2: two-sided p = 1 - t / sqrt(2 + t^2)
+    assert tp["ds_diff_seed_p"] == pytest.approx(1 - t / np.sqrt(2 + t * t), abs=1e-4)
     assert tp["ds_diff_n_pairs"] == 28 and tp["ds_diff_n_seeds"] == 3
     seed_half = T975_2 * 1.0 / np.sqrt(3)  # per-seed mean differences 9, 10, 11
     assert (tp["ds_diff_seed_ci_low"], tp["ds_diff_seed_ci_high"]) == pytest.approx(
@@ -328,13 +333,14 @@ def test_table4_confidence_intervals_and_paired_differences(tmp_path):
     assert f"| 65.0 ± 5.0 [{65 - half:.1f}, {65 + half:.1f}] |" in md
     assert "| [33.2, 66.8] |" in md  # SR's Wilson interval beside it
     lines = md.splitlines()
-    sig = [ln for ln in lines if ln.startswith("- KTP + E-MoE − ")]
-    assert len(sig) == 2 and sig[0].startswith("- KTP + E-MoE − KTP + single: +3.0 DS [")
-    assert sig[1].startswith("- KTP + E-MoE − TP + MoE: +10.0 DS [")
-    assert "28 pairs, 3 seeds" in sig[1]
-    not_sig = next(ln for ln in lines if ln.startswith("- Not significant"))
-    assert "KTP + E-MoE vs no history + single (+0.0 DS [" in not_sig
-    assert "TP + MoE" not in not_sig
+    assert "- No difference is decided." in lines  # 3 seeds at most: nothing is decided
+    undecided = next(ln for ln in lines if ln.startswith("- Undecided"))
+    assert "KTP + E-MoE vs TP + MoE (+10.0 DS, seed t [" in undecided
+    assert "p = 0.003; bootstrap [" in undecided and "undecided (3 seeds < 5)" in undecided
+    assert "KTP + E-MoE vs KTP + single (+3.0 DS, seed t – (one seed)" in undecided
+    assert "undecided (1 seed < 5)" in undecided
+    assert "KTP + E-MoE vs no history + single (+0.0 DS, seed t [" in undecided
+    assert "| undecided |" in md and "at least 5 paired" in md
     unpaired = next(ln for ln in lines if ln.startswith("- Not compared"))
     assert "TP + single" in unpaired and "no history + MoE" in unpaired
     t2 = pd.read_csv(written["table2"])  # per ability: t interval and pooled Wilson
@@ -376,13 +382,15 @@ def test_k2k3_curves_pair_against_the_full_models_point(tmp_path):
     k3 = pd.read_csv(written["k3"]).set_index("k3")
     assert np.isnan(k2.loc[3, "ds_diff_mean"]) and np.isnan(k3.loc[2, "ds_diff_mean"])
     assert k2.loc[1, "ds_diff_mean"] == pytest.approx(10.0)
-    assert bool(k2.loc[1, "ds_diff_significant"]) is True
+    assert bool(k2.loc[1, "ds_diff_significant"]) is False  # one seed: undecided
+    assert k2.loc[1, "ds_diff_verdict"] == "undecided" and np.isnan(k2.loc[1, "ds_diff_seed_p"])
     assert k3.loc[4, "ds_diff_mean"] == pytest.approx(20.0)
     assert k3.loc[1, "ds_diff_n_pairs"] == 10 and k3.loc[1, "ds_diff_n_seeds"] == 1
     assert k2[["ds_ci_low", "ds_diff_seed_ci_low"]].isna().all().all()  # one seed each
     md = written["k2"].with_suffix(".md").read_text()
-    assert "- k2 = 3 − k2 = 1: +10.0 DS [" in md
-    assert "Not significant" in md and "k2 = 3 vs k2 = 5 (+1.0 DS [" in md
+    assert "- No difference is decided." in md
+    assert "k2 = 3 vs k2 = 1 (+10.0 DS, seed t – (one seed), p –; bootstrap [" in md
+    assert "undecided (1 seed < 5)" in md and "k2 = 3 vs k2 = 5 (+1.0 DS, seed t" in md
 
 
 def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_path):
@@ -448,7 +456,7 @@ def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_pat
 
 def test_table4_contrasts_pair_one_component_against_another(tmp_path):
     runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
-    base = {k: 50.0 + 3 * k + 2 * ALT for k in range(3)}
+    base = {k: 50.0 + 3 * k + 2 * ALT for k in range(5)}  # MIN_SEEDS seeds
     for k, eps in base.items():  # KTP - TP (single decoder): 4 + 0.5 ALT on every seed
         _job(
             runs,
@@ -480,14 +488,18 @@ def test_table4_contrasts_pair_one_component_against_another(tmp_path):
     ktp_tp = df.loc["KTP − TP (single decoder)"]
     assert ktp_tp["ds_diff_mean"] == pytest.approx(4.0)
     assert 0 < ktp_tp["ds_diff_ci_low"] < 4.0 < ktp_tp["ds_diff_ci_high"]
-    assert bool(ktp_tp["ds_diff_significant"]) is True and ktp_tp["ds_diff_n_pairs"] == 30
+    assert bool(ktp_tp["ds_diff_significant"]) is True and ktp_tp["ds_diff_n_pairs"] == 50
+    assert ktp_tp["ds_diff_verdict"] == "a > b" and ktp_tp["ds_diff_seed_p"] == 0.0
     moe = df.loc["MoE − single (TP)"]
     assert moe["ds_diff_mean"] == pytest.approx(0.0, abs=1e-9)
-    assert bool(moe["ds_diff_significant"]) is False
+    assert bool(moe["ds_diff_significant"]) is False and moe["ds_diff_verdict"] == "undecided"
     assert np.isnan(df.loc["TP − no history (single decoder)"]["ds_diff_mean"])  # no jobs
     lines = written["table4"].with_suffix(".md").read_text().splitlines()
     line = next(ln for ln in lines if ln.startswith("- KTP − TP (single decoder): "))
-    assert line.startswith("- KTP − TP (single decoder): +4.0 DS [") and "] * (30 pairs" in line
+    assert line.startswith("- KTP − TP (single decoder): +4.0 DS, seed t [4.0, 4.0], p < 0.001;")
+    assert line.endswith("] * (50 pairs, 5 seeds) → a > b")
+    line = next(ln for ln in lines if ln.startswith("- MoE − single (TP): "))
+    assert line.endswith("(50 pairs, 5 seeds) → undecided (the seed t CI includes 0)")
     assert any(ln.startswith("- TP − no history (single decoder): not compared") for ln in lines)
 
 
@@ -502,11 +514,11 @@ def test_open_loop_contrasts_pair_each_metric_by_training_seed(tmp_path):
     # oxav Table 4 (closed_loop: false): per-seed differences of FDE and TR, t interval
     runs = tmp_path / "outputs/sweeps/oxav_table4-smoke"
     for post, fde_shift, tr_noise in (
-        ("none", 0.0, (0.0, 0.0, 0.0)),
-        ("synth", 0.5, (0.01, -0.01, 0.0)),
-        ("plan", 0.0, (0.3, -0.3, 0.0)),
+        ("none", 0.0, (0.0,) * 5),
+        ("synth", 0.5, (0.01, -0.01, 0.0, 0.01, -0.01)),
+        ("plan", 0.0, (0.3, -0.3, 0.0, 0.3, -0.3)),
     ):
-        for seed in range(3):
+        for seed in range(5):  # MIN_SEEDS post-training seeds
             job = runs / post / f"seed_{seed}"
             job.mkdir(parents=True)
             (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
@@ -527,14 +539,21 @@ def test_open_loop_contrasts_pair_each_metric_by_training_seed(tmp_path):
     written = report(ROOT / "sweeps/oxav_table4.yaml", "smoke", root=tmp_path)
     df = pd.read_csv(written["table4_contrasts"]).set_index("contrast")
     synth = df.loc["synth − none"]
-    assert synth["fde_diff_mean"] == pytest.approx(0.5) and synth["fde_diff_n_seeds"] == 3
+    assert synth["fde_diff_mean"] == pytest.approx(0.5) and synth["fde_diff_n_seeds"] == 5
     assert synth["fde_diff_ci_low"] == pytest.approx(0.5)  # the same shift on every seed
-    assert bool(synth["fde_diff_significant"]) is True
+    assert bool(synth["fde_diff_significant"]) is True and synth["fde_diff_verdict"] == "a > b"
     assert bool(synth["tr_diff_significant"]) is False  # +-0.01 around 0
+    assert synth["tr_diff_verdict"] == "undecided" and synth["tr_diff_seed_p"] > 0.5
     plan = df.loc["plan − none"]
     assert plan["tr_diff_mean"] == pytest.approx(0.0, abs=1e-9)
     assert plan["tr_diff_ci_low"] < -0.3 and plan["tr_diff_ci_high"] > 0.3
     assert "ds_diff_mean" not in df.columns  # no closed loop in this table
     md = written["table4"].with_suffix(".md").read_text()
-    assert "- synth − none: fde +0.50 [+0.50, +0.50] *; tr +0.00" in md
+    assert "- synth − none: fde +0.50 [+0.50, +0.50] * p < 0.001 (5 seeds) → a > b; tr +0.00" in md
+    assert list(df.columns)[-4:] == [
+        "fde_diff_seed_p",
+        "fde_diff_verdict",
+        "tr_diff_seed_p",
+        "tr_diff_verdict",
+    ]  # the new columns after the old ones
     assert "- percep − none: fde not compared" in md  # no percep jobs
