@@ -90,6 +90,9 @@ report:
       file: obstacles_ac
       digits: 2
       label_columns: [model]
+      # one obstacle job drives the three setups: DS, SR, MA and every paired difference from
+      # this setup's episodes alone (its per_scenario table), not the jobs' pooled overall
+      scenarios: [stf_obstacles_ac]
       reference: {select: {experiment: stf_sac/stf, env: stf_obstacles}}
       metrics:
         - {column: success, path: per_scenario.stf_obstacles_ac.success_rate, scale: 100.0}
@@ -111,6 +114,9 @@ report:
       file: obstacles_acd
       digits: 2
       label_columns: [model]
+      # one obstacle job drives the three setups: DS, SR, MA and every paired difference from
+      # this setup's episodes alone (its per_scenario table), not the jobs' pooled overall
+      scenarios: [stf_obstacles_acd]
       reference: {select: {experiment: stf_sac/stf, env: stf_obstacles}}
       metrics:
         - {column: success, path: per_scenario.stf_obstacles_acd.success_rate, scale: 100.0}
@@ -132,6 +138,9 @@ report:
       file: obstacles_abcd
       digits: 2
       label_columns: [model]
+      # one obstacle job drives the three setups: DS, SR, MA and every paired difference from
+      # this setup's episodes alone (its per_scenario table), not the jobs' pooled overall
+      scenarios: [stf_obstacles_abcd]
       reference: {select: {experiment: stf_sac/stf, env: stf_obstacles}}
       metrics:
         - {column: success, path: per_scenario.stf_obstacles_abcd.success_rate, scale: 100.0}

@@ -557,3 +557,107 @@ def test_open_loop_contrasts_pair_each_metric_by_training_seed(tmp_path):
         "tr_diff_verdict",
     ]  # the new columns after the old ones
     assert "- percep − none: fde not compared" in md  # no percep jobs
+
+
+SETUPS = ("stf_obstacles_ac", "stf_obstacles_acd", "stf_obstacles_abcd")
+
+
+def _obstacle_job(runs: Path, model: str, seed: int, ds: dict[str, float], wins: dict) -> None:
+    """An STF-SAC obstacle job: one evaluation of the three setups, 4 episodes each (setup
+    ``s``: DS ``ds[s]`` on every episode, the first ``wins[s]`` successes)."""
+    episodes = [
+        {
+            "scenario": s,
+            "seed": 1000 + i,
+            "driving_score": ds[s],
+            "success": i < wins[s],
+            "route_completion": 1.0,
+            "crashed": i >= wins[s],
+        }
+        for s in SETUPS
+        for i in range(4)
+    ]
+    per_scenario = {
+        s: {
+            "driving_score": ds[s],
+            "success_rate": wins[s] / 4,
+            "crash_rate": 1 - wins[s] / 4,
+            "overtime_rate": 0.0,
+            "avg_reward": 10.0,
+            "avg_time": 5.0,
+            "episodes": 4,
+        }
+        for s in SETUPS
+    }
+    pooled_sr = sum(wins.values()) / 12
+    job = runs / "stf_obstacles" / model / f"seed_{seed}"
+    job.mkdir(parents=True)
+    (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
+    result = {
+        "experiment": f"stf_sac/{model}",
+        "seed": seed,
+        "overrides": {"experiment": f"stf_sac/{model}", "env": "stf_obstacles", "seed": str(seed)},
+        "overall": {
+            "driving_score": sum(ds.values()) / 3,
+            "success_rate": pooled_sr,
+            "multi_ability": pooled_sr,
+            "episodes": 12,
+        },
+        "per_scenario": per_scenario,
+        "episodes": episodes,
+    }
+    (job / "result.json").write_text(json.dumps(result))
+
+
+def test_stf_sac_obstacle_tables_read_their_own_setup_not_the_pooled_overall(tmp_path):
+    runs = tmp_path / "outputs/sweeps/stf_sac-smoke"
+    for seed in range(5):
+        _obstacle_job(
+            runs, "stf", seed, {"stf_obstacles_ac": 90.0, "stf_obstacles_acd": 70.0,
+                                "stf_obstacles_abcd": 50.0 + seed},
+            {"stf_obstacles_ac": 4, "stf_obstacles_acd": 3, "stf_obstacles_abcd": 1},
+        )  # fmt: skip
+        _obstacle_job(
+            runs, "none", seed, {"stf_obstacles_ac": 80.0, "stf_obstacles_acd": 72.0,
+                                 "stf_obstacles_abcd": 50.0},
+            {"stf_obstacles_ac": 2, "stf_obstacles_acd": 3, "stf_obstacles_abcd": 1},
+        )  # fmt: skip
+    written = report(ROOT / "sweeps/stf_sac.yaml", "smoke", root=tmp_path)
+    ac = pd.read_csv(written["obstacles_ac"]).set_index("model")
+    stf, none = ac.loc["STF-SAC (ours)"], ac.loc["SAC, no predictor (not in the paper)"]
+    assert stf["ds_mean"] == pytest.approx(90.0) and stf["sr_mean"] == pytest.approx(100.0)
+    assert stf["sr_mean"] == stf["success_mean"] and stf["ma_mean"] == pytest.approx(100.0)
+    assert none["sr_mean"] == pytest.approx(50.0) == none["success_mean"]
+    assert none["n_episodes"] == 20  # 4 episodes of this setup x 5 seeds, not 12 x 5
+    assert none["ds_diff_mean"] == pytest.approx(10.0) and none["ds_diff_n_pairs"] == 20
+    assert none["ds_diff_verdict"] == "a > b"  # the same +10 on 5 seeds
+    acd = pd.read_csv(written["obstacles_acd"]).set_index("model")
+    assert acd.loc["STF-SAC (ours)", "ds_mean"] == pytest.approx(70.0)
+    assert acd.loc["SAC, no predictor (not in the paper)", "ds_diff_mean"] == pytest.approx(-2.0)
+    abcd = pd.read_csv(written["obstacles_abcd"]).set_index("model")
+    assert abcd.loc["STF-SAC (ours)", "ds_mean"] == pytest.approx(52.0)
+    assert abcd.loc["STF-SAC (ours)", "sr_mean"] == pytest.approx(25.0)
+    contrast = pd.read_csv(written["obstacles_ac_contrasts"]).iloc[0]
+    assert contrast["ds_diff_mean"] == pytest.approx(10.0) and contrast["ds_diff_n_pairs"] == 20
+    assert contrast["success_diff_mean"] == pytest.approx(50.0)
+
+
+def test_a_scenario_subset_weighs_episodes_and_averages_its_abilities():
+    from drivelab.commands.reporting.jobs import restricted_overall
+
+    def table(ds: float, sr: float, n: int) -> dict:
+        return {"driving_score": ds, "success_rate": sr, "crash_rate": 1 - sr, "episodes": n}
+
+    per = {
+        "cut_in": table(80.0, 1.0, 2),
+        "hard_brake": table(50.0, 0.0, 6),
+        "intersection": table(60.0, 0.5, 4),
+    }
+    got = restricted_overall(per, ["cut_in", "hard_brake", "intersection"])
+    assert got["episodes"] == 12 and got["driving_score"] == pytest.approx((160 + 300 + 240) / 12)
+    assert got["success_rate"] == pytest.approx(4 / 12)
+    # emergency_brake (cut_in + hard_brake: 2 of 8) and give_way (2 of 4): mean 0.375
+    assert got["multi_ability"] == pytest.approx((2 / 8 + 2 / 4) / 2)
+    assert restricted_overall(per, ["cut_in", "missing"]) == {}
+    unknown = {**per, "nope": per["cut_in"]}
+    assert restricted_overall(unknown, ["cut_in", "nope"])["multi_ability"] is None
