@@ -45,6 +45,8 @@ report:
         - {column: tr, path: openloop.trust_region.overall.score}
       reference: {experiment: oxav/diffusion_ltf, variant: n10}
       bootstrap: {resamples: 10000, seed: 0}
+      # the contrasts pair these columns by training seed too (the doc quotes their intervals)
+      contrast_metrics: [fde, tr]
       rows:
         - {experiment: oxav/ltf, method: LTF, label: LTF, paper: {fde: 5.77, rfs: 7.91}}
         - {experiment: oxav/diffusion_ltf, method: DiffusionLTF, label: DiffusionLTF, paper: {fde: 5.80, rfs: 7.88}}

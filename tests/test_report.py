@@ -661,3 +661,118 @@ def test_a_scenario_subset_weighs_episodes_and_averages_its_abilities():
     assert restricted_overall(per, ["cut_in", "missing"]) == {}
     unknown = {**per, "nope": per["cut_in"]}
     assert restricted_overall(unknown, ["cut_in", "nope"])["multi_ability"] is None
+
+
+def _closed_loop_job(runs: Path, name: str, result: dict, level: float, seed: int) -> None:
+    """A finished job with 6 episodes of DS ``level + seed`` (+-1) and ``result``'s fields."""
+    eps = list(level + seed + np.array([1.0, -1.0] * 3))
+    episodes = [
+        {
+            "scenario": "cut_in",
+            "seed": 100 + i,
+            "driving_score": d,
+            "success": True,
+            "route_completion": 1.0,
+            "crashed": False,
+        }
+        for i, d in enumerate(eps)
+    ]
+    overall = {"driving_score": float(np.mean(eps)), "success_rate": 1.0, "multi_ability": 1.0}
+    job = runs / name
+    job.mkdir(parents=True)
+    (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
+    (job / "result.json").write_text(
+        json.dumps(
+            {"seed": seed, **result, "overall": {**overall, "episodes": 6}, "episodes": episodes}
+        )
+    )
+
+
+def _openloop(fde: float, tr: float) -> dict:
+    return {"overall": {"fde": fde}, "trust_region": {"overall": {"score": tr}}}
+
+
+def test_oxav_table2_contrasts_pair_fde_and_tr_by_seed(tmp_path):
+    runs = tmp_path / "outputs/sweeps/oxav_table2-smoke"
+    for seed in range(5):
+        for exp, fde, tr in (("ltf", 5.9, 7.80), ("diffusion_ltf", 5.8, 7.85)):
+            result = {
+                "experiment": f"oxav/{exp}",
+                "overrides": {"experiment": f"oxav/{exp}", "seed": str(seed)},
+                "openloop": _openloop(fde + 0.1 * seed, tr + 0.01 * seed),
+            }
+            if exp == "diffusion_ltf":  # ensembling: the same checkpoint, other planner args
+                result["variants"] = {
+                    f"n{n}": {
+                        "overall": {"driving_score": 60.0 + n, "success_rate": 1.0},
+                        "openloop": _openloop(5.7 + 0.1 * seed - 0.01 * n, 7.9 + 0.01 * seed),
+                    }
+                    for n in (1, 2, 5, 10)
+                }
+            _closed_loop_job(runs, f"{exp}/seed_{seed}", result, 60.0, seed)
+    written = report(ROOT / "sweeps/oxav_table2.yaml", "smoke", root=tmp_path)
+    df = pd.read_csv(written["table2_contrasts"]).set_index("contrast")
+    d = df.loc["DiffusionLTF − LTF"]
+    assert d["fde_diff_mean"] == pytest.approx(-0.1) and d["fde_diff_n_seeds"] == 5
+    assert d["fde_diff_verdict"] == "a < b" and d["fde_diff_ci_high"] < 0
+    assert d["tr_diff_mean"] == pytest.approx(0.05) and d["tr_diff_verdict"] == "a > b"
+    n10 = df.loc["N=10 − N=1"]
+    assert n10["fde_diff_mean"] == pytest.approx(-0.09)  # the variants' own open-loop numbers
+    assert {"fde_diff_seed_p", "tr_diff_seed_p"} <= set(df.columns)
+    md = written["table2"].with_suffix(".md").read_text()
+    line = next(ln for ln in md.splitlines() if ln.startswith("- DiffusionLTF − LTF: "))
+    assert "; fde -0.10 [" in line and "(5 seeds) → a < b" in line
+    assert "; tr +0.05 [" in line and line.endswith("(5 seeds) → a > b")
+
+
+def test_tex_table2_has_the_papers_columns_in_ability_order(tmp_path):
+    runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
+    _job(runs, "a", "tex_table4/ktp_emoe", 0, 60.0, 0.5, 0.4, n_episodes=4)
+    _job(runs, "b", "tex_table4/tp_moe", 0, 50.0, 0.25, 0.3, n_episodes=4)
+    written = report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
+    t2 = pd.read_csv(written["table2"])
+    paper = [c for c in t2.columns if c.startswith("paper_")]
+    assert paper == [
+        "paper_merging",
+        "paper_overtaking",
+        "paper_emergency_brake",
+        "paper_give_way",
+        "paper_traffic_sign",
+        "paper_mean",
+    ]
+    assert list(t2.columns).index("paper_merging") == list(t2.columns).index("n_seeds") + 1
+    full = t2.set_index("method").loc["KTP + E-MoE"]
+    assert full[paper].tolist() == pytest.approx([32.22, 37.50, 50.00, 50.00, 55.77, 45.09])
+    tp = t2.set_index("method").loc["TP + MoE"]
+    assert tp["paper_mean"] == pytest.approx(33.59) and tp[paper[:5]].isna().all()
+    with pytest.raises(DrivelabError, match="not abilities"):
+        from drivelab.commands.reporting.tables import abilities_table
+
+        abilities_table([], {"rows": [{"experiment": "x", "paper": {"merge": 1.0}}]})
+
+
+def test_think2drive_tables_are_the_papers_table1_and_the_students_tcp_row(tmp_path):
+    runs = tmp_path / "outputs/sweeps/think2drive-smoke"
+    for exp in ("dreamer", "sac"):
+        result = {
+            "experiment": f"think2drive/{exp}",
+            "overrides": {"experiment": f"think2drive/{exp}", "seed": "0"},
+        }
+        _closed_loop_job(runs, f"{exp}/seed_0", result, 50.0, 0)
+    written = report(ROOT / "sweeps/think2drive.yaml", "smoke", root=tmp_path)
+    assert written["table1"].name == "table1.csv" and "table2" not in written
+    md = written["table1"].with_suffix(".md").read_text()
+    assert md.startswith("# Think2Drive Table 1 on the straight roads")
+    runs = tmp_path / "outputs/sweeps/think2drive_students-smoke"
+    for student in ("rule", "dreamer"):
+        result = {"overrides": {"student": student, "seed": "0"}}
+        _closed_loop_job(runs, f"{student}/seed_0", result, 40.0, 0)
+    df = pd.read_csv(
+        report(ROOT / "sweeps/think2drive_students.yaml", "smoke", root=tmp_path)["students"]
+    )
+    tcp = df[df["student"].str.contains("Think2Drive\\+TCP")].iloc[0]
+    assert (tcp["paper_ds"], tcp["paper_wds"], tcp["paper_rc"]) == pytest.approx(
+        (36.40, 29.6, 85.88)
+    )
+    assert (tcp["paper_ds_std"], tcp["paper_wds_std"]) == pytest.approx((12.23, 0.2))
+    assert np.isnan(df[df["student"].str.contains("rule-based")].iloc[0]["paper_ds"])
