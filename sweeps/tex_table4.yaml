@@ -59,9 +59,14 @@ report:
       title: "TEX-Drive Table 2: success rate per ability (%) and their mean"
       out: results/tex_table2
       label_columns: [method]
+      # paper_*: the paper's Table 2 (Merging, Overtaking, Em-Brake, Give Way, Traffic Sign,
+      # Mean: drivelab.sim.base.ABILITIES' order) gives TEX-Drive's row only; TP + MoE's mean
+      # is its Multi-Ability in Table 4 (the same mean: TEX-Drive's 45.09 is in both)
       rows:
-        - {experiment: tex_table4/tp_moe, method: TP + MoE}
-        - {experiment: tex_table4/ktp_emoe, method: KTP + E-MoE}
+        - {experiment: tex_table4/tp_moe, method: TP + MoE, paper: {mean: 33.59}}
+        - experiment: tex_table4/ktp_emoe
+          method: KTP + E-MoE
+          paper: {merging: 32.22, overtaking: 37.50, emergency_brake: 50.00, give_way: 50.00, traffic_sign: 55.77, mean: 45.09}
     table3:
       kind: specialization
       title: "TEX-Drive Table 3: expert specialisation (normalised entropies, persistence in planning steps)"
