@@ -77,7 +77,8 @@ the tables again from the records alone, no runs needed: the record of each tabl
 from ``DIR/<last part of its out>/<file>_jobs.json`` (``docs/results`` holds the committed
 ones), the tables are written where ``--out`` says (default: their ``out``), e.g.
 ``python -m drivelab.report sweeps/tex_table4.yaml --from-records docs/results --out /tmp/t``;
-tables without a record are skipped with a note, and the routing figures need the runs.
+the scale in titles and commands is the record's (``--scale`` is not read); tables without
+a record are skipped with a note, and the routing figures need the runs.
 """
 
 from __future__ import annotations
