@@ -198,6 +198,8 @@ NEW_TABLE4_COLUMNS = [
     "ds_diff_n_pairs",
     "ds_diff_n_seeds",
     "ds_diff_significant",
+    "ds_diff_seed_p",
+    "ds_diff_verdict",
 ]
 T975_2 = 4.302653  # Student t, 0.975 quantile, df = 2 (= 0.95 / sqrt(2 * 0.975 * 0.025))
 ALT = np.array([1.0, -1.0] * 5)  # zero-mean episode pattern over 10 episodes
@@ -305,7 +307,10 @@ def test_table4_confidence_intervals_and_paired_differences(tmp_path):
     tp = by["tp_moe"]
     assert tp["ds_diff_mean"] == pytest.approx(10.0)
     assert tp["ds_diff_ci_low"] < 10.0 < tp["ds_diff_ci_high"] and tp["ds_diff_ci_low"] > 0
-    assert bool(tp["ds_diff_significant"]) is True
+    # a clear difference, but 3 seeds < MIN_SEEDS: undecided (the bootstrap excludes 0)
+    assert bool(tp["ds_diff_significant"]) is False and tp["ds_diff_verdict"] == "undecided"
+    t = 10.0 / (1.0 / np.sqrt(3))  # df = 2: two-sided p = 1 - t / sqrt(2 + t^2)
+    assert tp["ds_diff_seed_p"] == pytest.approx(1 - t / np.sqrt(2 + t * t), abs=1e-4)
     assert tp["ds_diff_n_pairs"] == 28 and tp["ds_diff_n_seeds"] == 3
     seed_half = T975_2 * 1.0 / np.sqrt(3)  # per-seed mean differences 9, 10, 11
     assert (tp["ds_diff_seed_ci_low"], tp["ds_diff_seed_ci_high"]) == pytest.approx(
@@ -328,13 +333,14 @@ def test_table4_confidence_intervals_and_paired_differences(tmp_path):
     assert f"| 65.0 ± 5.0 [{65 - half:.1f}, {65 + half:.1f}] |" in md
     assert "| [33.2, 66.8] |" in md  # SR's Wilson interval beside it
     lines = md.splitlines()
-    sig = [ln for ln in lines if ln.startswith("- KTP + E-MoE − ")]
-    assert len(sig) == 2 and sig[0].startswith("- KTP + E-MoE − KTP + single: +3.0 DS [")
-    assert sig[1].startswith("- KTP + E-MoE − TP + MoE: +10.0 DS [")
-    assert "28 pairs, 3 seeds" in sig[1]
-    not_sig = next(ln for ln in lines if ln.startswith("- Not significant"))
-    assert "KTP + E-MoE vs no history + single (+0.0 DS [" in not_sig
-    assert "TP + MoE" not in not_sig
+    assert "- No difference is decided." in lines  # 3 seeds at most: nothing is decided
+    undecided = next(ln for ln in lines if ln.startswith("- Undecided"))
+    assert "KTP + E-MoE vs TP + MoE (+10.0 DS, seed t [" in undecided
+    assert "p = 0.003; bootstrap [" in undecided and "undecided (3 seeds < 5)" in undecided
+    assert "KTP + E-MoE vs KTP + single (+3.0 DS, seed t – (one seed)" in undecided
+    assert "undecided (1 seed < 5)" in undecided
+    assert "KTP + E-MoE vs no history + single (+0.0 DS, seed t [" in undecided
+    assert "| undecided |" in md and "at least 5 paired" in md
     unpaired = next(ln for ln in lines if ln.startswith("- Not compared"))
     assert "TP + single" in unpaired and "no history + MoE" in unpaired
     t2 = pd.read_csv(written["table2"])  # per ability: t interval and pooled Wilson
@@ -376,13 +382,15 @@ def test_k2k3_curves_pair_against_the_full_models_point(tmp_path):
     k3 = pd.read_csv(written["k3"]).set_index("k3")
     assert np.isnan(k2.loc[3, "ds_diff_mean"]) and np.isnan(k3.loc[2, "ds_diff_mean"])
     assert k2.loc[1, "ds_diff_mean"] == pytest.approx(10.0)
-    assert bool(k2.loc[1, "ds_diff_significant"]) is True
+    assert bool(k2.loc[1, "ds_diff_significant"]) is False  # one seed: undecided
+    assert k2.loc[1, "ds_diff_verdict"] == "undecided" and np.isnan(k2.loc[1, "ds_diff_seed_p"])
     assert k3.loc[4, "ds_diff_mean"] == pytest.approx(20.0)
     assert k3.loc[1, "ds_diff_n_pairs"] == 10 and k3.loc[1, "ds_diff_n_seeds"] == 1
     assert k2[["ds_ci_low", "ds_diff_seed_ci_low"]].isna().all().all()  # one seed each
     md = written["k2"].with_suffix(".md").read_text()
-    assert "- k2 = 3 − k2 = 1: +10.0 DS [" in md
-    assert "Not significant" in md and "k2 = 3 vs k2 = 5 (+1.0 DS [" in md
+    assert "- No difference is decided." in md
+    assert "k2 = 3 vs k2 = 1 (+10.0 DS, seed t – (one seed), p –; bootstrap [" in md
+    assert "undecided (1 seed < 5)" in md and "k2 = 3 vs k2 = 5 (+1.0 DS, seed t" in md
 
 
 def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_path):
@@ -448,7 +456,7 @@ def test_episode_records_score_like_aggregate_and_old_jobs_use_eval_json(tmp_pat
 
 def test_table4_contrasts_pair_one_component_against_another(tmp_path):
     runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
-    base = {k: 50.0 + 3 * k + 2 * ALT for k in range(3)}
+    base = {k: 50.0 + 3 * k + 2 * ALT for k in range(5)}  # MIN_SEEDS seeds
     for k, eps in base.items():  # KTP - TP (single decoder): 4 + 0.5 ALT on every seed
         _job(
             runs,
@@ -480,14 +488,18 @@ def test_table4_contrasts_pair_one_component_against_another(tmp_path):
     ktp_tp = df.loc["KTP − TP (single decoder)"]
     assert ktp_tp["ds_diff_mean"] == pytest.approx(4.0)
     assert 0 < ktp_tp["ds_diff_ci_low"] < 4.0 < ktp_tp["ds_diff_ci_high"]
-    assert bool(ktp_tp["ds_diff_significant"]) is True and ktp_tp["ds_diff_n_pairs"] == 30
+    assert bool(ktp_tp["ds_diff_significant"]) is True and ktp_tp["ds_diff_n_pairs"] == 50
+    assert ktp_tp["ds_diff_verdict"] == "a > b" and ktp_tp["ds_diff_seed_p"] == 0.0
     moe = df.loc["MoE − single (TP)"]
     assert moe["ds_diff_mean"] == pytest.approx(0.0, abs=1e-9)
-    assert bool(moe["ds_diff_significant"]) is False
+    assert bool(moe["ds_diff_significant"]) is False and moe["ds_diff_verdict"] == "undecided"
     assert np.isnan(df.loc["TP − no history (single decoder)"]["ds_diff_mean"])  # no jobs
     lines = written["table4"].with_suffix(".md").read_text().splitlines()
     line = next(ln for ln in lines if ln.startswith("- KTP − TP (single decoder): "))
-    assert line.startswith("- KTP − TP (single decoder): +4.0 DS [") and "] * (30 pairs" in line
+    assert line.startswith("- KTP − TP (single decoder): +4.0 DS, seed t [4.0, 4.0], p < 0.001;")
+    assert line.endswith("] * (50 pairs, 5 seeds) → a > b")
+    line = next(ln for ln in lines if ln.startswith("- MoE − single (TP): "))
+    assert line.endswith("(50 pairs, 5 seeds) → undecided (the seed t CI includes 0)")
     assert any(ln.startswith("- TP − no history (single decoder): not compared") for ln in lines)
 
 
@@ -502,11 +514,11 @@ def test_open_loop_contrasts_pair_each_metric_by_training_seed(tmp_path):
     # oxav Table 4 (closed_loop: false): per-seed differences of FDE and TR, t interval
     runs = tmp_path / "outputs/sweeps/oxav_table4-smoke"
     for post, fde_shift, tr_noise in (
-        ("none", 0.0, (0.0, 0.0, 0.0)),
-        ("synth", 0.5, (0.01, -0.01, 0.0)),
-        ("plan", 0.0, (0.3, -0.3, 0.0)),
+        ("none", 0.0, (0.0,) * 5),
+        ("synth", 0.5, (0.01, -0.01, 0.0, 0.01, -0.01)),
+        ("plan", 0.0, (0.3, -0.3, 0.0, 0.3, -0.3)),
     ):
-        for seed in range(3):
+        for seed in range(5):  # MIN_SEEDS post-training seeds
             job = runs / post / f"seed_{seed}"
             job.mkdir(parents=True)
             (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
@@ -527,14 +539,240 @@ def test_open_loop_contrasts_pair_each_metric_by_training_seed(tmp_path):
     written = report(ROOT / "sweeps/oxav_table4.yaml", "smoke", root=tmp_path)
     df = pd.read_csv(written["table4_contrasts"]).set_index("contrast")
     synth = df.loc["synth − none"]
-    assert synth["fde_diff_mean"] == pytest.approx(0.5) and synth["fde_diff_n_seeds"] == 3
+    assert synth["fde_diff_mean"] == pytest.approx(0.5) and synth["fde_diff_n_seeds"] == 5
     assert synth["fde_diff_ci_low"] == pytest.approx(0.5)  # the same shift on every seed
-    assert bool(synth["fde_diff_significant"]) is True
+    assert bool(synth["fde_diff_significant"]) is True and synth["fde_diff_verdict"] == "a > b"
     assert bool(synth["tr_diff_significant"]) is False  # +-0.01 around 0
+    assert synth["tr_diff_verdict"] == "undecided" and synth["tr_diff_seed_p"] > 0.5
     plan = df.loc["plan − none"]
     assert plan["tr_diff_mean"] == pytest.approx(0.0, abs=1e-9)
     assert plan["tr_diff_ci_low"] < -0.3 and plan["tr_diff_ci_high"] > 0.3
     assert "ds_diff_mean" not in df.columns  # no closed loop in this table
     md = written["table4"].with_suffix(".md").read_text()
-    assert "- synth − none: fde +0.50 [+0.50, +0.50] *; tr +0.00" in md
+    assert "- synth − none: fde +0.50 [+0.50, +0.50] * p < 0.001 (5 seeds) → a > b; tr +0.00" in md
+    assert list(df.columns)[-4:] == [
+        "fde_diff_seed_p",
+        "fde_diff_verdict",
+        "tr_diff_seed_p",
+        "tr_diff_verdict",
+    ]  # the new columns after the old ones
     assert "- percep − none: fde not compared" in md  # no percep jobs
+
+
+SETUPS = ("stf_obstacles_ac", "stf_obstacles_acd", "stf_obstacles_abcd")
+
+
+def _obstacle_job(runs: Path, model: str, seed: int, ds: dict[str, float], wins: dict) -> None:
+    """An STF-SAC obstacle job: one evaluation of the three setups, 4 episodes each (setup
+    ``s``: DS ``ds[s]`` on every episode, the first ``wins[s]`` successes)."""
+    episodes = [
+        {
+            "scenario": s,
+            "seed": 1000 + i,
+            "driving_score": ds[s],
+            "success": i < wins[s],
+            "route_completion": 1.0,
+            "crashed": i >= wins[s],
+        }
+        for s in SETUPS
+        for i in range(4)
+    ]
+    per_scenario = {
+        s: {
+            "driving_score": ds[s],
+            "success_rate": wins[s] / 4,
+            "crash_rate": 1 - wins[s] / 4,
+            "overtime_rate": 0.0,
+            "avg_reward": 10.0,
+            "avg_time": 5.0,
+            "episodes": 4,
+        }
+        for s in SETUPS
+    }
+    pooled_sr = sum(wins.values()) / 12
+    job = runs / "stf_obstacles" / model / f"seed_{seed}"
+    job.mkdir(parents=True)
+    (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
+    result = {
+        "experiment": f"stf_sac/{model}",
+        "seed": seed,
+        "overrides": {"experiment": f"stf_sac/{model}", "env": "stf_obstacles", "seed": str(seed)},
+        "overall": {
+            "driving_score": sum(ds.values()) / 3,
+            "success_rate": pooled_sr,
+            "multi_ability": pooled_sr,
+            "episodes": 12,
+        },
+        "per_scenario": per_scenario,
+        "episodes": episodes,
+    }
+    (job / "result.json").write_text(json.dumps(result))
+
+
+def test_stf_sac_obstacle_tables_read_their_own_setup_not_the_pooled_overall(tmp_path):
+    runs = tmp_path / "outputs/sweeps/stf_sac-smoke"
+    for seed in range(5):
+        _obstacle_job(
+            runs, "stf", seed, {"stf_obstacles_ac": 90.0, "stf_obstacles_acd": 70.0,
+                                "stf_obstacles_abcd": 50.0 + seed},
+            {"stf_obstacles_ac": 4, "stf_obstacles_acd": 3, "stf_obstacles_abcd": 1},
+        )  # fmt: skip
+        _obstacle_job(
+            runs, "none", seed, {"stf_obstacles_ac": 80.0, "stf_obstacles_acd": 72.0,
+                                 "stf_obstacles_abcd": 50.0},
+            {"stf_obstacles_ac": 2, "stf_obstacles_acd": 3, "stf_obstacles_abcd": 1},
+        )  # fmt: skip
+    written = report(ROOT / "sweeps/stf_sac.yaml", "smoke", root=tmp_path)
+    ac = pd.read_csv(written["obstacles_ac"]).set_index("model")
+    stf, none = ac.loc["STF-SAC (ours)"], ac.loc["SAC, no predictor (not in the paper)"]
+    assert stf["ds_mean"] == pytest.approx(90.0) and stf["sr_mean"] == pytest.approx(100.0)
+    assert stf["sr_mean"] == stf["success_mean"] and stf["ma_mean"] == pytest.approx(100.0)
+    assert none["sr_mean"] == pytest.approx(50.0) == none["success_mean"]
+    assert none["n_episodes"] == 20  # 4 episodes of this setup x 5 seeds, not 12 x 5
+    assert none["ds_diff_mean"] == pytest.approx(10.0) and none["ds_diff_n_pairs"] == 20
+    assert none["ds_diff_verdict"] == "a > b"  # the same +10 on 5 seeds
+    acd = pd.read_csv(written["obstacles_acd"]).set_index("model")
+    assert acd.loc["STF-SAC (ours)", "ds_mean"] == pytest.approx(70.0)
+    assert acd.loc["SAC, no predictor (not in the paper)", "ds_diff_mean"] == pytest.approx(-2.0)
+    abcd = pd.read_csv(written["obstacles_abcd"]).set_index("model")
+    assert abcd.loc["STF-SAC (ours)", "ds_mean"] == pytest.approx(52.0)
+    assert abcd.loc["STF-SAC (ours)", "sr_mean"] == pytest.approx(25.0)
+    contrast = pd.read_csv(written["obstacles_ac_contrasts"]).iloc[0]
+    assert contrast["ds_diff_mean"] == pytest.approx(10.0) and contrast["ds_diff_n_pairs"] == 20
+    assert contrast["success_diff_mean"] == pytest.approx(50.0)
+
+
+def test_a_scenario_subset_weighs_episodes_and_averages_its_abilities():
+    from drivelab.commands.reporting.jobs import restricted_overall
+
+    def table(ds: float, sr: float, n: int) -> dict:
+        return {"driving_score": ds, "success_rate": sr, "crash_rate": 1 - sr, "episodes": n}
+
+    per = {
+        "cut_in": table(80.0, 1.0, 2),
+        "hard_brake": table(50.0, 0.0, 6),
+        "intersection": table(60.0, 0.5, 4),
+    }
+    got = restricted_overall(per, ["cut_in", "hard_brake", "intersection"])
+    assert got["episodes"] == 12 and got["driving_score"] == pytest.approx((160 + 300 + 240) / 12)
+    assert got["success_rate"] == pytest.approx(4 / 12)
+    # emergency_brake (cut_in + hard_brake: 2 of 8) and give_way (2 of 4): mean 0.375
+    assert got["multi_ability"] == pytest.approx((2 / 8 + 2 / 4) / 2)
+    assert restricted_overall(per, ["cut_in", "missing"]) == {}
+    unknown = {**per, "nope": per["cut_in"]}
+    assert restricted_overall(unknown, ["cut_in", "nope"])["multi_ability"] is None
+
+
+def _closed_loop_job(runs: Path, name: str, result: dict, level: float, seed: int) -> None:
+    """A finished job with 6 episodes of DS ``level + seed`` (+-1) and ``result``'s fields."""
+    eps = list(level + seed + np.array([1.0, -1.0] * 3))
+    episodes = [
+        {
+            "scenario": "cut_in",
+            "seed": 100 + i,
+            "driving_score": d,
+            "success": True,
+            "route_completion": 1.0,
+            "crashed": False,
+        }
+        for i, d in enumerate(eps)
+    ]
+    overall = {"driving_score": float(np.mean(eps)), "success_rate": 1.0, "multi_ability": 1.0}
+    job = runs / name
+    job.mkdir(parents=True)
+    (job / "status.json").write_text(json.dumps({"status": "succeeded"}))
+    (job / "result.json").write_text(
+        json.dumps(
+            {"seed": seed, **result, "overall": {**overall, "episodes": 6}, "episodes": episodes}
+        )
+    )
+
+
+def _openloop(fde: float, tr: float) -> dict:
+    return {"overall": {"fde": fde}, "trust_region": {"overall": {"score": tr}}}
+
+
+def test_oxav_table2_contrasts_pair_fde_and_tr_by_seed(tmp_path):
+    runs = tmp_path / "outputs/sweeps/oxav_table2-smoke"
+    for seed in range(5):
+        for exp, fde, tr in (("ltf", 5.9, 7.80), ("diffusion_ltf", 5.8, 7.85)):
+            result = {
+                "experiment": f"oxav/{exp}",
+                "overrides": {"experiment": f"oxav/{exp}", "seed": str(seed)},
+                "openloop": _openloop(fde + 0.1 * seed, tr + 0.01 * seed),
+            }
+            if exp == "diffusion_ltf":  # ensembling: the same checkpoint, other planner args
+                result["variants"] = {
+                    f"n{n}": {
+                        "overall": {"driving_score": 60.0 + n, "success_rate": 1.0},
+                        "openloop": _openloop(5.7 + 0.1 * seed - 0.01 * n, 7.9 + 0.01 * seed),
+                    }
+                    for n in (1, 2, 5, 10)
+                }
+            _closed_loop_job(runs, f"{exp}/seed_{seed}", result, 60.0, seed)
+    written = report(ROOT / "sweeps/oxav_table2.yaml", "smoke", root=tmp_path)
+    df = pd.read_csv(written["table2_contrasts"]).set_index("contrast")
+    d = df.loc["DiffusionLTF − LTF"]
+    assert d["fde_diff_mean"] == pytest.approx(-0.1) and d["fde_diff_n_seeds"] == 5
+    assert d["fde_diff_verdict"] == "a < b" and d["fde_diff_ci_high"] < 0
+    assert d["tr_diff_mean"] == pytest.approx(0.05) and d["tr_diff_verdict"] == "a > b"
+    n10 = df.loc["N=10 − N=1"]
+    assert n10["fde_diff_mean"] == pytest.approx(-0.09)  # the variants' own open-loop numbers
+    assert {"fde_diff_seed_p", "tr_diff_seed_p"} <= set(df.columns)
+    md = written["table2"].with_suffix(".md").read_text()
+    line = next(ln for ln in md.splitlines() if ln.startswith("- DiffusionLTF − LTF: "))
+    assert "; fde -0.10 [" in line and "(5 seeds) → a < b" in line
+    assert "; tr +0.05 [" in line and line.endswith("(5 seeds) → a > b")
+
+
+def test_tex_table2_has_the_papers_columns_in_ability_order(tmp_path):
+    runs = tmp_path / "outputs/sweeps/tex_table4-smoke"
+    _job(runs, "a", "tex_table4/ktp_emoe", 0, 60.0, 0.5, 0.4, n_episodes=4)
+    _job(runs, "b", "tex_table4/tp_moe", 0, 50.0, 0.25, 0.3, n_episodes=4)
+    written = report(ROOT / "sweeps/tex_table4.yaml", "smoke", root=tmp_path)
+    t2 = pd.read_csv(written["table2"])
+    paper = [c for c in t2.columns if c.startswith("paper_")]
+    assert paper == [
+        "paper_merging",
+        "paper_overtaking",
+        "paper_emergency_brake",
+        "paper_give_way",
+        "paper_traffic_sign",
+        "paper_mean",
+    ]
+    assert list(t2.columns).index("paper_merging") == list(t2.columns).index("n_seeds") + 1
+    full = t2.set_index("method").loc["KTP + E-MoE"]
+    assert full[paper].tolist() == pytest.approx([32.22, 37.50, 50.00, 50.00, 55.77, 45.09])
+    tp = t2.set_index("method").loc["TP + MoE"]
+    assert tp["paper_mean"] == pytest.approx(33.59) and tp[paper[:5]].isna().all()
+    with pytest.raises(DrivelabError, match="not abilities"):
+        from drivelab.commands.reporting.tables import abilities_table
+
+        abilities_table([], {"rows": [{"experiment": "x", "paper": {"merge": 1.0}}]})
+
+
+def test_think2drive_tables_are_the_papers_table1_and_the_students_tcp_row(tmp_path):
+    runs = tmp_path / "outputs/sweeps/think2drive-smoke"
+    for exp in ("dreamer", "sac"):
+        result = {
+            "experiment": f"think2drive/{exp}",
+            "overrides": {"experiment": f"think2drive/{exp}", "seed": "0"},
+        }
+        _closed_loop_job(runs, f"{exp}/seed_0", result, 50.0, 0)
+    written = report(ROOT / "sweeps/think2drive.yaml", "smoke", root=tmp_path)
+    assert written["table1"].name == "table1.csv" and "table2" not in written
+    md = written["table1"].with_suffix(".md").read_text()
+    assert md.startswith("# Think2Drive Table 1 on the straight roads")
+    runs = tmp_path / "outputs/sweeps/think2drive_students-smoke"
+    for student in ("rule", "dreamer"):
+        result = {"overrides": {"student": student, "seed": "0"}}
+        _closed_loop_job(runs, f"{student}/seed_0", result, 40.0, 0)
+    df = pd.read_csv(
+        report(ROOT / "sweeps/think2drive_students.yaml", "smoke", root=tmp_path)["students"]
+    )
+    tcp = df[df["student"].str.contains("Think2Drive\\+TCP")].iloc[0]
+    assert (tcp["paper_ds"], tcp["paper_wds"], tcp["paper_rc"]) == pytest.approx(
+        (36.40, 29.6, 85.88)
+    )
+    assert (tcp["paper_ds_std"], tcp["paper_wds_std"]) == pytest.approx((12.23, 0.2))
+    assert np.isnan(df[df["student"].str.contains("rule-based")].iloc[0]["paper_ds"])
