@@ -8,7 +8,7 @@ claims:
     source: Tab. 1
     metric: ds
     paper: {a: 83.8, b: 57.5}
-    evidence: {file: think2drive/table2.csv, row: {model: "model-free SAC (the paper's Roach row: PPO)"}, scale: small, machines: 1}
+    evidence: {file: think2drive/table1.csv, row: {model: "model-free SAC (the paper's Roach row: PPO)"}, scale: small, machines: 1}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 1.0}
   - id: t2d.t1.dreamer_vs_model_free_steps
     claim: the model-based Dreamer beats model-free RL at the same number of environment steps
