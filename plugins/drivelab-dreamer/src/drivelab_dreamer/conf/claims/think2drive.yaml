@@ -16,7 +16,7 @@ claims:
     metric: ds
     paper: {a: 83.8, b: 57.5}
     evidence: null
-    why: never run at equal env steps; the spread assumed is Table 2's per-seed paired std
+    why: never run at equal env steps; the spread assumed is Tab. 1's per-seed paired std (the study of docs/results/think2drive/table1.csv)
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 1.0, sd: 12.0}
   - id: t2d.s44.student_vs_teacher
     claim: the imitation student (TCP on the Dreamer's data) trails its teacher by far
