@@ -220,3 +220,55 @@ def test_committed_ledger_is_current(tmp_path: Path):
 def test_every_paper_has_claims():
     papers = {claims._load(f)["paper"] for f in claims.claim_files()}
     assert papers >= {"TEX-Drive", "Open X-AV", "BYOL-Drive", "SAC + STF", "Think2Drive"}
+
+
+def test_noise_split_reads_the_job_record(tmp_path: Path):
+    """sigma_T^2 and sigma_E^2 of simulated paired jobs: per-seed effects spread 3.0,
+    episodes 1.0 around them, 40 episodes a seed -> seed noise dominates."""
+    from drivelab.commands.reporting.records import FORMAT, render
+
+    rng = np.random.default_rng(1)
+    jobs = []
+    for seed in range(8):
+        effect = 2.0 + rng.normal(0.0, 3.0)
+        base = rng.normal(50.0, 5.0, size=40)  # shared by both sides: the pairing removes it
+        for exp, shift in (("a", effect), ("b", 0.0)):
+            episodes = [
+                {
+                    "scenario": "s",
+                    "seed": k,
+                    "driving_score": float(base[k] + shift + (rng.normal() if exp == "a" else 0.0)),
+                    "success": True,
+                    "route_completion": 1.0,
+                    "crashed": False,
+                }
+                for k in range(40)
+            ]
+            jobs.append(
+                {"job": f"{exp}/{seed}", "experiment": exp, "seed": seed, "episodes": episodes}
+            )
+    (tmp_path / "st").mkdir()
+    head = {
+        "format": FORMAT,
+        "kind": "ablation",
+        "notes": [],
+        "references": {},
+        "scale": "x",
+        "sweep": "x.yaml",
+        "table": "t",
+    }
+    (tmp_path / "st" / "t_jobs.json").write_text(render(head, jobs))
+    spec = {
+        "id": "n",
+        "evidence": {
+            "record": "st/t.csv",
+            "jobs": {"a": {"experiment": "a"}, "b": {"experiment": "b"}},
+        },
+    }
+    split = claims.noise_split(spec, tmp_path)
+    assert split["m"] == 40
+    assert split["sigma_e2"] == pytest.approx(1.0, rel=0.25)  # 312 df: sd ~0.08
+    assert 2.0 < math.sqrt(split["sigma_t2"]) < 5.0
+    missing = {"id": "n", "evidence": {**spec["evidence"], "record": "st/none.csv"}}
+    with pytest.raises(ConfigError, match="no job record"):
+        claims.noise_split(missing, tmp_path)

@@ -26,7 +26,14 @@ Per claim (``claims/*.yaml`` keys in brackets):
   cost here, ``(seeds - seeds run) * cost.jobs_per_seed * cost.cpu_hours_per_job``; the
   undecided rows are ranked by that cost (decisions per CPU hour); ``seeds_needed_measured``
   is the same at drivelab's own estimate (what deciding the row here would take, either way);
-- ``evidence.machines`` and the seeds each verdict rests on.
+- ``evidence.machines`` and the seeds each verdict rests on;
+- where the table's job record (``evidence.record``, the report's ``<file>_jobs.json``) and the
+  two sides' jobs (``evidence.jobs: {a: <selection>, b: <selection>}``) are given: which noise
+  dominates the per-seed spread, ``s^2 = sigma_T^2 + sigma_E^2 / m`` with ``sigma_E^2`` the
+  pooled within-seed variance of the paired episode differences, ``m`` episodes per seed and
+  ``sigma_T^2`` the training seeds' share (``noise``: ``seeds`` or ``episodes``), and the seeds
+  needed with 4x the evaluation episodes per seed (``seeds_needed_4x_episodes``): more
+  episodes help where evaluation noise dominates, more seeds where seed noise does.
 
 The verdict reads the paper's effect only for its sign: drivelab's scenarios are not the
 papers' benchmarks, so sizes do not compare (docs/claims.md says so).
@@ -43,9 +50,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import OmegaConf
 
 from drivelab import stats
+from drivelab.commands.reporting.jobs import matches
+from drivelab.commands.reporting.records import find_records, read_records
 from drivelab.config.tree import CONF_DIR, plugin_searchpath
 from drivelab.errors import ConfigError, DrivelabError
 
@@ -77,6 +87,8 @@ COLUMNS = [
     "seeds_needed",
     "cpu_hours_needed",
     "seeds_needed_measured",
+    "noise",
+    "seeds_needed_4x_episodes",
     "rank",
 ]
 
@@ -175,6 +187,40 @@ def estimate(spec: dict[str, Any], results: Path) -> dict[str, Any]:
     raise ConfigError(f"Claim {spec['id']}: evidence.kind must be paired or unpaired, not {kind}.")
 
 
+def noise_split(spec: dict[str, Any], results: Path) -> dict[str, Any] | None:
+    """``sigma_T^2``, ``sigma_E^2`` and ``m`` of a paired claim from its job record (module
+    docstring); None without ``evidence.record`` / ``evidence.jobs``."""
+    ev = spec.get("evidence") or {}
+    if not ev.get("record") or not ev.get("jobs"):
+        return None
+    found = find_records(results / ev["record"])
+    if found is None:
+        raise ConfigError(
+            f"Claim {spec['id']}: no job record beside {results / ev['record']} "
+            "(the report writes <file>_jobs.json; python -m drivelab.report ...)."
+        )
+    jobs = read_records(found)["results"]
+    sides = {}
+    for side in ("a", "b"):
+        sides[side] = {
+            r["seed"]: {(e["scenario"], e["seed"]): e["driving_score"] for e in r["episodes"]}
+            for r in jobs
+            if matches(r, ev["jobs"][side])
+        }
+    per_seed = []
+    for seed in sorted(set(sides["a"]) & set(sides["b"])):
+        a, b = sides["a"][seed], sides["b"][seed]
+        per_seed.append([a[k] - b[k] for k in sorted(set(a) & set(b))])
+    per_seed = [d for d in per_seed if len(d) >= 2]
+    if len(per_seed) < 2:
+        return None
+    within = sum(float(np.var(d, ddof=1)) * (len(d) - 1) for d in per_seed)
+    sigma_e2 = within / sum(len(d) - 1 for d in per_seed)
+    m = float(np.mean([len(d) for d in per_seed]))
+    s2 = float(np.var([np.mean(d) for d in per_seed], ddof=1))
+    return {"sigma_t2": max(0.0, s2 - sigma_e2 / m), "sigma_e2": sigma_e2, "m": m}
+
+
 def _validate(spec: dict[str, Any], path: Path) -> None:
     for key in ("id", "claim", "source", "metric", "paper"):
         if key not in spec:
@@ -220,6 +266,7 @@ def ledger(files: Sequence[Path], results: Path = RESULTS) -> list[dict[str, Any
                 row.update(ci_low=math.nan, ci_high=math.nan, sd=math.nan)
             else:
                 row.update(estimate(spec, results))
+                row["_noise"] = noise_split(spec, results)
             paper_rows.append(row)
         tested = [
             r
@@ -262,6 +309,14 @@ def _decide(r: dict[str, Any], m: int) -> None:
         r["seeds_needed_measured"] = stats.seeds_for_power(
             r["estimate"], r.get("sd", math.nan), alpha=ALPHA / m, power=POWER
         )
+        split = r.get("_noise")
+        if split:
+            seeds_var, episodes_var = split["sigma_t2"], split["sigma_e2"] / split["m"]
+            r["noise"] = "seeds" if seeds_var >= episodes_var else "episodes"
+            sd4 = math.sqrt(seeds_var + episodes_var / 4.0)
+            r["seeds_needed_4x_episodes"] = stats.seeds_for_power(
+                r["paper_effect"], sd4, alpha=ALPHA / m, power=POWER
+            )
     else:
         r["seeds_needed"], r["cpu_hours_needed"] = None, None
 
@@ -339,6 +394,11 @@ def write(rows: list[dict[str, Any]], out_md: Path, out_csv: Path) -> None:
                     else "no spread measured"
                 )
                 todo = f"{r['why']}; {todo}" if r["why"] else todo
+                if r.get("noise"):
+                    todo += (
+                        f" ({r['noise']} noise dominates; with 4x the episodes"
+                        f" {r['seeds_needed_4x_episodes']} seeds)"
+                    )
             lines.append(
                 f"| {r['claim']} ({r['id']}) | {r['source']} | {_fmt(r['paper_effect'])} | {est}"
                 f" | {p} | {r['n_seeds'] or ''} | {r['machines']} | **{r['verdict']}** | {todo} |"
