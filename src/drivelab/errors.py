@@ -44,3 +44,17 @@ class ConfigError(DrivelabError):
 
 class OutputDirError(DrivelabError):
     """A directory the command writes to is not writable or has too little free space."""
+
+
+class InputFileError(DataError):
+    """A file a command reads is missing, a directory, empty, truncated or not of its kind
+    (a checkpoint, a manifest, a shard, a vocabulary, a result JSON)."""
+
+
+class ConfigFileError(ConfigError):
+    """A config or study file (YAML) that cannot be read or parsed: the file and line."""
+
+
+class RunDirInUseError(OutputDirError):
+    """Another live process holds the directory (run dir, job folder, dataset) this command
+    would write into (drivelab.runs.hold_dir)."""

@@ -61,6 +61,7 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 from drivelab import registry, stats
+from drivelab.config import read_yaml
 from drivelab.errors import DrivelabError
 from drivelab.eval.metrics import episode_driving_score, episode_outcome
 from drivelab.sim.base import ABILITIES
@@ -930,7 +931,7 @@ def report(
     """Build every table and figure ``study``'s ``report:`` section lists; return the paths."""
     if not study.is_file():
         raise DrivelabError(f"{study} does not exist: pass a sweep file from sweeps/.")
-    node = OmegaConf.load(study).get("report")
+    node = read_yaml(study, "Study file").get("report")
     spec = OmegaConf.to_container(node, resolve=False) if node is not None else {}
     if not spec:
         raise DrivelabError(f"{study} has no `report:` section, so there is nothing to report.")

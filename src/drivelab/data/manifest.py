@@ -39,6 +39,7 @@ from typing import Any
 import drivelab
 from drivelab.data.shards import RECOLLECT, SCHEMA_VERSION, ShardInfo, verify_shard
 from drivelab.errors import DataError, DrivelabError
+from drivelab.files import read_json_file
 from drivelab.runs import to_plain, write_json_atomic
 from drivelab.schema import SIM_HZ, WAYPOINT_DT, WAYPOINT_STEPS
 
@@ -141,7 +142,8 @@ class EpisodeRecord:
             record = cls(**{k: data[k] for k in cls.__dataclass_fields__})
         except (KeyError, TypeError) as exc:
             raise DataError(
-                f"{where}: an episode record is malformed ({exc!r}): {dict(data)}."
+                f"{where}: an episode record is malformed ({exc!r}): "
+                f"{dict(data) if isinstance(data, Mapping) else data!r}."
             ) from exc
         record.validate(where)
         return record
@@ -201,20 +203,19 @@ class Manifest:
         saying how to make or repair it."""
         root = Path(root)
         path = root / name
-        if not path.is_file():
+        if not path.exists() and not path.is_symlink():
             raise DataError(
                 f"No expert dataset at {root}: {path} does not exist. Collect it first with "
                 f"`make collect` (python -m drivelab.collect), or point data.source.root at "
                 f"an existing dataset."
             )
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise DataError(
-                f"The dataset manifest {path} is not valid JSON ({exc}). Restore it from a "
-                f"backup or re-run `make collect`, which rewrites it."
-            ) from exc
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
+        data = read_json_file(
+            path,
+            "The dataset manifest",
+            "restore it from a backup or move it aside and re-run `make collect`, which "
+            "rewrites it from the shards it verifies.",
+        )
+        if data.get("format") != FORMAT:
             raise DataError(f"{path} is not a drivelab expert manifest (format != {FORMAT!r}).")
         if data.get("schema_version") != SCHEMA_VERSION:
             raise DataError(
@@ -237,7 +238,10 @@ class Manifest:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(f"{path} lacks a dataset field or has a bad one ({exc!r}).") from exc
-        for item in data.get("episodes", []):
+        episodes = data.get("episodes", [])
+        if not isinstance(episodes, list):
+            raise DataError(f"{path}: 'episodes' is a {type(episodes).__name__}, not a list.")
+        for item in episodes:
             record = EpisodeRecord.from_dict(item, str(path))
             manifest.records[record.episode_id] = record
         return manifest
@@ -246,7 +250,7 @@ class Manifest:
     def load_or_create(cls, root: Path | str, name: str = MANIFEST_NAME, **fields: Any) -> Manifest:
         """Resume the manifest at ``root`` (its fields must match ``fields``) or start one."""
         root = Path(root)
-        if not (root / name).is_file():
+        if not (root / name).exists():  # a directory in its place: load says so
             return cls(root=root, name=name, **fields)
         manifest = cls.load(root, name)
         fresh = cls(root=root, name=name, **fields)

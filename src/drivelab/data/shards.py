@@ -54,7 +54,7 @@ import h5py
 import numpy as np
 
 import drivelab
-from drivelab.errors import DataError
+from drivelab.errors import DataError, InputFileError
 from drivelab.schema import COMMANDS, OPTIONAL_STEP_FIELDS, STEP_FIELDS
 
 #: version of the shard layout (fields, dtypes, attributes); bump when a reader must change
@@ -320,11 +320,18 @@ def _meta_of(h5: h5py.File) -> dict[str, Any]:
 
 
 def _corrupt(path: Path | str, what: str) -> DataError:
-    return DataError(f"Shard {path} is unusable: {what}. {RECOLLECT}")
+    return InputFileError(f"Shard {path} is unusable: {what}. {RECOLLECT}")
 
 
 def open_shard(path: Path | str, **kwargs: Any) -> h5py.File:
     """The shard opened read-only, or a DataError naming it if HDF5 cannot open it."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputFileError(f"Shard {p} is a directory, not a file. {RECOLLECT}")
+    if p.is_file() and p.stat().st_size == 0:
+        raise InputFileError(
+            f"Shard {p} is empty (0 bytes): its collection was killed while writing it. {RECOLLECT}"
+        )
     try:
         return h5py.File(path, "r", **kwargs)
     except FileNotFoundError as exc:

@@ -6,33 +6,72 @@ and data spec are saved as plain dicts), so it loads without unpickling code.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from drivelab.compose import build_component
-from drivelab.errors import CompositionError, DataError
+from drivelab.errors import CompositionError, DataError, InputFileError
+from drivelab.files import expect_file
 from drivelab.training.imitation import ImitationModule
 from drivelab.training.reinforcement import ReinforcementModule
 
+#: what to do with a checkpoint that cannot be used (every checkpoint error ends with it)
+CKPT_FIX = (
+    "pass the path of a .ckpt file drivelab wrote (<run dir>/checkpoints/last.ckpt or "
+    "best.ckpt); a damaged one in a run dir: delete it and re-run (training resumes from "
+    "the other checkpoint, or starts over)."
+)
+
+
+def _first_line(exc: BaseException) -> str:
+    """The first sentence of ``exc``'s message (torch's run to paragraphs), or its type."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    first = lines[0] if lines else ""
+    cut = first.find(". ")
+    return (first[: cut + 1] if 0 < cut < 200 else first[:200]) or type(exc).__name__
+
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """``torch.load(path, weights_only=True)`` with errors that say what is wrong."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"Checkpoint {p} does not exist: pass the path of a .ckpt file.")
+    """``torch.load(path, weights_only=True)`` with one :class:`InputFileError` for every
+    file that is no drivelab checkpoint: missing, a directory, empty (a run killed while
+    saving), truncated, random bytes, another zip or pickle, a checkpoint of something else."""
+    p = expect_file(path, "Checkpoint", CKPT_FIX)
+    size = p.stat().st_size
+    if size == 0:
+        raise InputFileError(
+            f"Checkpoint {p} is empty (0 bytes): a run was killed while writing it, or the "
+            f"disk was full. {CKPT_FIX[0].upper()}{CKPT_FIX[1:]}"
+        )
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - truncated zip, foreign pickle, ...
-        raise DataError(
-            f"Checkpoint {p} ({p.stat().st_size} bytes) cannot be read safely "
-            f"(weights_only=True): {type(exc).__name__}: {str(exc).splitlines()[0][:300]}. "
-            f"It is truncated, corrupt or not a drivelab checkpoint: delete it and re-run "
-            f"(training resumes from the other checkpoint, or starts over)."
+    except Exception as exc:  # noqa: BLE001 - truncated zip, foreign pickle, random bytes, ...
+        kind = "a zip archive" if zipfile.is_zipfile(p) else "no zip archive"
+        raise InputFileError(
+            f"Checkpoint {p} ({size} bytes, {kind}) cannot be read safely "
+            f"(weights_only=True): {type(exc).__name__}: {_first_line(exc)}. It is truncated, "
+            f"corrupt or not a drivelab checkpoint: {CKPT_FIX}"
         ) from exc
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-        raise DataError(f"Checkpoint {p} has no state_dict: not a drivelab/Lightning checkpoint.")
+        what = f"a {type(ckpt).__name__}" if not isinstance(ckpt, dict) else "no state_dict"
+        raise InputFileError(
+            f"Checkpoint {p} holds {what}: it is a torch file but not a drivelab/Lightning "
+            f"checkpoint. {CKPT_FIX[0].upper()}{CKPT_FIX[1:]}"
+        )
+    if not isinstance(ckpt["state_dict"], dict):
+        raise InputFileError(
+            f"Checkpoint {p} has a state_dict that is a {type(ckpt['state_dict']).__name__}, "
+            f"not a mapping of tensors: not a drivelab checkpoint. "
+            f"{CKPT_FIX[0].upper()}{CKPT_FIX[1:]}"
+        )
+    hp = ckpt.get("hyper_parameters")
+    if hp is not None and not isinstance(hp, dict):
+        raise InputFileError(
+            f"Checkpoint {p} has hyper_parameters that are a {type(hp).__name__}, not a "
+            f"mapping: not a drivelab checkpoint. {CKPT_FIX[0].upper()}{CKPT_FIX[1:]}"
+        )
     return ckpt
 
 
@@ -55,7 +94,14 @@ def load_model(path: str | Path, planner_overrides: dict[str, Any] | None = None
     if missing:
         raise DataError(f"Checkpoint {path} lacks hyper-parameters {missing}: not from drivelab.")
     module = ImitationModule(model=hp["model"], spec=hp["spec"], optimizer=hp["optimizer"])
-    module.load_state_dict(ckpt["state_dict"])
+    try:
+        module.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as exc:
+        raise InputFileError(
+            f"Checkpoint {path} does not fit the model its hyper-parameters describe "
+            f"({_first_line(exc)}): it was altered, or written by another drivelab version. "
+            f"{CKPT_FIX[0].upper()}{CKPT_FIX[1:]}"
+        ) from exc
     module.eval()
     if planner_overrides:
         planner = module.model.planner

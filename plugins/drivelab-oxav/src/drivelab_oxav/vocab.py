@@ -36,7 +36,8 @@ from omegaconf import OmegaConf
 from drivelab.data.episodes import EpisodeSource, waypoint_labels
 from drivelab.data.manifest import Manifest
 from drivelab.data.shards import open_shard
-from drivelab.errors import CompositionError, DataError
+from drivelab.errors import CompositionError, DataError, InputFileError
+from drivelab.files import expect_file, read_json_file
 
 log = logging.getLogger("drivelab_oxav.vocab")
 METHODS = ("fps", "kmeans")
@@ -191,9 +192,10 @@ def load_vocab(path: str | os.PathLike, dataset: str | os.PathLike | None = None
         f"Build it with `python -m drivelab_oxav.vocab data.root={dataset or '<DIR>'}` "
         f"(make oxav-vocab)."
     )
-    if not p.is_file() or not side.is_file():
+    if not (p.exists() or p.is_symlink()) or not (side.exists() or side.is_symlink()):
         raise DataError(f"No trajectory vocabulary at {p} (or its {side.name}). {rebuild}")
-    meta = json.loads(side.read_text())
+    expect_file(p, "The trajectory vocabulary", rebuild)
+    meta = read_json_file(side, "The vocabulary's sidecar", rebuild)
     if _sha256(p) != meta.get("sha256"):
         raise DataError(
             f"The vocabulary {p} does not match the sha256 in {side.name}: it was "
@@ -208,8 +210,15 @@ def load_vocab(path: str | os.PathLike, dataset: str | os.PathLike | None = None
                 f"training reads ({dataset}, {want[:12]}): a vocabulary must come from the "
                 f"training split it is used with. {rebuild}"
             )
-    with np.load(p, allow_pickle=False) as z:
-        return {"anchors": z["anchors"], "center": z["center"], "half": z["half"], "meta": meta}
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return {"anchors": z["anchors"], "center": z["center"], "half": z["half"], "meta": meta}
+    except (OSError, ValueError, KeyError, EOFError) as exc:  # zip/npy errors, a missing array
+        raise InputFileError(
+            f"The trajectory vocabulary {p} matches its sidecar's sha256 but is no vocabulary "
+            f"drivelab wrote ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            f"). {rebuild}"
+        ) from exc
 
 
 def ensure_vocab(path: str, dataset: str, method: str, k: int, cfg: Any) -> Path:
