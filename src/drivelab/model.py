@@ -7,6 +7,7 @@ the closed-loop Agent calls :meth:`DrivingModel.encode` once per frame and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -257,17 +258,36 @@ def build_losses(nodes: Any) -> LossSet:
     """``[{name, weight, ...args}, ...]`` -> LossSet (weight defaults to 1.0)."""
     if isinstance(nodes, ListConfig):
         nodes = OmegaConf.to_container(nodes, resolve=True)
+    keys: list[str] | None = None
     if isinstance(nodes, Mapping):  # {label: {name, weight}} also accepted, so experiments merge
+        keys = [f"model.losses.{label}" for label in nodes]
         nodes = list(nodes.values())
     if not isinstance(nodes, Sequence) or isinstance(nodes, str):
         raise CompositionError(f"model.losses must be a list of {{name, weight}}, got {nodes!r}.")
     built = []
-    for node in nodes:
+    for i, node in enumerate(nodes):
         kwargs = node_dict(node)
-        weight = kwargs.pop("weight", 1.0)
+        weight = check_loss_weight(
+            kwargs.pop("weight", 1.0), keys[i] if keys else f"model.losses[{i}]", kwargs
+        )
         module = build_component("loss", kwargs)
         built.append((module.plugin_name, module, weight))
     return LossSet(built)
+
+
+def check_loss_weight(weight: Any, where: str, node: Mapping[str, Any]) -> float:
+    """A loss's ``weight``: a finite number >= 0 (0 switches the loss off). A negative one
+    would maximise the loss and train the model away from its target, NaN or inf make every
+    step's total loss non-finite: both are refused before training, naming the key."""
+    ok = isinstance(weight, (int, float)) and not isinstance(weight, bool)
+    if not ok or not math.isfinite(float(weight)) or float(weight) < 0:
+        name = node.get("name", "?") if isinstance(node, Mapping) else "?"
+        raise CompositionError(
+            f"{where}.weight={weight!r} (loss '{name}'): a loss weight must be a finite "
+            f"number >= 0 (0 switches the loss off); a negative weight maximises the loss "
+            f"instead of minimising it. Set e.g. {where}.weight=1.0."
+        )
+    return float(weight)
 
 
 def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[DrivingModel, LossSet]:

@@ -60,14 +60,17 @@ class Ints:
     null: bool | str = False  # a string: what null means
     also: tuple[tuple[int, str], ...] = ()
     note: str = ""
+    hi: int | None = None  # and <= hi
 
     def ok(self, v: Any) -> bool:
         return (bool(self.null) and v is None) or (
-            _is_int(v) and (v >= self.lo or v in dict(self.also))
+            _is_int(v)
+            and ((v >= self.lo and (self.hi is None or v <= self.hi)) or v in dict(self.also))
         )
 
     def want(self) -> str:
-        base = f"an integer >= {self.lo}" + (f" ({self.note})" if self.note else "")
+        bounds = f">= {self.lo}" if self.hi is None else f"in [{self.lo}, {self.hi}]"
+        base = f"an integer {bounds}" + (f" ({self.note})" if self.note else "")
         first = [f"null ({self.null})" if isinstance(self.null, str) else "null"] * bool(self.null)
         first += [f"{v} ({meaning})" for v, meaning in self.also]
         return f"{', '.join(first)} or {base}" if first else base
@@ -159,7 +162,33 @@ class ImageSize:
         return "an integer >= 1 or [height, width]"
 
 
-Range = Ints | Numbers | Choices | Flag | ImageSize
+@dataclass(frozen=True)
+class Each:
+    """A list whose every item is in ``item`` (``size``: exactly that many items; ``null``:
+    or null, a string: what null means)."""
+
+    item: Ints | Numbers
+    size: int | None = None
+    null: bool | str = False
+
+    def ok(self, v: Any) -> bool:
+        if bool(self.null) and v is None:
+            return True
+        return (
+            isinstance(v, (list, tuple))
+            and (self.size is None or len(v) == self.size)
+            and all(self.item.ok(x) for x in v)
+        )
+
+    def want(self) -> str:
+        what = self.item.want().split(" ", 1)[-1]  # "an integer >= 1" -> "integer >= 1"
+        count = f"{self.size} " if self.size is not None else ""
+        base = f"a list of {count}items, each {('a ' if what[0] not in 'aeiou' else 'an ') + what}"
+        first = f"null ({self.null})" if isinstance(self.null, str) else "null"
+        return f"{first} or {base}" if self.null else base
+
+
+Range = Ints | Numbers | Choices | Flag | ImageSize | Each
 
 
 def key(
@@ -223,7 +252,7 @@ class TrainerSchema:
     max_steps: int = key(Ints(1, also=NO_LIMIT))
     deterministic: Any = key()  # bool or "warn"
     gradient_clip_val: float | None = key(Numbers(0, null=True))
-    log_every_n_steps: int = key()
+    log_every_n_steps: int = key(INT1)
     num_sanity_val_steps: int = key(Ints(-1))
     enable_model_summary: bool = key()
 
@@ -282,7 +311,7 @@ class DataSchema:
     batch_size: int = key(INT1)  # windows per batch (the lr follows: model.optimizer.lr_scaling)
     num_workers: int = key(INT0)
     batching: str = key(Choices(source="drivelab.data.datamodule:BATCHINGS"))
-    seed: int = key(default="${seed}")
+    seed: int = key(INT0, "${seed}")
     spec: SpecSchema = key(default=SpecSchema)
     source: Any = key(keys=SourceSchema)
 
@@ -323,7 +352,7 @@ class OptimizerSchema:
 
 @dataclass
 class RecorderSchema:
-    image_size: Any = key()
+    image_size: Any = key(ImageSize())
     neighbours: int = key(INT0)
 
 
@@ -381,23 +410,26 @@ class EvalSchema:
 class ControllerSchema:
     """conf/controller/pid.yaml."""
 
-    long_kp: float = key()
-    long_ki: float = key()
-    long_kd: float = key()
-    lat_kp: float = key()
-    lat_ki: float = key()
-    lat_kd: float = key()
+    # PID gains >= 0: a negative gain steers or accelerates away from the plan
+    long_kp: float = key(NON_NEGATIVE)
+    long_ki: float = key(NON_NEGATIVE)
+    long_kd: float = key(NON_NEGATIVE)
+    lat_kp: float = key(NON_NEGATIVE)
+    lat_ki: float = key(NON_NEGATIVE)
+    lat_kd: float = key(NON_NEGATIVE)
     buffer: int = key(INT1)
     max_throttle: float = key(UNIT)
     max_brake: float = key(UNIT)
-    brake_speed: float = key()
-    brake_ratio: float = key()
-    aim_distance_slow: float = key()
-    aim_distance_fast: float = key()
-    aim_speed_threshold: float = key()
+    brake_speed: float = key(NON_NEGATIVE)  # m/s
+    # brake when planned / current speed < 1 / brake_ratio: below 1 it brakes while the plan
+    # speeds up
+    brake_ratio: float = key(Numbers(1))
+    aim_distance_slow: float = key(POSITIVE)  # m
+    aim_distance_fast: float = key(POSITIVE)  # m
+    aim_speed_threshold: float = key(NON_NEGATIVE)  # m/s
     waypoint_dt: float = key(POSITIVE)
     control_dt: float = key(POSITIVE)
-    stand_speed: float = key()
+    stand_speed: float = key(NON_NEGATIVE)  # m/s
 
 
 @dataclass
@@ -417,21 +449,22 @@ class FpsSchema:
 
 @dataclass
 class SpeedScaleSchema:
-    speed_low: float = key()
-    speed_high: float = key()
-    scale_low: float = key()
-    scale_high: float = key()
+    speed_low: float = key(NON_NEGATIVE)  # m/s
+    speed_high: float = key(NON_NEGATIVE)  # m/s
+    scale_low: float = key(POSITIVE)  # a threshold's multiplier: 0 would make it a point
+    scale_high: float = key(POSITIVE)
 
 
 @dataclass
 class TrustRegionSchema:
     references: str | None = key()
     compute_references: bool = key()
-    lateral: list[float] = key()
-    longitudinal: list[float] = key()
+    # m, at the middle and the end of the horizon (drivelab.eval.trust_region: two checkpoints)
+    lateral: list[float] = key(Each(POSITIVE, size=2))
+    longitudinal: list[float] = key(Each(POSITIVE, size=2))
     speed_scale: SpeedScaleSchema = key()
-    decay: float = key()
-    floor: float = key()
+    decay: float = key(UNIT)  # a multiplier per threshold width outside (1: no decay)
+    floor: float = key(Numbers(0, 10))  # the lowest score; scores are 0-10
 
 
 @dataclass
@@ -443,19 +476,20 @@ class OpenloopSchema:
     window_stride: int = key(INT1)
     num_workers: int = key(INT0)
     device: str = key(Choices(("cpu", "cuda", "auto"), words="cpu, cuda or auto"))
-    ego_length: float = key()
-    ego_width: float = key()
+    ego_length: float = key(POSITIVE)  # m
+    ego_width: float = key(POSITIVE)  # m
     fps: FpsSchema = key()
     trust_region: TrustRegionSchema = key()
 
 
 @dataclass
 class QualitySchema:
-    logged: float = key()
-    min: float = key()
-    max: float = key()
-    red_light: float = key()
-    speeding: float = key()
+    # scores on the trust-region score's 0-10 scale; the penalties are subtracted (>= 0)
+    logged: float = key(Numbers(0, 10))
+    min: float = key(Numbers(0, 10))
+    max: float = key(Numbers(0, 10))
+    red_light: float = key(NON_NEGATIVE)
+    speeding: float = key(NON_NEGATIVE)
 
 
 @dataclass
@@ -463,8 +497,9 @@ class RatersSchema:
     """The ``raters`` node of conf/raters.yaml."""
 
     every: int = key(INT1)
-    speeds: list[float] | None = key()
-    lane_shifts: list[int] = key()
+    speeds: list[float] | None = key(Each(NON_NEGATIVE, null="the scenario's search speeds"))
+    # lanes left (-) or right (+) of the ego's: the widest road (suite, plugins) has 5 lanes
+    lane_shifts: list[int] = key(Each(Ints(-4, hi=4)))
     quality: QualitySchema = key()
     safety_steps: int = key(INT0)
     duplicate_m: float = key(NON_NEGATIVE)
