@@ -7,6 +7,7 @@ what is wrong with it and what to do (``fix``), so a command exits 2 with one pa
 
 * :func:`expect_file`: the path is an existing regular file (a directory says so);
 * :func:`read_json_file`: a JSON object (or list) from a file;
+* :func:`read_npz`: the arrays of a ``.npz`` file (no pickles);
 * :func:`read_yaml`: a YAML file as an OmegaConf node; a syntax error names file, line and
   column (:class:`~drivelab.errors.ConfigFileError`);
 * :func:`yaml_error_message`: the same words for a YAML error raised elsewhere (Hydra
@@ -21,9 +22,11 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
@@ -78,6 +81,27 @@ def read_json_file(path: str | Path, what: str, fix: str, kind: type = dict) -> 
             f"wrote. {fix}"
         )
     return data
+
+
+def read_npz(path: str | Path, what: str, fix: str) -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` at ``path`` (``allow_pickle=False``); an empty, truncated
+    or foreign file, or one holding pickled objects, is an :class:`InputFileError`."""
+    p = expect_file(path, what, fix)
+    size = p.stat().st_size
+    if size == 0:
+        raise InputFileError(f"{what} {p} is empty (0 bytes): {fix}")
+    try:
+        z = np.load(p, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        detail = str(exc).split(". ")[0] or type(exc).__name__
+        raise InputFileError(
+            f"{what} {p} ({size} bytes) is not a readable .npz archive ({detail}): "
+            f"truncated, corrupt or another kind of file. {fix}"
+        ) from exc
 
 
 def yaml_error_message(exc: yaml.YAMLError, path: str | Path | None = None) -> str:

@@ -63,6 +63,7 @@ from drivelab.data.manifest import ShardSpec
 from drivelab.errors import CompositionError, DrivelabError
 from drivelab.eval.metrics import aggregate, episode_driving_score
 from drivelab.eval.rollout import build_agent, lockstep_batches, run_episode, run_episodes
+from drivelab.files import read_json_file
 from drivelab.runs import read_json, to_plain, write_json_atomic
 from drivelab.sim.base import ABILITIES
 from drivelab.sim.suite import check_env_overrides, probe_env_overrides, suite_names
@@ -582,9 +583,13 @@ def merge(run_dir: Path) -> dict[str, Any]:
     parts: dict[int, tuple[Path, dict[str, Any]]] = {}
     counts = set()
     for path in found:
-        part = read_json(path)
-        spec = ShardSpec.parse(part.get("shard"), str(path)) if part else None
-        if part is None or spec is None or "plan" not in part:
+        part = read_json_file(
+            path,
+            "The evaluation shard report",
+            "run that shard again (or move the file aside) and merge again.",
+        )
+        spec = ShardSpec.parse(part.get("shard"), str(path))
+        if spec is None or "plan" not in part:
             raise DrivelabError(
                 f"{path} is not a readable evaluation shard report: run that "
                 f"shard again (or move the file aside) and merge again."

@@ -56,6 +56,7 @@ from drivelab.config.cli import hydra_entry
 from drivelab.data.manifest import Manifest
 from drivelab.data.shards import RECOLLECT, open_shard
 from drivelab.errors import DataError, DrivelabError
+from drivelab.files import read_npz
 from drivelab.runs import write_atomic, write_json_atomic
 from drivelab.schema import WAYPOINT_STEPS
 from drivelab.sim.base import world_to_ego
@@ -431,6 +432,8 @@ def cached(root: Path | str, manifest_sha: str, settings: Mapping[str, Any]) -> 
         info = json.loads(meta.read_text())
     except (OSError, ValueError):
         return None
+    if not isinstance(info, dict):  # not what this module wrote: rebuilt
+        return None
     if info.get("manifest_sha256") != manifest_sha or info.get("settings") != _as_json(settings):
         return None
     if info.get("npz_sha256") != sha256_of(npz):
@@ -541,19 +544,10 @@ def load_references(
     """references.npz as arrays; with ``manifest_path``, a DataError if it was built for
     another state of the dataset (its manifest sha256 differs)."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError(
-            f"No rater references at {path}: build them with "
-            f"{REBUILD.format(root=path.parent.parent)}."
-        )
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise DataError(
-            f"Rater references {path} are unreadable ({exc!r}); rebuild them "
-            f"with {REBUILD.format(root=path.parent.parent)}."
-        ) from exc
+    command = REBUILD.format(root=path.parent.parent)
+    if not (path.exists() or path.is_symlink()):
+        raise DataError(f"No rater references at {path}: build them with {command}.")
+    arrays = read_npz(path, "The rater references", f"Rebuild them with {command}.")
     missing = [k for k in FIELDS if k not in arrays]
     if missing:
         raise DataError(

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Patch
 
+from drivelab.files import read_npz
 from drivelab.schema import CONTROL_DT
 
 PHASES = ("straight", "turning", "braking")
@@ -53,8 +54,9 @@ def episode_arrays(job_dir: str | Path, episode: str) -> dict[str, np.ndarray] |
     path = Path(job_dir) / "eval" / "extras" / f"{episode}.npz"
     if not path.is_file():
         return None
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(
+        path, "The planner extras", "run the job's evaluation again (it rewrites them)."
+    )
 
 
 def plot_episode(

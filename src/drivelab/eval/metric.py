@@ -20,6 +20,7 @@ import numpy as np
 
 from drivelab import registry
 from drivelab.errors import PluginError
+from drivelab.files import read_npz
 from drivelab.sim.base import SIM_HZ
 
 #: seconds over the limit that count as one speeding infraction (drivelab.eval.metrics)
@@ -113,9 +114,8 @@ def extras_numbers(
     files = sorted(Path(extras_dir).glob("*.npz"))
 
     def episodes() -> Iterator[dict[str, np.ndarray]]:
-        for f in files:
-            with np.load(f) as z:
-                yield {k: z[k] for k in z.files}
+        for f in files:  # written by this evaluation; one a kill left half-written says so
+            yield read_npz(f, "The planner extras", "run the evaluation again (it rewrites them).")
 
     metrics = installed() if metrics is None else metrics
     return {n: m.extras(episodes()) for n, m in metrics.items() if m.extras is not None}
