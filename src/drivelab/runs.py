@@ -9,18 +9,25 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
+import socket
 import subprocess
+import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
 from omegaconf import DictConfig, OmegaConf
 
-from drivelab.errors import CompositionError, DrivelabError
+from drivelab.errors import CompositionError, DrivelabError, RunDirInUseError
+
+log = logging.getLogger("drivelab.runs")
 
 #: top-level keys that do not change the trained weights (where files go, how the run is
 #: logged, how many processes, how it is evaluated afterwards)
@@ -203,3 +210,165 @@ def run_status(
         status.failed(exc)
         raise
     status.succeeded()
+
+
+# --------------------------------------------------------------------------- one owner per dir
+
+#: the lock file of a held directory (``.drivelab-<name>.lock``) and its holder's record
+#: (``.drivelab-<name>.holder.json``: pid, host, command, start time)
+LOCK_PREFIX = ".drivelab-"
+#: how long a requeued SLURM job waits for its own earlier process to let go (seconds)
+REQUEUE_WAIT_S = 120.0
+#: the locks this process holds: lock path -> (the lock, how many holds)
+_HELD: dict[str, list[Any]] = {}
+
+
+def lock_paths(directory: Path | str, name: str = "run") -> tuple[Path, Path]:
+    """The lock file and the holder's record of ``directory``'s lock ``name``."""
+    d = Path(directory)
+    return d / f"{LOCK_PREFIX}{name}.lock", d / f"{LOCK_PREFIX}{name}.holder.json"
+
+
+def launcher_rank() -> int:
+    """This process's rank as its launcher set it (``RANK``, ``LOCAL_RANK``, ``SLURM_PROCID``,
+    ``JSM_NAMESPACE_RANK``, the variables Lightning reads; 0 when none is set), without
+    importing Lightning: Lightning's DDP ranks > 0 re-run the command in their rank zero's
+    run dir, which rank zero owns (:func:`hold_dir`)."""
+    for var in ("RANK", "LOCAL_RANK", "SLURM_PROCID", "JSM_NAMESPACE_RANK"):
+        value = os.environ.get(var)
+        if value not in (None, ""):
+            try:
+                rank = int(value)
+            except ValueError:
+                continue
+            node = int(os.environ.get("NODE_RANK") or os.environ.get("GROUP_RANK") or 0)
+            return rank if rank else node
+    return 0
+
+
+def _holder_now() -> dict[str, Any]:
+    return {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "command": " ".join(getattr(sys, "orig_argv", None) or [sys.executable, *sys.argv]),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "slurm_job_id": os.environ.get("SLURM_JOB_ID"),
+        "slurm_procid": os.environ.get("SLURM_PROCID"),
+    }
+
+
+def _describe(holder: dict[str, Any] | None) -> str:
+    if not holder:
+        return "another process (its holder record is missing or being written)"
+    slurm = f", SLURM job {holder['slurm_job_id']}" if holder.get("slurm_job_id") else ""
+    return (
+        f"pid {holder.get('pid')} on {holder.get('host')}{slurm}, started "
+        f"{holder.get('started')}: `{' '.join(str(holder.get('command')).split())}`"
+    )
+
+
+def _same_slurm_job(holder: dict[str, Any] | None) -> bool:
+    """The holder is this SLURM job (and task) before its requeue: it is exiting."""
+    job = os.environ.get("SLURM_JOB_ID")
+    return bool(
+        job
+        and holder
+        and holder.get("slurm_job_id") == job
+        and holder.get("slurm_procid") == os.environ.get("SLURM_PROCID")
+    )
+
+
+@contextmanager
+def hold_dir(
+    directory: Path | str,
+    what: str = "hydra.run.dir",
+    *,
+    name: str = "run",
+    wait: bool = False,
+    fix: str = "",
+) -> Iterator[None]:
+    """Own ``directory`` (its lock ``name``) for the body: an OS lock (``flock`` through
+    :class:`filelock.FileLock`), so the kernel releases it when the holder dies, however it
+    dies (a SIGKILLed run's lock file never blocks a resume). A second process asking for
+    a held lock raises :class:`~drivelab.errors.RunDirInUseError` naming the holder (from
+    its record, ``.drivelab-<name>.holder.json``) before it writes anything there; with
+    ``wait``, it waits for the holder instead (a pipeline's collection behind another
+    collector of the same dataset). The same process may hold it again (re-entrant: the
+    pipeline's training step inside its job). A requeued SLURM job whose earlier process
+    still holds it waits up to :data:`REQUEUE_WAIT_S` for it to exit. Only this process's
+    record is removed on release; the lock file stays (unlinking it would let two
+    processes lock two different files)."""
+    d = Path(directory).absolute()
+    label = f"{what}={d}" if " " not in what else f"{what} {d}"  # a config key, or words
+    lock_file, record = lock_paths(d, name)
+    key = str(lock_file)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            _HELD[key][1] -= 1
+        return
+    d.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(lock_file, thread_local=False, fallback_to_soft=False, preserve_lock_file=True)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        holder = _read_holder(record)
+        if wait:
+            log.info("%s is held by %s: waiting for it to finish", label, _describe(holder))
+            lock.acquire(timeout=-1)
+        elif not _same_slurm_job(holder):
+            raise RunDirInUseError(
+                f"{label} is in use by {_describe(holder)}. Two commands writing into "
+                f"one directory would mix their files, so this one stopped before writing "
+                f"anything there. Wait for that one to finish (or stop it), or pick "
+                f"another directory{f' ({fix})' if fix else ''}."
+            ) from None
+        else:
+            try:  # our own job before its requeue, still exiting
+                lock.acquire(timeout=REQUEUE_WAIT_S)
+            except Timeout:
+                raise RunDirInUseError(
+                    f"{label} is still held by this SLURM job's earlier process "
+                    f"({_describe(holder)}) after {REQUEUE_WAIT_S:.0f} s: stop it "
+                    f"(scancel) and requeue again."
+                ) from None
+    _HELD[key] = [lock, 1]
+    mine = _holder_now()
+    try:
+        try:
+            write_json_atomic(record, mine)
+        except OSError:  # the record only names the holder; the lock is what counts
+            pass
+        yield
+    finally:
+        _HELD.pop(key, None)
+        if (read_json(record) or {}).get("pid") == mine["pid"]:
+            record.unlink(missing_ok=True)
+        lock.release()
+
+
+def _read_holder(record: Path) -> dict[str, Any] | None:
+    """The holder's record; a moment's retry while it is being written (missing, or still
+    the record of a holder that died: the new holder has locked but not yet written)."""
+    found = None
+    for _ in range(20):
+        found = read_json(record)
+        if found is not None and _alive(found):
+            return found
+        time.sleep(0.05)
+    return found
+
+
+def _alive(holder: dict[str, Any]) -> bool:
+    """Whether the recorded holder may be alive (another host's: assumed so)."""
+    if holder.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(holder.get("pid") or 0), 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, ValueError):
+        return True
+    return True

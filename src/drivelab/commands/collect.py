@@ -65,9 +65,17 @@ from rich.table import Table
 from drivelab.commands.jobs import map_jobs
 from drivelab.config.checks import check_config
 from drivelab.config.cli import hydra_entry
-from drivelab.data.manifest import Manifest, ShardSpec, find_parts, merge_parts, part_name
+from drivelab.data.manifest import (
+    MANIFEST_NAME,
+    Manifest,
+    ShardSpec,
+    find_parts,
+    merge_parts,
+    part_name,
+)
 from drivelab.data.shards import sha256_file, write_episode
 from drivelab.errors import DataError, DrivelabError
+from drivelab.runs import hold_dir
 from drivelab.schema import DEFAULT_SENSORS
 from drivelab.sim.noise import ActionNoise
 from drivelab.sim.record import (
@@ -268,14 +276,31 @@ def _collect_job(job: tuple[str, int], root: str, settings: dict[str, Any]) -> d
     return _collect_one(*job, root, settings)
 
 
-def collect(cfg: DictConfig) -> dict[str, Any]:
-    """Collect every planned episode that is not yet on disk (verified); return a summary."""
+def collect(cfg: DictConfig, *, wait: bool = False) -> dict[str, Any]:
+    """Collect every planned episode that is not yet on disk (verified); return a summary.
+
+    One collector per manifest: the dataset's ``manifest.json`` (or a shard's part manifest,
+    ``collect.shard``: shards collect side by side) is held for the whole collection
+    (:func:`drivelab.runs.hold_dir`), so a second ``drivelab.collect`` into the same
+    ``data.root`` refuses at once, naming the first. ``wait``: wait for it instead (the
+    pipeline's collection: the jobs of a study share their dataset, and one of them collects
+    it while the others wait, then find it complete)."""
     c = OmegaConf.to_container(cfg.collect, resolve=True)
     assert isinstance(c, dict)
     root = Path(cfg.data.root)
+    shard = ShardSpec.parse(c.get("shard"), "collect.shard")
+    writes = MANIFEST_NAME if shard is None or cfg.get("merge") else part_name(shard)
+    with hold_dir(
+        root, "data.root", name=Path(writes).stem, wait=wait, fix="data.root=... for another"
+    ):
+        return _collect(cfg, c, root, shard)
+
+
+def _collect(
+    cfg: DictConfig, c: dict[str, Any], root: Path, shard: ShardSpec | None
+) -> dict[str, Any]:
     planned = planned_episodes(c)
     meta = _dataset_meta(cfg, c)
-    shard = ShardSpec.parse(c.get("shard"), "collect.shard")
     if cfg.get("merge"):
         if shard is not None:
             raise DrivelabError(f"merge=true merges every shard; drop collect.shard={shard}.")
@@ -457,7 +482,9 @@ def print_summary(summary: dict[str, Any]) -> None:
     Console(stderr=True).print(table)
 
 
-def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, dict]:
+def collect_sources(
+    cfg: Any, names: Sequence[str] | None = None, *, wait: bool = False
+) -> dict[str, dict]:
     """Collect every source of ``cfg.data.source`` (``names``, else ``data.source.use``, else
     all) that is missing or incomplete into its root, with :func:`collect`
     (which resumes and skips what is on disk); returns name -> collection summary."""
@@ -492,7 +519,7 @@ def collect_sources(cfg: Any, names: Sequence[str] | None = None) -> dict[str, d
             c.collect.camera or "default",
             src.root,
         )
-        summaries[name] = collect(c)
+        summaries[name] = collect(c, wait=wait)
         print_summary(summaries[name])
     return summaries
 

@@ -213,10 +213,10 @@ def _run_job(cfg: DictConfig, run_dir: Path, status: RunStatus) -> dict[str, Any
     if _uses_expert_data(cfg) and not cfg.collect.get("in_pipeline", True):
         log.info("collect.in_pipeline=false: using the dataset at %s as it is", cfg.data.root)
     elif _uses_expert_data(cfg):
-        print_summary(collect(cfg))
+        print_summary(collect(cfg, wait=True))  # behind another job collecting it
     elif "sources" in (cfg.data.get("source") or {}):  # several datasets (data=mixture)
         if cfg.collect.get("in_pipeline", True):
-            collect_sources(cfg)
+            collect_sources(cfg, wait=True)
     else:
         log.warning(
             "data=%s is not expert data: skipping collection", cfg.data.source.get("_target_")

@@ -33,10 +33,12 @@ import logging
 import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import hydra
 import hydra._internal.hydra as hydra_internal
+import yaml
 from hydra._internal.hydra import Hydra
 from hydra._internal.utils import get_args_parser
 from hydra.core.hydra_config import HydraConfig
@@ -58,7 +60,15 @@ from drivelab.config.checks import (
 )
 from drivelab.config.schema import describe_type
 from drivelab.config.tree import INTERNAL_GROUPS
-from drivelab.errors import ConfigError, DrivelabError, OutputDirError
+from drivelab.errors import (
+    ConfigError,
+    ConfigFileError,
+    DrivelabError,
+    OutputDirError,
+    RunDirInUseError,
+)
+from drivelab.files import yaml_error_message
+from drivelab.runs import hold_dir, launcher_rank
 
 _ENV_OVERRIDE_ARG = re.compile(r"eval\.(env|planner)_overrides[.=]")
 #: plugin nodes: a key they lack is one of the plugin's constructor arguments
@@ -264,6 +274,8 @@ def composition_problem(
     (None when no single override did); None for an exception that is no config error."""
     if isinstance(exc, DrivelabError):
         return exc, None
+    if isinstance(exc, yaml.YAMLError):  # a config file of the search path that does not parse
+        return ConfigFileError(yaml_error_message(exc)), None
     if not isinstance(exc, (HydraException, OmegaConfBaseException)):
         return None
     inner = exc.__cause__
@@ -372,7 +384,10 @@ def _run_dir_errors() -> Iterator[None]:
 
     def run_job(*args: Any, **kwargs: Any) -> Any:
         try:
-            return original(*args, **kwargs)
+            with _own_run_dir(kwargs.get("config"), kwargs.get("job_dir_key")):
+                return original(*args, **kwargs)
+        except RunDirInUseError as exc:  # another live run's dir: nothing of ours written
+            report_and_exit(exc)
         except (OSError, ValueError) as exc:
             cause = exc if isinstance(exc, OSError) else exc.__cause__
             if not isinstance(cause, OSError):
@@ -393,6 +408,43 @@ def _run_dir_errors() -> Iterator[None]:
         yield
     finally:
         hydra_internal.run_job = original
+
+
+def _run_dir_of(config: DictConfig | None, key: str | None) -> Path | None:
+    """The run dir Hydra's ``run_job`` is about to create for ``config`` (``hydra.run.dir``)."""
+    if config is None or not key:
+        return None
+    HydraConfig.instance().set_config(config)  # what run_job does first: ${hydra:...}, ${now:}
+    value = OmegaConf.select(config, key)
+    return Path(str(value)) if value else None
+
+
+@contextlib.contextmanager
+def _own_run_dir(config: DictConfig | None, key: str | None) -> Iterator[None]:
+    """A single run: its run dir's lock (:func:`drivelab.runs.hold_dir`) from before Hydra
+    writes ``.hydra/`` and the log file there to the end of the task, so a second command
+    on a live run's dir stops before touching any of its files. Only the launching process
+    (rank zero) owns it: Lightning's DDP ranks share their rank zero's dir."""
+    run_dir = _run_dir_of(config, key)
+    if run_dir is None or launcher_rank() != 0:
+        yield
+        return
+    with hold_dir(run_dir, "hydra.run.dir", fix="hydra.run.dir=..."):
+        yield
+
+
+@contextlib.contextmanager
+def _own_job_dir() -> Iterator[None]:
+    """The task's own dir (a multirun's job folder; a single run's dir, held already by
+    :func:`_own_run_dir`): held for the task, taken before drivelab writes anything there."""
+    out = HydraConfig.get().runtime.output_dir
+    if not out or launcher_rank() != 0:
+        yield
+        return
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    what = "the job folder" if multirun else "hydra.run.dir"
+    with hold_dir(Path(out), what, fix="hydra.sweep.dir=..." if multirun else "hydra.run.dir=..."):
+        yield
 
 
 def _searchpath_overrides(overrides: Sequence[str]) -> list[str]:
@@ -502,6 +554,15 @@ def _multirun_errors() -> Iterator[None]:
             if found is None:  # pragma: no cover - every ConfigCompositionException has one
                 raise
             report_and_exit(found[0])
+        except RunDirInUseError:
+            print(
+                "\ndrivelab: a job of the multirun was refused: its job folder is in use by "
+                "another live process (RunDirInUseError, logged above with the holder); its "
+                "files were left as they are. The other jobs ran: run the same command again "
+                "once that one has finished (finished jobs are skipped).\n",
+                file=sys.stderr,
+            )
+            raise SystemExit(2) from None
         except DrivelabError as exc:
             print(
                 f"\ndrivelab: a job of the multirun failed ({type(exc).__name__}, logged "
@@ -539,9 +600,10 @@ def hydra_entry(
         multirun = HydraConfig.get().mode == RunMode.MULTIRUN
         with _errors_once(multirun) as once:
             try:
-                if command not in SELF_CHECKING:
-                    check_config(cfg, command)
-                return task(cfg)
+                with _own_job_dir():
+                    if command not in SELF_CHECKING:
+                        check_config(cfg, command)
+                    return task(cfg)
             except DrivelabError as exc:
                 if not multirun:
                     report_and_exit(exc)
