@@ -2,7 +2,8 @@
 
 A run dir holds ``status.json`` (running / failed / succeeded, with the error) from the
 start, and ``metrics.json`` only once the run has succeeded, written atomically, so a
-killed or failed run never looks finished.
+killed or failed run never looks finished. :func:`hold_dir` gives a directory (run dir, job
+folder, dataset manifest) one live owner.
 """
 
 from __future__ import annotations
