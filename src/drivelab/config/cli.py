@@ -393,7 +393,12 @@ def _run_dir_errors() -> Iterator[None]:
             if not isinstance(cause, OSError):
                 raise
             config = kwargs.get("config")
-            run_dir = config.hydra.runtime.output_dir if config is not None else None
+            # before Hydra set hydra.runtime.output_dir (the lock's mkdir): the dir it names
+            run_dir = OmegaConf.select(config, "hydra.runtime.output_dir", default=None) or (
+                _run_dir_of(config, kwargs.get("job_dir_key"))
+            )
+            if run_dir is not None:
+                run_dir = Path(run_dir).absolute()
             where = getattr(cause, "filename", None) or run_dir
             reason = cause.strerror or str(cause)
             report_and_exit(
