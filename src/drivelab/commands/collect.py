@@ -288,19 +288,24 @@ def collect(cfg: DictConfig, *, wait: bool = False) -> dict[str, Any]:
     c = OmegaConf.to_container(cfg.collect, resolve=True)
     assert isinstance(c, dict)
     root = Path(cfg.data.root)
+    planned = planned_episodes(c)
+    meta = _dataset_meta(cfg, c)  # reads the expert's checkpoint: before anything is created
     shard = ShardSpec.parse(c.get("shard"), "collect.shard")
     writes = MANIFEST_NAME if shard is None or cfg.get("merge") else part_name(shard)
     with hold_dir(
         root, "data.root", name=Path(writes).stem, wait=wait, fix="data.root=... for another"
     ):
-        return _collect(cfg, c, root, shard)
+        return _collect(cfg, c, root, shard, planned, meta)
 
 
 def _collect(
-    cfg: DictConfig, c: dict[str, Any], root: Path, shard: ShardSpec | None
+    cfg: DictConfig,
+    c: dict[str, Any],
+    root: Path,
+    shard: ShardSpec | None,
+    planned: list[tuple[str, int]],
+    meta: dict[str, Any],
 ) -> dict[str, Any]:
-    planned = planned_episodes(c)
-    meta = _dataset_meta(cfg, c)
     if cfg.get("merge"):
         if shard is not None:
             raise DrivelabError(f"merge=true merges every shard; drop collect.shard={shard}.")
