@@ -105,7 +105,9 @@ from drivelab.commands.reporting.paired import (  # noqa: F401 -- the module's p
     paired_ds,
 )
 from drivelab.commands.reporting.tables import BUILDERS, reference_pairs, scoped_refs
-from drivelab.errors import DrivelabError
+from drivelab.config import read_yaml
+from drivelab.errors import ConfigFileError, DrivelabError
+from drivelab.files import expect_file
 
 
 def plot_curves(tables: dict[str, pd.DataFrame], spec: dict, path: Path) -> None:
@@ -200,9 +202,8 @@ def report(
     """Build every table and figure ``study``'s ``report:`` section lists; return the paths.
     With ``from_records`` (a folder like ``docs/results``), from the tables' job records
     instead of the runs (module docstring)."""
-    if not study.is_file():
-        raise DrivelabError(f"{study} does not exist: pass a sweep file from sweeps/.")
-    node = OmegaConf.load(study).get("report")
+    expect_file(study, "Study file", "pass a sweep file from sweeps/.", ConfigFileError)
+    node = read_yaml(study, "Study file").get("report")
     spec = OmegaConf.to_container(node, resolve=False) if node is not None else {}
     if not spec:
         raise DrivelabError(f"{study} has no `report:` section, so there is nothing to report.")

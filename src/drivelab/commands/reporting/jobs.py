@@ -107,7 +107,8 @@ def load_results(runs: Path) -> tuple[list[dict[str, Any]], list[str]]:
                 "_dir": str(job),
                 "_job": job.relative_to(runs).as_posix(),
             }
-        except json.JSONDecodeError as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, TypeError) as exc:
+            # not text, not JSON, or JSON that is not an object: the job is skipped, named
             notes.append(f"{job}: unreadable result.json ({exc}); skipped")
             continue
         if not isinstance(loaded.get("episodes"), list):
@@ -125,8 +126,10 @@ def load_references(runs: Path) -> dict[str, dict[str, Any]]:
     for path in sorted((runs / "references").glob("*/eval.json")):
         try:
             rep = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            continue
+            if not isinstance(rep, dict):
+                raise TypeError("not a JSON object")
+        except (UnicodeDecodeError, json.JSONDecodeError, TypeError):
+            continue  # an unreadable reference row is left out (the table shows it missing)
         refs[path.parent.name] = {
             "overall": rep.get("overall") or {},
             "per_scenario": rep.get("per_scenario") or {},
