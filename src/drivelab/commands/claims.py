@@ -24,8 +24,8 @@ Per claim (``claims/*.yaml`` keys in brackets):
   80% power at the Holm-worst level 0.05 / m (:func:`drivelab.stats.seeds_for_power`, at the
   measured per-seed spread; with fewer than two seeds there is none to measure), and their
   cost here, ``(seeds - seeds run) * cost.jobs_per_seed * cost.cpu_hours_per_job``; the
-  undecided rows are ranked by that cost (decisions per CPU hour); ``seeds_needed_measured``
-  is the same at drivelab's own estimate (what deciding the row here would take, either way);
+  undecided and never-run rows are ranked by that cost (decisions per CPU hour);
+  ``seeds_needed_measured`` is the same at drivelab's own estimate (what deciding the row here would take, either way);
 - ``evidence.machines`` and the seeds each verdict rests on;
 - where the table's job record (``evidence.record``, the report's ``<file>_jobs.json``) and the
   two sides' jobs (``evidence.jobs: {a: <selection>, b: <selection>}``) are given: which noise
@@ -280,7 +280,11 @@ def ledger(files: Sequence[Path], results: Path = RESULTS) -> list[dict[str, Any
             _decide(r, m)
         rows.extend(paper_rows)
     undecided = sorted(
-        (r for r in rows if r["verdict"] == "undecided" and r.get("cpu_hours_needed") is not None),
+        (
+            r
+            for r in rows
+            if r["verdict"] in ("undecided", "not run") and r.get("cpu_hours_needed") is not None
+        ),
         key=lambda r: (r["cpu_hours_needed"], r["id"]),
     )
     for k, r in enumerate(undecided, 1):
@@ -383,7 +387,8 @@ def write(rows: list[dict[str, Any]], out_md: Path, out_csv: Path) -> None:
                 if not math.isnan(r["estimate"])
                 else "–"
             )
-            p = f"{_fmt(r['p'], 3)} ({_fmt(r['p_holm'], 3)})" if not math.isnan(r["p"]) else ""
+            holm = _fmt(r["p_holm"], 3) or "not tested"
+            p = f"{_fmt(r['p'], 3)} ({holm})" if not math.isnan(r["p"]) else ""
             todo = ""
             if r["verdict"] in ("undecided", "not run"):
                 need = r.get("seeds_needed")
@@ -407,14 +412,18 @@ def write(rows: list[dict[str, Any]], out_md: Path, out_csv: Path) -> None:
     ranked = sorted((r for r in rows if r.get("rank")), key=lambda r: r["rank"])
     if ranked:
         lines += [
-            "## Undecided rows, cheapest decision first",
+            "## Undecided and never-run rows, cheapest decision first",
             "",
-            "| rank | claim | seeds needed (have) | CPU hours here |",
-            "|---:|---|---:|---:|",
+            "Seeds for 80% power at the paper's effect (at drivelab's own estimate in the last",
+            "column), the seeds already run, and the CPU hours the missing ones cost here.",
+            "",
+            "| rank | claim | verdict | seeds needed (have) | CPU hours here"
+            " | seeds at drivelab's estimate |",
+            "|---:|---|---|---:|---:|---:|",
         ]
         lines += [
-            f"| {r['rank']} | {r['id']} | {r['seeds_needed']} ({r['n_seeds']}) |"
-            f" {r['cpu_hours_needed']} |"
+            f"| {r['rank']} | {r['id']} | {r['verdict']} | {r['seeds_needed']} ({r['n_seeds']}) |"
+            f" {r['cpu_hours_needed']} | {_fmt(r.get('seeds_needed_measured'))} |"
             for r in ranked
         ]
         lines.append("")
