@@ -25,7 +25,8 @@ Per claim (``claims/*.yaml`` keys in brackets):
   measured per-seed spread; with fewer than two seeds there is none to measure), and their
   cost here, ``(seeds - seeds run) * cost.jobs_per_seed * cost.cpu_hours_per_job``; the
   undecided and never-run rows are ranked by that cost (decisions per CPU hour);
-  ``seeds_needed_measured`` is the same at drivelab's own estimate (what deciding the row here would take, either way);
+  ``seeds_needed_measured`` is the same at drivelab's own estimate (what deciding the row
+  here would take, either way);
 - ``evidence.machines`` and the seeds each verdict rests on;
 - where the table's job record (``evidence.record``, the report's ``<file>_jobs.json``) and the
   two sides' jobs (``evidence.jobs: {a: <selection>, b: <selection>}``) are given: which noise
