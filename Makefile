@@ -18,7 +18,7 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-students dreamer-bricks byol-ablation report claims bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -188,6 +188,15 @@ dreamer-study: ## Think2Drive Table 1: Dreamer vs model-free SAC, same wall-cloc
 	  status=$$?; $(PY) -m drivelab.report sweeps/think2drive.yaml --scale $(SCALE); \
 	  $(PY) -m drivelab_dreamer.figures imagine --ckpt outputs/sweeps/think2drive-$(SCALE)/think2drive/dreamer/seed_0/checkpoints/last.ckpt --out results/think2drive/fig2.png; exit $$status
 
+# the equal-experience study's references (the same evaluation as Tab. 1's) in its own runs dir
+T2D_STEPS_REFS = outputs/sweeps/think2drive_steps-$(SCALE)/references
+dreamer-steps: ## Think2Drive at equal env steps: Dreamer vs SAC x 3 budgets (small: 5k/10k/20k) x 3 seeds, wall clock off (~3.5 h at small) -> results/think2drive/steps*
+	$(PY) -m drivelab.evaluate agent=constant_velocity experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_STEPS_REFS)/constant_velocity
+	$(PY) -m drivelab.evaluate agent=expert experiment=tex_base scale=$(SCALE) $(T2D_EVAL) hydra.run.dir=$(T2D_STEPS_REFS)/expert
+	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_steps scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/think2drive_steps.yaml --scale $(SCALE); \
+	  $(PY) -m drivelab_dreamer.figures steps --table results/think2drive/steps.csv --out results/think2drive/steps.png; exit $$status
+
 T2D_STRAIGHT = collect.scenarios=[main_road_merge,overtake,hard_brake,cut_in,speed_limit]
 dreamer-students: ## Think2Drive+TCP: the default model on the rule expert's and on the Dreamer's data (CKPT=, default: dreamer-study seed 0) -> results/think2drive/students
 	$(PY) -m drivelab.collect scale=$(SCALE) $(T2D_STRAIGHT) data.root=data/expert-$(SCALE)-t2d-rule
@@ -199,7 +208,7 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_students SCALE=...)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_steps|think2drive_students SCALE=...)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
 
 claims: ## the claims ledger: every paper's claimed orderings against the committed tables -> docs/claims.md, docs/claims.csv

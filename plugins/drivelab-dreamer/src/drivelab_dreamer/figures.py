@@ -11,6 +11,11 @@
   bar's running mean over the last episodes, ``rl/episode_success`` of each job's CSV log)
   against env steps, one curve per job (one per brick removed, and all bricks), and the CSV
   of the curves beside the PNG.
+- ``python -m drivelab_dreamer.figures steps --table results/think2drive/steps.csv --out
+  results/think2drive/steps.png``: the equal-experience study (sweeps/think2drive_steps.yaml,
+  ``make dreamer-steps``). DS against the env steps each budget's jobs collected (the mean
+  over seeds, ``env_steps_mean``), one line per algorithm (the table's ``algorithm``), the 95%
+  t interval over seeds as a band (``ds_ci_low``, ``ds_ci_high``; none where one seed ran).
 """
 
 from __future__ import annotations
@@ -228,6 +233,66 @@ def figure_bricks(runs: Path, out: Path) -> Path:
     return out
 
 
+#: the columns of the report table the steps figure reads (sweeps/think2drive_steps.yaml)
+STEPS_COLUMNS = ("algorithm", "env_steps_mean", "ds_mean", "ds_ci_low", "ds_ci_high")
+
+
+def steps_curves(table: Path) -> Any:
+    """The report table ``table`` (its CSV) as the figure's points: per algorithm, its rows
+    sorted by env steps, those without a finished job left out."""
+    if not table.is_file():
+        raise DataError(
+            f"no table at {table}: run the report first (python -m drivelab.report "
+            f"sweeps/think2drive_steps.yaml --scale SCALE)."
+        )
+    df = pd.read_csv(table)
+    missing = [c for c in STEPS_COLUMNS if c not in df]
+    if missing:
+        raise DataError(
+            f"{table} lacks the columns {missing}: it is not the report table of "
+            f"sweeps/think2drive_steps.yaml (steps.csv)."
+        )
+    df = df.dropna(subset=["env_steps_mean", "ds_mean"])
+    if df.empty:
+        raise DataError(f"{table} has no row with a finished job yet.")
+    return df.sort_values(["algorithm", "env_steps_mean"], kind="stable").reset_index(drop=True)
+
+
+def figure_steps(table: Path, out: Path) -> Path:
+    """DS against env steps, one line per algorithm with its 95% t interval as a band."""
+    # local: the Agg backend is chosen before pyplot loads, as in figure_bricks
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = steps_curves(table)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for i, (algorithm, part) in enumerate(df.groupby("algorithm", sort=True)):
+        style = ("o-", "s-", "^-", "D-")[i % 4]
+        x = part["env_steps_mean"].to_numpy(float)
+        (line,) = ax.plot(x, part["ds_mean"], style, label=str(algorithm), lw=1.4)
+        band = part[["ds_ci_low", "ds_ci_high"]].notna().all(axis=1).to_numpy()
+        if band.any():
+            ax.fill_between(
+                x[band],
+                part["ds_ci_low"].to_numpy(float)[band],
+                part["ds_ci_high"].to_numpy(float)[band],
+                color=line.get_color(),
+                alpha=0.2,
+                lw=0,
+            )
+    ax.set_xlabel("env steps (mean over seeds)")
+    ax.set_ylabel("Driving Score (mean, 95% CI over seeds)")
+    ax.set_title("Think2Drive at equal experience: Dreamer vs model-free SAC", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(out, dpi=140, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -243,12 +308,17 @@ def main(argv: list[str] | None = None) -> int:
     br = sub.add_parser("bricks", help="Fig. 3: training success against env steps per job")
     br.add_argument("--runs", required=True)
     br.add_argument("--out", default="results/think2drive/bricks.png")
+    st = sub.add_parser("steps", help="DS against env steps per algorithm (make dreamer-steps)")
+    st.add_argument("--table", default="results/think2drive/steps.csv")
+    st.add_argument("--out", default="results/think2drive/steps.png")
     args = ap.parse_args(argv)
     try:
         if args.cmd == "imagine":
             out = figure_imagine(
                 args.ckpt, Path(args.out), args.context, args.steps, args.every, args.tries
             )
+        elif args.cmd == "steps":
+            out = figure_steps(Path(args.table), Path(args.out))
         else:
             out = figure_bricks(Path(args.runs), Path(args.out))
     except DrivelabError as exc:
