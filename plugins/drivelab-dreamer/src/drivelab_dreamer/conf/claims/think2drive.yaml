@@ -15,9 +15,12 @@ claims:
     source: Tab. 1, Sec. 4.3 (sample efficiency)
     metric: ds
     paper: {a: 83.8, b: 57.5}
+    # when run: evidence: {file: think2drive/steps_contrasts.csv, row: {contrast: <the
+    # whole-budget contrast of sweeps/think2drive_steps.yaml>}, scale: small, machines: 1}
     evidence: null
-    why: never run at equal env steps; the spread assumed is Tab. 1's per-seed paired std (the study of docs/results/think2drive/table1.csv)
-    cost: {jobs_per_seed: 2, cpu_hours_per_job: 1.0, sd: 12.0}
+    why: "not run yet: make dreamer-steps SCALE=small (sweeps/think2drive_steps.yaml: 3 seeds x 5k/10k/20k env steps, about 3.5 h on 2 cores); the spread assumed is Tab. 1's per-seed paired std"
+    # per seed: the Dreamer's 20k steps ~2 CPU h (both cores, 31 min), SAC's ~0.3 CPU h
+    cost: {jobs_per_seed: 2, cpu_hours_per_job: 1.15, sd: 12.0}
   - id: t2d.s44.student_vs_teacher
     claim: the imitation student (TCP on the Dreamer's data) trails its teacher by far
     source: Sec. 4.4
