@@ -40,10 +40,12 @@ WITHOUT_RECORDS = {
     "tex_k2k3/k2": "made before job records; runs gone",
     "tex_k2k3/k3": "made before job records; runs gone",
     "tex_noise/table": "made before job records; runs gone",
-    "tex_table2/table": "made before job records; runs gone",
-    "tex_table3/table": "made before job records; runs gone",
-    "tex_table3/variants": "made before job records; runs gone",
-    "tex_table4/table": "made before job records; being re-run (7 rows x seeds 0-5)",
+    # the 3-seed TEX-Drive study (code of d47de16 and before, another machine), kept beside
+    # the 5-seed rerun that superseded it where it re-ran (tex_table4/, docs/results.md §3)
+    "tex_table2_3seeds/table": "made before job records; runs gone",
+    "tex_table3_3seeds/table": "made before job records; runs gone",
+    "tex_table3_3seeds/variants": "made before job records; runs gone",
+    "tex_table4_3seeds/table": "made before job records; runs gone",
     "think2drive/bricks": "made by drivelab_dreamer.figures bricks, not by the report",
     "think2drive/students": "made before job records; runs gone",
     "think2drive/table1": "made before job records; runs gone",
