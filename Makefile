@@ -14,6 +14,14 @@ CKPT ?=
 AGENT ?= checkpoint
 ARGS ?=
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
+# the test tiers run in pytest-xdist workers, one per core up to 4 (TEST_WORKERS=1: one
+# process; many tests start 2 processes of their own, collection workers, DDP ranks, joblib
+# jobs, so more workers than cores only oversubscribe). worksteal: a worker that is done
+# takes tests queued for the other (the suite's longest tests are minutes; static
+# distributions left one core idle at the end). --durations: the slowest tests end the log.
+# A single test (python -m pytest path::test) runs in one process: no -n in addopts.
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); echo $$(( n < 4 ? n : 4 )))
+PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
 # drivelab's extras `make setup` installs: dev tools, the SLURM and Ray launchers, Optuna
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
@@ -31,13 +39,13 @@ setup: ## create .venv: torch (TORCH=...), drivelab and every plugins/* in edita
 	$(PY) -m drivelab.plugins
 
 test: ## the default test suite (fast; no `slow` tests)
-	$(PY) -m pytest
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-slow: ## only the slow tests (pip-installs a throw-away plugin, full sweeps)
-	$(PY) -m pytest -m slow
+	$(PY) -m pytest $(PYTEST_ARGS) -m slow
 
 test-all: ## every test
-	$(PY) -m pytest -m "slow or not slow"
+	$(PY) -m pytest $(PYTEST_ARGS) -m "slow or not slow"
 
 lint: ## ruff (lint rules, formatting: make format fixes both) and the layer contracts (lint-imports)
 	$(VENV)/bin/ruff check src plugins tests bench docs
