@@ -1,5 +1,6 @@
-"""drivelab's own fixtures; the helpers to run its CLIs (and the offline wandb set-up, a
-pytest plugin) are :mod:`drivelab.testing`'s, re-exported here for drivelab's tests."""
+"""drivelab's own fixtures; the helpers to run its CLIs (and the offline wandb set-up and the
+session's ``smoke_run``, a pytest plugin) are :mod:`drivelab.testing`'s, re-exported here for
+drivelab's tests."""
 
 from __future__ import annotations
 
@@ -30,15 +31,6 @@ def csv_rows(
         if key in frame
         for step, value in frame[["step", key]].dropna().itertuples(index=False)
     }
-
-
-@pytest.fixture(scope="session")
-def smoke_run(tmp_path_factory) -> Path:
-    """Run dir of one finished smoke training, shared by the session: copy it to modify it."""
-    run_dir = tmp_path_factory.mktemp("smoke") / "run"
-    proc = train(run_dir)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return run_dir
 
 
 @pytest.fixture

@@ -7,7 +7,11 @@ A plugin's tests (``plugins/<dist>/tests``) import these instead of drivelab's o
 
 Every command runs with wandb offline (no account, no network). :func:`offline` sets the
 same for the calling process; it is also a pytest plugin (``-p drivelab.testing`` in
-drivelab's pytest settings), whose :func:`pytest_configure` calls it for every session.
+drivelab's pytest settings), whose :func:`pytest_configure` calls it for every session and
+whose fixture ``smoke_run`` (one finished smoke training per session) every test may ask for.
+
+The test tiers run in pytest-xdist workers (``make test``: ``pytest -n ...``):
+:func:`session_dir` builds a folder once for all the workers of a session.
 """
 
 from __future__ import annotations
@@ -16,11 +20,14 @@ import contextlib
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 from drivelab.config import CONF_DIR
 
@@ -88,6 +95,57 @@ def train(
 
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` between processes (flock; none where there is no fcntl)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX: each worker builds its own
+        yield
+        return
+    with open(path, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def session_dir(tmp_path_factory: Any, name: str, build: Callable[[Path], None]) -> Path:
+    """A folder ``build(folder)`` fills once per test session, for a session fixture whose
+    product every test only reads (copy it to modify it). Under pytest-xdist the workers
+    share it: the first to ask builds it under a file lock in the session's base folder, the
+    others wait and reuse it (a build that failed is tried again by the next, and fails its
+    tests there too). Without xdist: a ``tmp_path_factory`` folder."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        folder = tmp_path_factory.mktemp(name)
+        build(folder)
+        return folder
+    # the workers' base folders (popen-gw0, ...) lie in the session's one
+    folder = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    done = folder.with_name(folder.name + ".done")
+    with _locked(folder.with_name(folder.name + ".lock")):
+        if not done.is_file():
+            shutil.rmtree(folder, ignore_errors=True)  # a failed build's leftovers
+            folder.mkdir()
+            build(folder)
+            done.touch()
+    return folder
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory: Any) -> Path:
+    """Run dir of one finished smoke training (:func:`train` with no overrides: the default
+    model on synthetic data), built once per session (:func:`session_dir`): copy it to
+    modify it."""
+
+    def build(folder: Path) -> None:
+        proc = train(folder / "run")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+
+    return session_dir(tmp_path_factory, "smoke", build) / "run"
 
 
 @contextlib.contextmanager

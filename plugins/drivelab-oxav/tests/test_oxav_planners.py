@@ -15,7 +15,6 @@ from drivelab_oxav.ltf import LTFPlanner
 from drivelab_oxav.vocab import furthest_point_sampling, kmeans, load_vocab
 
 from drivelab.errors import CompositionError, DataError
-from drivelab.testing import train
 
 D, G, E, H, K = 16, 5, 5, 4, 6
 
@@ -335,17 +334,9 @@ def test_the_agent_samples_only_at_planning_steps(tmp_path):
     assert len(calls) == 3 * 2  # plans at t = 0, 5, 10, two DDIM steps each
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    """Run dir of one finished smoke training (the default model), whose checkpoint's
-    weights the test below rebuilds around an LTF planner."""
-    run_dir = tmp_path_factory.mktemp("smoke") / "run"
-    proc = train(run_dir)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return run_dir
-
-
 def test_planner_overrides_reach_a_checkpoints_planner_and_bad_ones_are_named(tmp_path, smoke_run):
+    """``smoke_run`` (drivelab.testing's session fixture): a finished smoke training of the
+    default model, whose checkpoint's weights this test rebuilds around an LTF planner."""
     from drivelab.training.checkpoint import load_model
     from drivelab.training.imitation import ImitationModule
 
