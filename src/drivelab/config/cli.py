@@ -413,8 +413,10 @@ def _help_groups() -> Iterator[None]:
     def with_searchpath(method: Callable[..., None]) -> Callable[..., None]:
         def help_(self: Any, config_name: Any, args_parser: Any, args: Any) -> None:
             loader = self.config_loader
-            options = loader.get_group_options
             searchpath = _searchpath_overrides(args.overrides)
+            # Hydra's get_group_options builds (deep-copies) a config repository per call,
+            # one per group listed (~200): the listing builds one per search path instead
+            repos: dict[tuple[str | None, tuple[str, ...]], Any] = {}
 
             def get_group_options(
                 group_name: str,
@@ -422,8 +424,11 @@ def _help_groups() -> Iterator[None]:
                 config_name: str | None = None,
                 overrides: list[str] | None = None,
             ) -> list[str]:
-                lines = searchpath if overrides is None else overrides
-                return options(group_name, results_filter, config_name, lines)
+                key = (config_name, tuple(searchpath if overrides is None else overrides))
+                if key not in repos:
+                    parse = loader._parse_overrides_and_create_caching_repo
+                    repos[key] = parse(config_name, list(key[1]))[1]
+                return repos[key].get_group_options(group_name, results_filter)
 
             loader.get_group_options = get_group_options
             try:
