@@ -83,7 +83,15 @@ def test_corrupt_shard_is_named_and_collected_again(dataset):
     verify_shard(shard, new["sha256"], size=new["size"], length=new["length"])
 
 
-def test_killed_collection_resumes_without_duplicates(tmp_path):
+def test_killed_collection_resumes_without_duplicates(dataset, tmp_path):
+    """The module's dataset (2 episodes per scenario) grown to 3 per scenario by a collection
+    SIGKILLed after its first new episode; the same command again adds only the rest."""
+    import shutil
+
+    root = tmp_path / "root"
+    shutil.copytree(dataset / "data", root / "data")
+    before = set(manifest(root)["episodes"])
+    assert len(before) == 4
     args = [
         sys.executable,
         "-m",
@@ -93,16 +101,14 @@ def test_killed_collection_resumes_without_duplicates(tmp_path):
         SCENARIOS,
         "collect.episodes_per_scenario=3",
         "workers=1",
-        f"paths.root_dir={tmp_path}",
-        f"hydra.run.dir={tmp_path}/run",
+        f"paths.root_dir={root}",
+        f"hydra.run.dir={root}/run",
     ]
-    proc = subprocess.Popen(
-        args, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    proc = subprocess.Popen(args, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
         try:
-            if len(manifest(tmp_path)["episodes"]) >= 1:
+            if len(manifest(root)["episodes"]) > len(before):
                 break
         except (OSError, ValueError, KeyError):
             pass
@@ -110,15 +116,16 @@ def test_killed_collection_resumes_without_duplicates(tmp_path):
     assert proc.poll() is None, "collection finished before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done_before = set(manifest(tmp_path)["episodes"])
-    assert 0 < len(done_before) < 6
-    again = run_cli(args[1:], cwd=tmp_path, timeout=600)
+    done_before = set(manifest(root)["episodes"])
+    assert before < done_before and len(done_before) < 6
+    again = run_cli(args[1:], cwd=root, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
-    after = manifest(tmp_path)["episodes"]
+    assert f"{6 - len(done_before)} to collect" in again.stderr + again.stdout
+    after = manifest(root)["episodes"]
     assert sorted(after) == sorted(
         f"{s}-{i:05d}" for s in ("hard_brake", "overtake") for i in range(3)
     )
-    shards = list((tmp_path / "data" / "expert-smoke" / "shards").rglob("*.h5"))
+    shards = list((root / "data" / "expert-smoke" / "shards").rglob("*.h5"))
     assert len(shards) == 6  # no duplicate, no orphan temp file counted as a shard
 
 
