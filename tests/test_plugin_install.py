@@ -174,6 +174,7 @@ def test_template_is_complete():
 
 
 @pytest.mark.slow
+@pytest.mark.installs  # into this environment: under xdist, no other test runs meanwhile
 @pytest.mark.parametrize("mode", ["editable", "wheel"])
 def test_template_installs_lists_and_trains(mode: str, tmp_path: Path):
     dist, module, planner = f"dltmp-plugin-{mode}", f"dltmp_plugin_{mode}", f"tmp_gru_{mode}"
@@ -445,6 +446,7 @@ report:
 
 
 @pytest.mark.slow
+@pytest.mark.installs  # its scenario joins the default suite: no other test runs meanwhile
 def test_template_scenario_as_a_wheel_is_collected_trained_evaluated_and_swept(tmp_path):
     """The template installed as a wheel: drivelab lists its scenario in the default suite,
     collects expert episodes of it (its own expert), trains on them, drives the checkpoint

@@ -11,7 +11,8 @@ drivelab's pytest settings), whose :func:`pytest_configure` calls it for every s
 whose fixture ``smoke_run`` (one finished smoke training per session) every test may ask for.
 
 The test tiers run in pytest-xdist workers (``make test``: ``pytest -n ...``):
-:func:`session_dir` builds a folder once for all the workers of a session.
+:func:`session_dir` builds a folder once for all the workers of a session, and a test
+marked ``installs`` (a real pip install into the environment the workers share) runs alone.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -45,8 +47,32 @@ def offline() -> None:
 
 
 def pytest_configure(config: Any) -> None:
-    """pytest hook: the session runs offline (drivelab's and the plugins' tests alike)."""
+    """pytest hook: the session runs offline (drivelab's and the plugins' tests alike); the
+    ``installs`` marker."""
     offline()
+    config.addinivalue_line("markers", f"{INSTALLS}: {_INSTALLS_DOC}")
+
+
+#: the marker of a test that pip-installs into this environment (and uninstalls after)
+INSTALLS = "installs"
+_INSTALLS_DOC = (
+    "pip-installs into this environment, which every other test would see (a plugin's "
+    "scenario in the default suite): under pytest-xdist it runs while no other test does"
+)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: Any, nextitem: Any) -> Iterator[None]:
+    """pytest hook: under pytest-xdist, a test marked ``installs`` holds the session's lock
+    exclusively (setup, call and teardown), every other test shares it: the workers share
+    one environment, so nothing else runs while a plugin is installed into it."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if not run:
+        yield
+        return
+    exclusive = item.get_closest_marker(INSTALLS) is not None
+    with _locked(Path(tempfile.gettempdir()) / f"drivelab-tests-{run}.lock", shared=not exclusive):
+        yield
 
 
 def run_cli(
@@ -98,15 +124,16 @@ def read_json(path: Path) -> dict:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` between processes (flock; none where there is no fcntl)."""
+def _locked(path: Path, shared: bool = False) -> Iterator[None]:
+    """An exclusive (or shared) lock on ``path`` between processes (flock; none where there
+    is no fcntl)."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not on POSIX: each worker builds its own
         yield
         return
-    with open(path, "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
         try:
             yield
         finally:
