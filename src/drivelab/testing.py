@@ -7,7 +7,12 @@ A plugin's tests (``plugins/<dist>/tests``) import these instead of drivelab's o
 
 Every command runs with wandb offline (no account, no network). :func:`offline` sets the
 same for the calling process; it is also a pytest plugin (``-p drivelab.testing`` in
-drivelab's pytest settings), whose :func:`pytest_configure` calls it for every session.
+drivelab's pytest settings), whose :func:`pytest_configure` calls it for every session and
+whose fixture ``smoke_run`` (one finished smoke training per session) every test may ask for.
+
+The test tiers run in pytest-xdist workers (``make test``: ``pytest -n ...``):
+:func:`session_dir` builds a folder once for all the workers of a session, and a test
+marked ``installs`` (a real pip install into the environment the workers share) runs alone.
 """
 
 from __future__ import annotations
@@ -16,11 +21,15 @@ import contextlib
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 from drivelab.config import CONF_DIR
 
@@ -38,8 +47,32 @@ def offline() -> None:
 
 
 def pytest_configure(config: Any) -> None:
-    """pytest hook: the session runs offline (drivelab's and the plugins' tests alike)."""
+    """pytest hook: the session runs offline (drivelab's and the plugins' tests alike); the
+    ``installs`` marker."""
     offline()
+    config.addinivalue_line("markers", f"{INSTALLS}: {_INSTALLS_DOC}")
+
+
+#: the marker of a test that pip-installs into this environment (and uninstalls after)
+INSTALLS = "installs"
+_INSTALLS_DOC = (
+    "pip-installs into this environment, which every other test would see (a plugin's "
+    "scenario in the default suite): under pytest-xdist it runs while no other test does"
+)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: Any, nextitem: Any) -> Iterator[None]:
+    """pytest hook: under pytest-xdist, a test marked ``installs`` holds the session's lock
+    exclusively (setup, call and teardown), every other test shares it: the workers share
+    one environment, so nothing else runs while a plugin is installed into it."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if not run:
+        yield
+        return
+    exclusive = item.get_closest_marker(INSTALLS) is not None
+    with _locked(Path(tempfile.gettempdir()) / f"drivelab-tests-{run}.lock", shared=not exclusive):
+        yield
 
 
 def run_cli(
@@ -88,6 +121,58 @@ def train(
 
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+@contextlib.contextmanager
+def _locked(path: Path, shared: bool = False) -> Iterator[None]:
+    """An exclusive (or shared) lock on ``path`` between processes (flock; none where there
+    is no fcntl)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX: each worker builds its own
+        yield
+        return
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def session_dir(tmp_path_factory: Any, name: str, build: Callable[[Path], None]) -> Path:
+    """A folder ``build(folder)`` fills once per test session, for a session fixture whose
+    product every test only reads (copy it to modify it). Under pytest-xdist the workers
+    share it: the first to ask builds it under a file lock in the session's base folder, the
+    others wait and reuse it (a build that failed is tried again by the next, and fails its
+    tests there too). Without xdist: a ``tmp_path_factory`` folder."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        folder = tmp_path_factory.mktemp(name)
+        build(folder)
+        return folder
+    # the workers' base folders (popen-gw0, ...) lie in the session's one
+    folder = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    done = folder.with_name(folder.name + ".done")
+    with _locked(folder.with_name(folder.name + ".lock")):
+        if not done.is_file():
+            shutil.rmtree(folder, ignore_errors=True)  # a failed build's leftovers
+            folder.mkdir()
+            build(folder)
+            done.touch()
+    return folder
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory: Any) -> Path:
+    """Run dir of one finished smoke training (:func:`train` with no overrides: the default
+    model on synthetic data), built once per session (:func:`session_dir`): copy it to
+    modify it."""
+
+    def build(folder: Path) -> None:
+        proc = train(folder / "run")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+
+    return session_dir(tmp_path_factory, "smoke", build) / "run"
 
 
 @contextlib.contextmanager
