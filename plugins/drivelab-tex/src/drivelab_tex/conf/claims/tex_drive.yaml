@@ -3,8 +3,9 @@
 # numbers of the two sides; evidence: the committed table row holding drivelab's a - b
 # (file under docs/results/; a table row's ds_diff is reference - row, hence sign).
 # cost: one more training seed of a contrast trains and evaluates both rows
-# (cpu_hours_per_job: the study's jobs' median train + eval wall time, one core each,
-# docs/results/tex_table4/table_jobs.json).
+# (cpu_hours_per_job: a job's train + eval wall time at small, one core each: the 3-seed
+# study's 61 min 50 s for 21 jobs on 2 cores, docs/results.md §3). Rows on tex_table4/ are
+# the 5-seed rerun (this code revision); rows on tex_table4_3seeds/ the 3-seed study before it.
 paper: TEX-Drive
 claims:
   - id: tex.t4.tp_vs_none
@@ -61,14 +62,14 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 68.22, b: 62.74}
-    evidence: {file: tex_table4_3seeds/table.csv, row: {ktp: "✓", emoe: "✗"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table.csv, row: {ktp: "✓", emoe: "✗"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/ktp_emoe}, b: {experiment: tex_table4/ktp_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.full_vs_tp_moe
     claim: KTP + E-MoE beats TP + MoE (Sec. 4.3's headline ablation)
     source: Table 4
     metric: ds
     paper: {a: 68.22, b: 58.27}
-    evidence: {file: tex_table4_3seeds/table.csv, row: {ktp: TP, emoe: MoE}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table.csv, row: {ktp: TP, emoe: MoE}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/ktp_emoe}, b: {experiment: tex_table4/tp_moe}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.full_vs_none
     claim: KTP + E-MoE beats no history + single decoder
@@ -82,26 +83,26 @@ claims:
     source: Table 4
     metric: ma
     paper: {a: 45.09, b: 33.59}
-    evidence: {file: tex_table4_3seeds/table.csv, kind: unpaired, a: {ktp: "✓", emoe: "✓"}, b: {ktp: TP, emoe: MoE}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table.csv, kind: unpaired, a: {ktp: "✓", emoe: "✓"}, b: {ktp: TP, emoe: MoE}, scale: small, machines: 1}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t3.routing_entropy
     claim: KTP + E-MoE routes with lower entropy than TP + MoE
     source: Table 3
     metric: routing_entropy
     paper: {a: 0.49, b: 0.78}
-    evidence: {file: tex_table3_3seeds/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
+    evidence: {file: tex_table3/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t3.persistence
     claim: KTP + E-MoE keeps its expert longer (temporal persistence) than TP + MoE
     source: Table 3
     metric: temporal_persistence
     paper: {a: 4.8, b: 1.9}
-    evidence: {file: tex_table3_3seeds/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
+    evidence: {file: tex_table3/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t3.utilization_entropy
     claim: KTP + E-MoE uses its experts less uniformly (utilisation entropy) than TP + MoE
     source: Table 3
     metric: utilization_entropy
     paper: {a: 0.61, b: 0.83}
-    evidence: {file: tex_table3_3seeds/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
+    evidence: {file: tex_table3/table.csv, kind: unpaired, a: {method: KTP + E-MoE}, b: {method: TP + MoE}, scale: small, machines: 1}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
