@@ -90,6 +90,15 @@ def _failure(job: Path) -> str | None:
     return f"no result.json ({why.get(state.get('status'), state.get('status', '?'))})"
 
 
+def _named(job: Path, runs: Path) -> str:
+    """A job folder as the tables and their records name it: relative to the study's runs
+    folder (``<experiment>/seed_<s>``), so a committed table holds no machine's paths."""
+    try:
+        return job.relative_to(runs).as_posix()
+    except ValueError:
+        return str(job)
+
+
 def load_results(runs: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """All ``result.json`` under ``runs`` (each with ``_dir``, its job folder, and ``_job``,
     that folder relative to ``runs``), and one note per job folder still failing: its
@@ -99,7 +108,7 @@ def load_results(runs: Path) -> tuple[list[dict[str, Any]], list[str]]:
     for job in job_dirs(runs):
         failure = _failure(job)
         if failure is not None:
-            notes.append(f"{job}: {failure}; skipped")
+            notes.append(f"{_named(job, runs)}: {failure}; skipped")
             continue
         try:
             loaded = {
@@ -109,7 +118,7 @@ def load_results(runs: Path) -> tuple[list[dict[str, Any]], list[str]]:
             }
         except (UnicodeDecodeError, json.JSONDecodeError, TypeError) as exc:
             # not text, not JSON, or JSON that is not an object: the job is skipped, named
-            notes.append(f"{job}: unreadable result.json ({exc}); skipped")
+            notes.append(f"{_named(job, runs)}: unreadable result.json ({exc}); skipped")
             continue
         if not isinstance(loaded.get("episodes"), list):
             episodes = _episodes_from_eval(job)
