@@ -109,16 +109,18 @@ def test_report_names_every_job_still_failing(study, tmp_path, capsys):
     assert table["n_seeds"].tolist() == [1, 0, 0]  # the stale result of -1 is not counted
     assert table["val_loss_mean"].iloc[0] == pytest.approx(1.0)
     md = written["val"].with_suffix(".md").read_text()
+    # the table names each job relative to the runs folder (no machine's paths in a table)
+    assert str(tmp_path) not in md
     notes = {
         line.split(": ", 1)[0].removeprefix("- "): line
         for line in md.splitlines()
-        if line.startswith(f"- {runs}")
+        if line.startswith("- ") and line.split(": ", 1)[0][2:] in ("-1", "32", "64", "8")
     }
-    assert sorted(Path(k).name for k in notes) == ["-1", "32", "64", "8"]
-    assert "failed (RuntimeError: boom)" in notes[str(runs / "32")]
-    assert "bad width" in notes[str(runs / "-1")] and "earlier run" in notes[str(runs / "-1")]
-    assert "no status.json" in notes[str(runs / "64")]
-    assert "running" in notes[str(runs / "8")]
+    assert sorted(notes) == ["-1", "32", "64", "8"]
+    assert "failed (RuntimeError: boom)" in notes["32"]
+    assert "bad width" in notes["-1"] and "earlier run" in notes["-1"]
+    assert "no status.json" in notes["64"]
+    assert "running" in notes["8"]
     assert "make rerun-study SCALE=smoke` runs only these" in md
     for name in ("-1", "32", "64", "8"):
         assert f"{runs / name}: " in err

@@ -267,16 +267,17 @@ def report(
         else:
             skipped.append("routing_figures: they need the runs (routing traces); not drawn")
     if from_records is None:
-        _print_notes(study_source["notes"], spec, scale, study)
+        _print_notes(study_source["notes"], spec, scale, study, runs)
     for note in skipped:
         print(f"drivelab.report: {note}", file=sys.stderr)
     return written
 
 
-def _print_notes(notes: list[str], spec: dict, scale: str, study: Path) -> None:
+def _print_notes(notes: list[str], spec: dict, scale: str, study: Path, runs: Path) -> None:
+    """The skipped jobs on stderr, each under ``runs`` (the tables name them relative to it)."""
     command = spec.get("command", f"python -m drivelab.report {study}").replace("{scale}", scale)
     for note in notes:
-        print(f"drivelab.report: {note}", file=sys.stderr)
+        print(f"drivelab.report: {runs}/{note}", file=sys.stderr)
     if notes:
         print(
             f"drivelab.report: {len(notes)} job(s) without a result (above). Running the "
