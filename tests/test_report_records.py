@@ -15,6 +15,7 @@ import pytest
 from drivelab.commands.report import report
 from drivelab.commands.reporting import records
 from drivelab.commands.reporting.records import find_records, read_records
+from drivelab.testing import episode_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs" / "results"
@@ -185,22 +186,10 @@ SCENARIOS = ("cut_in", "intersection")
 
 def _summary(scenario: str, seed: int, ds: float, success: bool) -> dict:
     """An evaluator summary whose episode DS is ``ds`` (route completion ``ds`` / 100)."""
-    return {
-        "scenario": scenario,
-        "ability": "emergency_brake" if scenario == "cut_in" else "give_way",
-        "seed": seed,
-        "route_completion": ds / 100.0,
-        "success": success,
-        "crashed": False,
-        "hit_static": False,
-        "off_road_steps": 0,
-        "red_light": 0,
-        "speeding_steps": 0,
-        "timed_out": False,
-        "steps": 100,
-        "reward": 1.0,
-        "wall_time": 0.1,
-    }
+    ability = "emergency_brake" if scenario == "cut_in" else "give_way"
+    return episode_summary(
+        scenario=scenario, ability=ability, seed=seed, route_completion=ds / 100.0, success=success
+    )
 
 
 def _closed_loop(rng: np.random.Generator, level: float, n: int = 6) -> dict:

@@ -45,7 +45,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +55,9 @@ from omegaconf import OmegaConf
 
 from drivelab import stats
 from drivelab.commands.reporting.jobs import matches
+from drivelab.commands.reporting.paired import episode_diffs
 from drivelab.commands.reporting.records import find_records, read_records
+from drivelab.config.cli import report_and_exit
 from drivelab.config.tree import CONF_DIR, plugin_searchpath
 from drivelab.errors import ConfigError, DrivelabError
 
@@ -201,18 +202,8 @@ def noise_split(spec: dict[str, Any], results: Path) -> dict[str, Any] | None:
             "(the report writes <file>_jobs.json; python -m drivelab.report ...)."
         )
     jobs = read_records(found)["results"]
-    sides = {}
-    for side in ("a", "b"):
-        sides[side] = {
-            r["seed"]: {(e["scenario"], e["seed"]): e["driving_score"] for e in r["episodes"]}
-            for r in jobs
-            if matches(r, ev["jobs"][side])
-        }
-    per_seed = []
-    for seed in sorted(set(sides["a"]) & set(sides["b"])):
-        a, b = sides["a"][seed], sides["b"][seed]
-        per_seed.append([a[k] - b[k] for k in sorted(set(a) & set(b))])
-    per_seed = [d for d in per_seed if len(d) >= 2]
+    sides = [[r for r in jobs if matches(r, ev["jobs"][side])] for side in ("a", "b")]
+    per_seed = [d for d in episode_diffs(*sides).values() if len(d) >= 2]
     if len(per_seed) < 2:
         return None
     within = sum(float(np.var(d, ddof=1)) * (len(d) - 1) for d in per_seed)
@@ -447,8 +438,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = ledger(files, args.results)
         write(rows, args.out / "claims.md", args.out / "claims.csv")
     except DrivelabError as exc:
-        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
-        return 2
+        report_and_exit(exc)
     counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"{len(rows)} claims: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
     print(f"wrote {args.out / 'claims.md'} and {args.out / 'claims.csv'}")

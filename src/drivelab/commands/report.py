@@ -106,6 +106,7 @@ from drivelab.commands.reporting.paired import (  # noqa: F401 -- the module's p
 )
 from drivelab.commands.reporting.tables import BUILDERS, reference_pairs, scoped_refs
 from drivelab.config import read_yaml
+from drivelab.config.cli import report_and_exit
 from drivelab.errors import ConfigFileError, DrivelabError
 from drivelab.files import expect_file
 
@@ -309,8 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.study, args.scale, args.runs, args.out, from_records=args.from_records
         )
     except DrivelabError as exc:
-        print(f"\ndrivelab: {type(exc).__name__}: {exc}\n", file=sys.stderr)
-        return 2
+        report_and_exit(exc)
     for name, path in written.items():
         print(f"{name}: {path}")
     return 0

@@ -47,6 +47,18 @@ def episode_ds(runs: list[dict[str, Any]]) -> dict[str, dict[tuple[str, str], fl
     return out
 
 
+def episode_diffs(
+    reference: list[dict[str, Any]], other: list[dict[str, Any]]
+) -> dict[str, list[float]]:
+    """``{training seed: [DS_reference - DS_other per evaluation episode both drove]}``, over
+    the training seeds both sides have (what every paired DS statistic is computed from)."""
+    a, b = episode_ds(reference), episode_ds(other)
+    return {
+        seed: [a[seed][k] - b[seed][k] for k in sorted(set(a[seed]) & set(b[seed]))]
+        for seed in sorted(set(a) & set(b))
+    }
+
+
 def decide(test: dict[str, Any]) -> dict[str, Any]:
     """``significant`` (True / False; None without a seed), ``seed_p`` and ``verdict`` of a
     :func:`drivelab.stats.paired_t` result."""
@@ -69,11 +81,7 @@ def paired_ds(
     differences (``seed_ci_low``, ``seed_ci_high``, ``seed_p``) and its ``verdict``;
     ``significant`` is the verdict's (module docstring), not the bootstrap's."""
     opts = {**BOOTSTRAP, **(bootstrap or {})}
-    a, b = episode_ds(reference), episode_ds(other)
-    diffs = {}
-    for seed in sorted(set(a) & set(b)):
-        keys = sorted(set(a[seed]) & set(b[seed]))
-        diffs[seed] = [a[seed][k] - b[seed][k] for k in keys]
+    diffs = episode_diffs(reference, other)
     out = stats.paired_bootstrap(diffs, int(opts["resamples"]), int(opts["seed"]))
     per_seed = [sum(d) / len(d) for _, d in sorted(diffs.items()) if d]
     return {**out, **decide(stats.paired_t(per_seed))}
