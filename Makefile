@@ -26,7 +26,7 @@ PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -221,6 +221,11 @@ report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batc
 
 claims: ## the claims ledger: every paper's claimed orderings against the committed tables -> docs/claims.md, docs/claims.csv
 	$(PY) -m drivelab.claims
+
+gpu-wheels: ## wheels for bench/gpu_check.sh (a GPU image with torch + Lightning, no network): drivelab's requirements less theirs and GPU_HAS's (e.g. GPU_HAS='pandas matplotlib'), for this Python (3.11)
+	$(PY) bench/gpu_deps.py --closure $(GPU_HAS) > .gpu-wheels.txt
+	$(PY) -m pip wheel -q --no-deps -w .gpu-wheels -r .gpu-wheels.txt
+	du -sh .gpu-wheels
 
 bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl
 	$(PY) -m bench

@@ -47,6 +47,7 @@ trainer:
   num_sanity_val_steps: 0
   limit_val_batches: 0
   deterministic: warn
+  precision: 32-true  # bf16-mixed: autocast to bfloat16 (CPU and GPU); 16-mixed: float16 + loss scaling (GPU)
 callbacks:
   last:  # last.ckpt at every epoch end (a killed run resumes from it)
     _target_: lightning.pytorch.callbacks.ModelCheckpoint

@@ -6,6 +6,7 @@ defaults:
   - _self_
 
 width: 64  # d, the token width shared by encoder, temporal and planner
+compile: false  # true: torch.compile each component (drivelab.compiling); or {backend: ..., mode: ...}
 history_grad: true  # false: encode the K1 history frames without gradient (drivelab.model)
 losses:
   - name: waypoint_l1

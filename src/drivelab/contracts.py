@@ -200,6 +200,18 @@ class ActingPlanner(Planner):
     batch_size: int
     feature_group: ClassVar[str]
 
+    def compile_targets(self) -> list[nn.Module]:
+        """What ``model.compile`` compiles (drivelab.compiling): the planner's networks, its
+        child modules (a ModuleList's or ModuleDict's items each), since ``act`` and
+        ``update`` call them, not the planner's ``forward``."""
+        out: list[nn.Module] = []
+        for child in self.children():
+            if isinstance(child, (nn.ModuleList, nn.ModuleDict)):
+                out.extend(child.children())
+            else:
+                out.append(child)
+        return out
+
     @abstractmethod
     def act(self, context: Tensor, goal: Tensor, ego: Tensor, deterministic: bool) -> Tensor:
         """Actions ``[B, action_dim]`` for the fused state (sampled, or the policy's mode)."""

@@ -15,6 +15,7 @@ import torch
 from omegaconf import ListConfig, OmegaConf
 from torch import Tensor, nn
 
+from drivelab.compiling import compile_components
 from drivelab.compose import _label, build_component, check_widths, dry_run, node_dict
 from drivelab.contracts import DataSpec, Encoder, Planner, TemporalModule
 from drivelab.errors import CompositionError, DataError
@@ -319,4 +320,6 @@ def build_model(model_cfg: Any, spec: DataSpec, check: bool = True) -> tuple[Dri
     losses = build_losses(cfg.get("losses", []))
     if check:
         dry_run(model, spec, losses)
+    # after the dry run, which runs eagerly: the first real batch compiles
+    compile_components((encoder, temporal, planner, losses), cfg.get("compile", False))
     return model, losses

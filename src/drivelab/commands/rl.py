@@ -149,7 +149,10 @@ def fit(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         max_epochs=epochs_for(cfg.rl.env_steps, cfg.rl.steps_per_epoch, cfg.rl.num_envs),
     )
     ckpt_path = resume_path(cfg, run_dir / "checkpoints" / "last.ckpt")
-    trainer.fit(module, ckpt_path=ckpt_path)
+    try:
+        trainer.fit(module, ckpt_path=ckpt_path)
+    finally:
+        module.close_envs()
     finish_loggers(loggers)
     recent = list(module._recent)
     mean = (lambda k: sum(e[k] for e in recent) / len(recent)) if recent else (lambda k: None)

@@ -252,6 +252,7 @@ class TrainerSchema:
     max_steps: int = key(Ints(1, also=NO_LIMIT))
     deterministic: Any = key()  # bool or "warn"
     gradient_clip_val: float | None = key(Numbers(0, null=True))
+    precision: Any = key(Choices(source="drivelab.training.precision:PRECISIONS"))
     log_every_n_steps: int = key(INT1)
     num_sanity_val_steps: int = key(Ints(-1))
     enable_model_summary: bool = key()

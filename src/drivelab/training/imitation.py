@@ -17,6 +17,7 @@ from drivelab.contracts import DataSpec
 from drivelab.errors import CompositionError, DivergenceError
 from drivelab.model import build_model
 from drivelab.training.metrics import trajectory_metrics
+from drivelab.training.precision import clip_gradients, uses_loss_scaler
 from drivelab.training.rng import collect_rng_states, set_rng_states
 
 LR_SCALINGS = ("none", "sqrt", "linear")
@@ -291,6 +292,12 @@ class ImitationModule(L.LightningModule):
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         self._step(batch, "val")
 
+    def configure_gradient_clipping(
+        self, optimizer: Any, gradient_clip_val: Any = None, gradient_clip_algorithm: Any = None
+    ) -> None:
+        """``trainer.gradient_clip_val`` under every precision (clip_gradients)."""
+        clip_gradients(self, optimizer, gradient_clip_val, gradient_clip_algorithm)
+
     def configure_optimizers(self):
         cfg = dict(self.optimizer_cfg)
         lr = scaled_lr(
@@ -302,9 +309,13 @@ class ImitationModule(L.LightningModule):
         weight_decay = float(cfg.pop("weight_decay", 0.0))
         schedule = cfg.pop("schedule", "cosine")
         # fused AdamW (one kernel over all parameters): 3.5 against 10.5 ms per step for
-        # TEX-Drive's 0.55 M parameters on one CPU thread; the same update up to rounding
-        fused = bool(cfg.pop("fused", True)) and all(
-            p.device.type in ("cpu", "cuda") for p in self.parameters()
+        # TEX-Drive's 0.55 M parameters on one CPU thread; the same update up to rounding.
+        # Not under 16-mixed: its loss scaler would hand the fused step scaled gradients to
+        # unscale inside, after the clip had already cut them (bf16-mixed has no scaler).
+        fused = (
+            bool(cfg.pop("fused", True))
+            and not uses_loss_scaler(self._trainer)
+            and all(p.device.type in ("cpu", "cuda") for p in self.parameters())
         )
         opt = torch.optim.AdamW(
             self.parameters(), lr=lr, weight_decay=weight_decay, fused=fused or None

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from drivelab.compiling import compile_components
 from drivelab.compose import build_component
 from drivelab.errors import CompositionError, DivergenceError
 from drivelab.rl.envs import make_vector_env
@@ -127,6 +128,7 @@ class ReinforcementModule(L.LightningModule):
         self.predictor = None
         if predictor is not None:
             self.predictor = build_component("predictor", dict(predictor)).requires_grad_(False)
+        compile_components((self.encoder, self.temporal, self.planner), model.get("compile"))
         self.env_steps = 0  # transitions collected (checkpointed)
         self.episodes = 0
         self.run_dir: Path | None = None
@@ -261,6 +263,17 @@ class ReinforcementModule(L.LightningModule):
             self.envs.close()
             self.envs = None
 
+    def close_envs(self) -> None:
+        """Stop the env workers after an error in a step (or SIGTERM): called by the RL
+        command's ``finally``, since without it the run waited on them forever instead of
+        exiting with the error (Lightning calls no module hook on an exception)."""
+        if self.envs is not None:
+            envs, self.envs = self.envs, None
+            try:
+                envs.close(terminate=True) if hasattr(envs, "step_async") else envs.close()
+            except Exception:  # noqa: BLE001 - the step's own error is the one to report
+                log.warning("closing the env workers after an error failed", exc_info=True)
+
     def training_step(self, batch: Any, batch_idx: int) -> None:
         n = int(self.rl["num_envs"])
         obs = self._obs
@@ -278,6 +291,9 @@ class ReinforcementModule(L.LightningModule):
         else:
             with torch.no_grad():
                 actions = self.act(obs, deterministic=False)
+        # float32 on the CPU for the envs and the replay, whatever the model's device and
+        # precision (bf16-mixed's autocast hands back bfloat16 actions)
+        actions = actions.detach().to("cpu", torch.float32)
         asynchronous = hasattr(self.envs, "step_async")
         if asynchronous:
             self.envs.step_async(actions.numpy())

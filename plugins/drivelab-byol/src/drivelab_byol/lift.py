@@ -161,7 +161,11 @@ class LiftSplat(nn.Module):
         depth = out[:, : self.bins].softmax(dim=1)  # [B, D, He, We]
         ctx = out[:, self.bins :]  # [B, C_e, He, We]
         lifted = (depth.unsqueeze(1) * ctx.unsqueeze(2)).flatten(2)  # [B, C_e, D*He*We]
-        pooled = torch.sparse.mm(self.splat_t, lifted.flatten(0, 1).t())  # [cells, B*C_e]
+        # in float32 under autocast too (bf16-mixed): the sparse matmul's backward has no
+        # mixed-dtype kernel (float32 splat, bfloat16 features)
+        with torch.autocast(lifted.device.type, enabled=False):
+            dense = lifted.flatten(0, 1).t().float()
+            pooled = torch.sparse.mm(self.splat_t, dense)  # [cells, B*C_e]
         return pooled.t().reshape(b, self.context, *self.grid)
 
     def dense_splat(self) -> Tensor:

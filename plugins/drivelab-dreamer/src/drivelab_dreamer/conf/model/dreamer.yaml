@@ -7,6 +7,8 @@ defaults:
   - planner: dreamer
   - _self_
 
+compile: false  # true: torch.compile the policy's networks (drivelab.compiling)
+
 # e_t's width: the CNN's 4x4 map (multiplier * 2^(stages-1) channels, stages = log2(size/4))
 # plus the vector stack's units
 embed_width: ${drivelab_calc:'${model.encoder.multiplier} * 2 ** (${model.encoder.stages} - 1) * 16 + ${model.encoder.units}'}

@@ -7,6 +7,8 @@ defaults:
   - planner: sac
   - _self_
 
+compile: false  # true: torch.compile the policy's networks (drivelab.compiling)
+
 # d: the state token's width (drivelab_stf.state: 5 per neighbour row, + 2 per predicted
 # position with predictions, or encoder.hidden when > 0)
 state_width: ${drivelab_calc:'${model.encoder.hidden} if ${model.encoder.hidden} > 0 else ${model.encoder.neighbours} * (5 + 2 * ${model.encoder.out_steps} * ${model.encoder.predictions})'}
