@@ -137,6 +137,11 @@ def build(row: str, scale: str = "small", image: int = 64):
     )
 
 
+def build_full() -> Any:
+    """The ``full`` row at ``small``, 64 px: ``python -m bench``'s ``byol`` planner family."""
+    return build("full")
+
+
 #: frames per window of the small front-camera dataset's chunk batches (train/frames_per_window
 #: of the Table 4 runs: collection noise removes 2 of 3 windows, their frames stay)
 FRAMES_PER_WINDOW = 3

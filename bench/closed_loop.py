@@ -125,8 +125,73 @@ def _clocks() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
+def git_revision(rev: str) -> str:
+    """The commit ``rev`` names in this checkout (what a before/after JSON records)."""
+    import subprocess
+
+    return subprocess.run(
+        ["git", "rev-parse", "--verify", f"{rev}^{{commit}}"],
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+
+
+def baseline_agent(rev: str, name: str = "ModelAgent") -> type:
+    """The agent class ``name`` as committed at git revision ``rev``
+    (``src/drivelab/eval/agent.py`` there, loaded beside the working tree's): the "before"
+    of a before/after timed in one run (:func:`agent_cost`'s ``baseline``), so both see the
+    same machine load."""
+    import subprocess
+    import types
+
+    path = "src/drivelab/eval/agent.py"
+    source = subprocess.run(
+        ["git", "show", f"{rev}:{path}"],
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    module = types.ModuleType(f"drivelab_agent_at_{rev}")
+    exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)  # noqa: S102 - our own file
+    return getattr(module, name)
+
+
+def rl_module(experiment: str, scale: str = "small") -> Any:
+    """The untrained ReinforcementModule of ``experiment`` (config ``rl``, e.g.
+    ``think2drive/sac``) at ``scale``: what ``python -m drivelab.rl`` trains."""
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+
+    torch_seed()
+    return build_module(compose([f"experiment={experiment}", f"scale={scale}"], config_name="rl"))
+
+
+def sac_module() -> Any:
+    """Think2Drive's SAC at ``small``: ``python -m bench``'s ``sac`` family."""
+    return rl_module("think2drive/sac")
+
+
+def dreamer_module() -> Any:
+    """Think2Drive's Dreamer at ``small``: ``python -m bench``'s ``dreamer`` family."""
+    return rl_module("think2drive/dreamer")
+
+
+def torch_seed() -> None:
+    import torch
+
+    torch.manual_seed(0)
+
+
 def agent_cost(
-    steps: int = 600, segment: int = 50, overrides: tuple[str, ...] = ()
+    steps: int = 600,
+    segment: int = 50,
+    overrides: tuple[str, ...] = (),
+    module: Any = None,
+    baseline: type | None = None,
+    threads: bool = True,
 ) -> dict[str, Any]:
     """Agent inference (encode + plan + PID) per simulator step vs the simulator step, in one
     run, for three settings: one env planning every step, one env planning every
@@ -141,37 +206,82 @@ def agent_cost(
     (:func:`_amortised`) over the cycle of ``lcm(plan_every, stride)`` steps from each
     segment start, the same estimator for the simulator (every env step), in CPU time
     (``cpu``: the process's, all threads; robust to a shared machine) and wall time
-    (``wall``); 1 torch thread (against 2 in ``threads``). ``overrides``: Hydra overrides
-    for another model (``experiment=tex_drive``).
+    (``wall``); 1 torch thread (against 2 in ``threads``, unless ``threads`` is False). A
+    recurrent temporal module plans on its state's frames only: no ``plan_every_1`` then.
+    ``overrides``: Hydra overrides for another model (``experiment=tex_drive``,
+    ``model/planner=constant_velocity``); ``module``: an ImitationModule built elsewhere
+    (its spec's sensor is the camera recorded), or an RL module (``acts``: PolicyAgents,
+    settings ``act_every_<rl.action_repeat>`` for one env and ``..._batch_<B>`` in
+    lockstep; its ``before`` acts one agent after the other, as the rollout did).
+    ``baseline``: another agent class (:func:`baseline_agent`) driving one more setting,
+    ``before/<lockstep key>``, in the same segments (``inference_over_sim_before``,
+    ``lockstep_after_over_before``).
+
+    Agent time is the whole ``act_batch`` call (input conversion, encode, plan, buffers,
+    re-timing the held plan, PID), simulator time ``env.step`` alone; the recorder's frame
+    (``record_ms``) is on neither side, as in evaluation (drivelab.eval.rollout).
     """
     import torch
     from omegaconf import OmegaConf
 
     from drivelab.config import compose
-    from drivelab.eval.agent import ModelAgent
+    from drivelab.eval.agent import ModelAgent, PolicyAgent
     from drivelab.sim.control import PIDController
-    from drivelab.sim.record import StepRecorder
+    from drivelab.sim.record import StepRecorder, sensor_recorder
     from drivelab.sim.suite import make_env
     from drivelab.training.imitation import ImitationModule
 
     torch.manual_seed(0)
     cfg = compose(["scale=small", "data=synthetic", *overrides])
-    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
-    spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
-    module = ImitationModule(model=model_cfg, spec=spec, optimizer={}).eval()
+    if module is None:
+        model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+        spec = OmegaConf.to_container(cfg.data.spec, resolve=True)
+        module = ImitationModule(model=model_cfg, spec=spec, optimizer={})
+    module = module.eval()
     default, batch = int(cfg.eval.plan_every), int(cfg.eval.batch_envs)
-    settings = {
-        "plan_every_1": (1, 1),
-        f"plan_every_{default}": (default, 1),
-        f"plan_every_{default}_batch_{batch}": (default, batch),
-    }
-    agents = {
-        k: [ModelAgent(module, PIDController(**cfg.controller), plan_every=p) for _ in range(b)]
-        for k, (p, b) in settings.items()
-    }
+    #: an RL policy (PolicyAgent): it decides every rl.action_repeat steps, reads no frame,
+    #: and its "before" acted one agent at a time (the rollout batched model agents only)
+    acts = bool(getattr(module, "acts", False))
+    if acts:
+        default = int(module.rl["action_repeat"])
+        one_env = f"act_every_{default}"
+        lockstep = f"{one_env}_batch_{batch}"
+        settings = {one_env: (default, 1, PolicyAgent), lockstep: (default, batch, PolicyAgent)}
+        cycle = default
+    else:
+        lockstep, one_env = f"plan_every_{default}_batch_{batch}", f"plan_every_{default}"
+        settings = {
+            "plan_every_1": (1, 1, ModelAgent),
+            one_env: (default, 1, ModelAgent),
+            lockstep: (default, batch, ModelAgent),
+        }
+        if getattr(module.model.temporal, "recurrent", False):  # plans on its state's frames
+            del settings["plan_every_1"]
+        cycle = math.lcm(default, int(module.spec.stride))
+    if baseline is not None:
+        settings[f"before/{lockstep}"] = (default, batch, baseline)
+
+    def build(cls: type, p: int) -> Any:
+        if acts:
+            return cls(module)
+        return cls(module, PIDController(**cfg.controller), plan_every=p)
+
+    agents = {k: [build(cls, p) for _ in range(b)] for k, (p, b, cls) in settings.items()}
     envs = [make_env("overtake") for _ in range(batch)]
-    recorder = StepRecorder(image_size=spec["image_size"], bev=False)
-    cycle = math.lcm(default, int(spec["stride"]))
+    recorder = None
+    if not acts:
+        sensors = sensor_recorder(module.spec)
+        recorder = StepRecorder(image_size=module.spec.image_size, bev=False, **sensors)
+
+    def step(key: str, live: list[Any], recs: list[dict[str, Any]]) -> list[np.ndarray]:
+        """One control step of the setting's agents: one batched call, except an RL
+        policy's "before", which acted one agent after the other."""
+        agents_, envs_ = [a for a, _ in live], [e for _, e in live]
+        if acts and key.startswith("before/"):
+            return [a.act(e, r) for a, e, r in zip(agents_, envs_, recs, strict=True)]
+        return type(agents_[0]).act_batch(agents_, envs_, recs)
+
+    no_action = np.zeros(2, np.float32)
     clocks = ("wall", "cpu")
     infer = {c: {k: [] for k in settings} for c in clocks}
     sim: dict[str, list[float]] = {c: [] for c in clocks}
@@ -190,16 +300,16 @@ def agent_cost(
                 recs = []
                 for _, env in live:
                     c0 = _clocks()
-                    recs.append(recorder.record(env, np.zeros(2, np.float32)))
+                    recs.append({} if recorder is None else recorder.record(env, no_action))
                     c1 = _clocks()
                     for k, c in enumerate(clocks):
                         record[c].append(c1[k] - c0[k])
                 c1 = _clocks()
-                actions = ModelAgent.act_batch([a for a, _ in live], [e for _, e in live], recs)
+                actions = step(key, live, recs)
                 c2 = _clocks()
                 for k, c in enumerate(clocks):
                     infer[c][key].append((c2[k] - c1[k]) / len(live))
-                planned[key].append(live[0][0].planned)
+                planned[key].append(t % default == 0 if acts else live[0][0].planned)
                 phases[key].append(t % cycle)
                 done = []
                 for (_, env), action in zip(live, actions, strict=True):
@@ -239,14 +349,19 @@ def agent_cost(
                 **({"other_step_ms": 1e3 * statistics.median(holds)} if holds else {}),
             }
         out[c] = res
-    out["inference_over_sim"] = out["cpu"][order[-1]]["inference_over_sim"]
-    out["inference_over_sim_one_env"] = out["cpu"][order[1]]["inference_over_sim"]
-    env = make_env("overtake")
-    env.reset(seed=0)
-    out["threads"] = thread_cost(
-        agents["plan_every_1"][0], recorder.record(env, np.zeros(2, np.float32))
-    )
-    env.close()
+    out["inference_over_sim"] = out["cpu"][lockstep]["inference_over_sim"]
+    out["inference_over_sim_one_env"] = out["cpu"][one_env]["inference_over_sim"]
+    if baseline is not None:
+        before = out["cpu"][f"before/{lockstep}"]["inference_over_sim"]
+        out["inference_over_sim_before"] = before
+        out["lockstep_after_over_before"] = out["inference_over_sim"] / before
+    if threads and not acts:
+        env = make_env("overtake")
+        env.reset(seed=0)
+        out["threads"] = thread_cost(
+            agents[order[0]][0], recorder.record(env, np.zeros(2, np.float32))
+        )
+        env.close()
     return out
 
 

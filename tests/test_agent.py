@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -481,3 +482,137 @@ def test_act_batch_rows_match_batch_one_for_the_default_model():
         np.testing.assert_allclose(agent.plan_waypoints, single.plan_waypoints, atol=1e-4)
         assert set(agent.extras) == set(single.extras)
     assert not np.allclose(batched[0].plan_waypoints, batched[1].plan_waypoints)
+
+
+# --- the optimised agent against the recorded actions of the agent before it --------------
+
+#: actions and waypoints of :func:`_lockstep_drive`'s cases as the agent of commit ef50e7b
+#: (before the batched input conversion, history stack and hold) gave them on this machine
+GOLDEN = Path(__file__).parent / "data" / "agent_lockstep_golden.npz"
+
+
+class PastLinearPlanner(LinearPlanner):
+    """Test planner that also reads the past states (Planner.reads), like LTF's."""
+
+    reads = ("ego_past", "ego_past_mask")
+
+    def __init__(self):
+        super().__init__()
+        self.past = nn.Linear(4 * 3, 8)
+
+    def forward(self, context, goal, ego, ego_past, ego_past_mask):
+        out = super().forward(context, goal, ego)
+        past = (ego_past * ego_past_mask[..., None]).flatten(1)
+        return PlannerOutput(waypoints=out.waypoints + self.past(past).view(-1, 4, 2), extras={})
+
+
+def _lockstep_drive(case: str) -> dict[str, np.ndarray]:
+    """Three agents sharing one model, the third joining 3 steps late, through act_batch for
+    14 steps on frames with moving poses (no env: the held plans read the record's pose),
+    with the real PID; every step's actions and waypoints, ``[T, 3, ...]`` (NaN: not live).
+    ``case``: the model and plan rate (history, no history, every step, past states,
+    the constant-velocity reference)."""
+    from drivelab.compose import build_component
+    from drivelab.sim.control import PIDController
+
+    k1, stride, plan_every = {"no_history": (0, 2, 5), "every_step": (3, 2, 1)}.get(case, (3, 2, 5))
+    torch.manual_seed(0)
+    spec = DataSpec(
+        image_channels=3,
+        image_size=(4, 4),
+        ego_dim=5,
+        goal_dim=5,
+        horizon=4,
+        history=k1,
+        stride=stride,
+    )
+    planner = {
+        "past_states": PastLinearPlanner,
+        "constant_velocity": lambda: build_component(
+            "planner",
+            {"name": "constant_velocity", "in_dim": 3, "goal_dim": 5, "ego_dim": 5, "horizon": 4},
+        ),
+    }.get(case, LinearPlanner)()
+    if isinstance(planner, LinearPlanner):  # a ~12 m/s plan near the lane, so the PID's
+        with torch.no_grad():  # actions stay inside their limits and show every difference
+            straight = torch.stack([6.0 * torch.arange(1, 5.0), torch.zeros(4)], -1)
+            planner.head.weight.mul_(0.05)
+            planner.head.bias.copy_(straight.flatten())
+    model = DrivingModel(LinearEncoder(), MeanHistoryTemporal(), planner)
+    module = SimpleNamespace(model=model, spec=spec)
+    agents = [ModelAgent(module, PIDController(), plan_every=plan_every) for _ in range(3)]
+    steps, late = 14, 3
+    actions = np.full((steps, 3, 2), np.nan, np.float32)
+    waypoints = np.full((steps, 3, 4, 2), np.nan, np.float32)
+    for t in range(steps):
+        ids = [i for i in range(3) if i != 2 or t >= late]
+        recs = [_lockstep_frame(i, t if i != 2 else t - late) for i in ids]
+        out = ModelAgent.act_batch([agents[i] for i in ids], [None] * len(ids), recs)
+        for i, action in zip(ids, out, strict=True):
+            actions[t, i], waypoints[t, i] = action, agents[i].waypoints
+    return {"actions": actions, "waypoints": waypoints, "frames": np.array(model.encoder.frames)}
+
+
+LOCKSTEP_CASES = ("history", "no_history", "every_step", "past_states", "constant_velocity")
+
+
+def test_lockstep_actions_and_waypoints_equal_the_agent_before_the_optimisation():
+    """Batched input conversion, one history stack, one hold per phase, no encoder for the
+    constant-velocity planner: the same actions and waypoints as before, bit for bit here
+    (1e-6 on another CPU, whose float kernels may round the linear layers differently)."""
+    golden = np.load(GOLDEN)
+    for case in LOCKSTEP_CASES:
+        got = _lockstep_drive(case)
+        for key in ("actions", "waypoints"):
+            np.testing.assert_allclose(
+                got[key], golden[f"{case}/{key}"], rtol=0, atol=1e-6, err_msg=f"{case} {key}"
+            )
+        if case == "constant_velocity":  # it reads no context: nothing is encoded now
+            assert got["frames"].size == 0 and golden[f"{case}/frames"].size > 0
+        else:
+            np.testing.assert_array_equal(got["frames"], golden[f"{case}/frames"])
+
+
+def _policy_lockstep(module, steps: int = 12, late: int = 3):
+    """Three PolicyAgents of ``module`` on three envs, the third joining ``late`` steps later,
+    through act_batch, and the same three acting alone: both runs' actions ``[T, 3, 2]``."""
+    from drivelab.eval.agent import PolicyAgent
+    from drivelab.sim.suite import make_env
+
+    runs = []
+    for batched in (True, False):
+        agents = [PolicyAgent(module) for _ in range(3)]
+        envs = [make_env(s, render=False) for s in ("overtake", "hard_brake", "cut_in")]
+        actions = np.full((steps, 3, 2), np.nan, np.float32)
+        for t in range(steps):
+            if t in (0, late):
+                for i in [0, 1] if t == 0 else [2]:
+                    envs[i].reset(seed=7 + i)
+                    agents[i].reset(envs[i])
+            ids = [i for i in range(3) if i != 2 or t >= late]
+            if batched:
+                out = PolicyAgent.act_batch(
+                    [agents[i] for i in ids], [envs[i] for i in ids], [{}] * 3
+                )
+            else:
+                out = [agents[i].act(envs[i], {}) for i in ids]
+            for i, action in zip(ids, out, strict=True):
+                actions[t, i] = action
+                envs[i].step(action)
+        for env in envs:
+            env.close()
+        runs.append(actions)
+    return runs
+
+
+def test_policy_agents_in_lockstep_act_as_each_alone():
+    """SAC's deterministic action for three lockstep envs in one batched call: each env's own
+    action up to float rounding (the policy's rows are independent)."""
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+
+    torch.manual_seed(0)
+    module = build_module(compose(["scale=smoke"], config_name="rl"))
+    together, alone = _policy_lockstep(module)
+    assert not np.isnan(together[3:]).any()
+    np.testing.assert_allclose(together, alone, rtol=0, atol=1e-5)

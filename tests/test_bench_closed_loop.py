@@ -46,6 +46,34 @@ def test_agent_cost_compares_one_env_and_lockstep_batches_in_one_run(monkeypatch
     assert 8 in batch_sizes and set(batch_sizes) <= {1, 8}  # lockstep: all 8 plan together
 
 
+def test_a_baseline_agent_drives_the_same_lockstep_segments():
+    """``baseline``: another agent class in a fourth setting of the same segments, its cost
+    beside the working tree's; baseline_agent loads the class as committed at a revision."""
+    import shutil
+    import subprocess
+
+    from drivelab.eval.agent import ModelAgent
+
+    out = closed_loop.agent_cost(
+        steps=10, segment=10, overrides=("model/planner=constant_velocity",),
+        baseline=ModelAgent, threads=False,
+    )  # fmt: skip
+    assert out["steps_per_setting"]["before/plan_every_5_batch_8"] == 10
+    before = out["cpu"]["before/plan_every_5_batch_8"]["inference_over_sim"]
+    assert out["inference_over_sim_before"] == before > 0
+    assert out["lockstep_after_over_before"] == pytest.approx(out["inference_over_sim"] / before)
+    assert "threads" not in out
+    inside = (
+        shutil.which("git")
+        and not subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True
+        ).returncode
+    )
+    if inside:  # a git checkout: the committed agent, not the imported module
+        cls = closed_loop.baseline_agent("HEAD")
+        assert cls.__name__ == "ModelAgent" and cls is not ModelAgent
+
+
 def test_cold_cost_times_each_call_after_the_simulator_and_repeated():
     out = closed_loop.cold_cost(repeats=3)
     assert len(out) == 4 and "encode + plan, batch 8" in out

@@ -14,10 +14,12 @@ TIMING = {
     "wall_time",
     "agent_cpu_s",
     "sim_cpu_s",
+    "observe_cpu_s",
     "avg_wall_time",
     "wall_time_s",
     "episodes_per_minute",
     "agent_cpu_over_sim",
+    "observe_cpu_over_sim",
     "batch_envs",
     "merged",
 }

@@ -155,7 +155,7 @@ def test_each_scenario_gets_its_first_and_worst_gif_and_gifs_change_no_episode(s
     plain = evaluate(
         "constant_velocity", settings, ["hard_brake"], 3, 100_000, 1, None, gifs_per_scenario=0
     )
-    timing = ("wall_time", "agent_cpu_s", "sim_cpu_s")
+    timing = ("wall_time", "agent_cpu_s", "sim_cpu_s", "observe_cpu_s")
     assert [{k: v for k, v in e.items() if k not in timing} for e in with_gifs["episodes"]] == [
         {k: v for k, v in e.items() if k not in timing} for e in plain["episodes"]
     ]

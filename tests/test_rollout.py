@@ -7,7 +7,7 @@ import pytest
 from drivelab.eval.rollout import lockstep_batches, run_episode, run_episodes
 
 JOBS = [(s, 100_000 + i, False) for s in ("overtake", "hard_brake", "cut_in") for i in range(3)]
-TIMING = ("wall_time", "agent_cpu_s", "sim_cpu_s")
+TIMING = ("wall_time", "agent_cpu_s", "sim_cpu_s", "observe_cpu_s")
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +55,22 @@ def test_lockstep_episodes_equal_the_episodes_driven_alone(settings):
         assert t["agent_cpu_s"] > 0 and t["sim_cpu_s"] > 0
 
 
+def test_an_agent_whose_planner_reads_no_frame_gets_no_camera_rendered(settings):
+    """The constant-velocity planner reads ego and goal only: no frame is rendered or encoded."""
+    from drivelab.eval.rollout import Episode
+
+    episode = Episode("constant_velocity", "overtake", 100_000, settings)
+    try:
+        episode.start()
+        record = episode.observe()
+        assert not episode.agent.encodes and episode.recorder.sensors == ()
+        assert "image" not in record and {"ego", "command", "goal_xy", "pose"} <= set(record)
+        episode.step(episode.agent.act(episode.env, record))
+        assert episode.agent.planned and episode.agent.waypoints is not None
+    finally:
+        episode.close()
+
+
 def test_evaluate_reports_the_agent_cost_and_keeps_all_episodes(settings, tmp_path):
     from drivelab.commands.evaluate import evaluate
 
@@ -69,7 +85,7 @@ def test_evaluate_reports_the_agent_cost_and_keeps_all_episodes(settings, tmp_pa
         gifs_per_scenario=1,
     )
     assert report["batch_envs"] == 2 and len(report["episodes"]) == 4
-    assert 0 < report["agent_cpu_over_sim"] < 5
+    assert 0 < report["agent_cpu_over_sim"] < 5 and report["observe_cpu_over_sim"] > 0
     assert sorted(p.name for p in (tmp_path / "gifs").glob("*.gif")) == sorted(
         [
             "hard_brake-100000.gif",

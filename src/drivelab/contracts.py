@@ -178,6 +178,10 @@ class Planner(nn.Module, ABC):
     #: "ego_past_mask")``, the past states (WINDOW_FIELDS) every data source and the
     #: closed-loop agent provide
     reads: tuple[str, ...] = ()
+    #: False for a planner whose output does not depend on ``context`` (the constant-velocity
+    #: reference): the closed-loop agent then runs neither the encoder nor the temporal
+    #: module and passes an empty ``[B,0,d]`` context
+    reads_context: ClassVar[bool] = True
 
     @abstractmethod
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:

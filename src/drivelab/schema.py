@@ -8,6 +8,8 @@ history frame is the one ``stride`` steps before the current frame.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from drivelab.errors import DataError
@@ -168,31 +170,48 @@ GOAL_SCALE = 30.0
 
 
 def ego_weights(ego_inputs=EGO_FIELDS):
-    """``float32 [5]``: 1 / EGO_SCALE for the fields in ``ego_inputs``, 0 for the others.
+    """``float32 [5]``: 1 / EGO_SCALE for the fields in ``ego_inputs``, 0 for the others
+    (read-only, cached per field set: the closed-loop agent asks at every plan step).
 
     Zeroing a field (``data.spec.ego_inputs``) keeps the ego width but hides that measurement
     from the model: lateral offset, lane-relative heading and steering tell a behaviour-cloned
     model "a lane change is under way", and in closed loop it then continues its own drift
     (the copycat / inertia problem, Wen et al. 2020, Codevilla et al. 2019).
     """
+    return _ego_weights(tuple(ego_inputs))
+
+
+@functools.lru_cache(maxsize=64)
+def _ego_weights(ego_inputs: tuple[str, ...]) -> np.ndarray:
     unknown = [f for f in ego_inputs if f not in EGO_FIELDS]
     if unknown:
         raise DataError(
             f"data.spec.ego_inputs names unknown fields {unknown}; choose from {list(EGO_FIELDS)}."
         )
     keep = np.array([f in ego_inputs for f in EGO_FIELDS], dtype=np.float32)
-    return keep / np.asarray(EGO_SCALE, dtype=np.float32)
+    weights = keep / np.asarray(EGO_SCALE, dtype=np.float32)
+    weights.setflags(write=False)
+    return weights
 
 
 def ego_goal_vectors(ego, command, goal_xy, ego_inputs=EGO_FIELDS):
-    """Raw ego ``[..., 5]``, command index, goal_xy ``[2]`` -> the model's ego and goal vectors.
+    """Raw ego ``[..., 5]``, command index ``[...]``, goal_xy ``[..., 2]`` -> the model's ego
+    ``[..., 5]`` and goal ``[..., G]`` vectors (one step, or a batch of steps at once).
 
     ego / EGO_SCALE (fields outside ``ego_inputs`` zeroed, :func:`ego_weights`); goal =
     one-hot(command) over COMMANDS + goal_xy / GOAL_SCALE. The one normalisation shared by
     the training windows and the closed-loop agent.
     """
     ego_v = np.asarray(ego, dtype=np.float32) * ego_weights(ego_inputs)
-    goal = np.zeros(GOAL_DIM, dtype=np.float32)
-    goal[int(command)] = 1.0
-    goal[len(COMMANDS) :] = np.asarray(goal_xy, dtype=np.float32) / np.float32(GOAL_SCALE)
+    if np.ndim(command) == 0:
+        goal = np.zeros(GOAL_DIM, dtype=np.float32)
+        goal[int(command)] = 1.0
+    else:  # a batch: the same one-hot per row
+        index = np.asarray(command, dtype=np.intp)
+        goal = np.zeros((*index.shape, GOAL_DIM), dtype=np.float32)
+        if index.ndim == 1:
+            goal[np.arange(len(index)), index] = 1.0
+        else:
+            np.put_along_axis(goal, index[..., None], np.float32(1.0), axis=-1)
+    goal[..., len(COMMANDS) :] = np.asarray(goal_xy, dtype=np.float32) / np.float32(GOAL_SCALE)
     return ego_v, goal

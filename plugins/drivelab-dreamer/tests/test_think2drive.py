@@ -178,6 +178,47 @@ def test_policy_agent_keeps_one_belief_per_episode(tmp_path):
     assert np.all(np.abs(a) <= 1.0)
 
 
+def test_policy_agents_in_lockstep_keep_their_own_beliefs():
+    """Three Dreamer agents, the third joining 3 steps late, in one batched decision per step:
+    each keeps its own belief and acts as it does alone (an argmax over the action table)."""
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+    from drivelab.eval.agent import PolicyAgent
+    from drivelab.sim.suite import make_env
+
+    torch.manual_seed(0)
+    module = build_module(
+        compose(["experiment=think2drive/dreamer", "scale=smoke"], config_name="rl")
+    )
+    runs, beliefs = [], []
+    for batched in (True, False):
+        agents = [PolicyAgent(module) for _ in range(3)]
+        envs = [make_env(s, render=False) for s in ("overtake", "hard_brake", "cut_in")]
+        actions = np.full((10, 3, 2), np.nan, np.float32)
+        for t in range(10):
+            for i in [0, 1] if t == 0 else [2] if t == 3 else []:
+                envs[i].reset(seed=5 + i)
+                agents[i].reset(envs[i])
+            ids = [i for i in range(3) if i != 2 or t >= 3]
+            if batched:
+                out = PolicyAgent.act_batch(
+                    [agents[i] for i in ids], [envs[i] for i in ids], [{}] * 3
+                )
+            else:
+                out = [agents[i].act(envs[i], {}) for i in ids]
+            for i, action in zip(ids, out, strict=True):
+                actions[t, i] = action
+                envs[i].step(action)
+        for env in envs:
+            env.close()
+        runs.append(actions)
+        beliefs.append([a.memory["h"] for a in agents])
+    np.testing.assert_array_equal(runs[0], runs[1])
+    for together, alone in zip(*beliefs, strict=True):
+        assert together.shape == alone.shape == (1, together.shape[1])
+        torch.testing.assert_close(together, alone, rtol=0, atol=1e-5)
+
+
 @pytest.mark.slow  # two study jobs (Dreamer and SAC, seed 0, smoke) and the report: ~1 min
 def test_study_jobs_and_the_report_compare_dreamer_with_sac(tmp_path):
     import pandas as pd

@@ -190,12 +190,15 @@ def build_report(
     report = aggregate(summaries)
     sim_cpu = sum(e.get("sim_cpu_s", 0.0) for e in summaries)
     # the agent's CPU time per simulator step, measured in this run (bench/closed_loop.py
-    # measures it side by side with other settings)
-    report["agent_cpu_over_sim"] = (
-        round(sum(e.get("agent_cpu_s", 0.0) for e in summaries) / sim_cpu, 4)
-        if sim_cpu > 0
-        else None
-    )
+    # measures it side by side with other settings), and the recorder's (the camera frame
+    # and state the agent reads; on neither side): drivelab.eval.rollout says what each holds
+    for key, part in (
+        ("agent_cpu_over_sim", "agent_cpu_s"),
+        ("observe_cpu_over_sim", "observe_cpu_s"),
+    ):
+        report[key] = (
+            round(sum(e.get(part, 0.0) for e in summaries) / sim_cpu, 4) if sim_cpu > 0 else None
+        )
     report["batch_envs"] = batch_envs
     report["env_overrides"] = overrides  # what the scenarios ran with, beside their defaults
     report.update(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -49,6 +48,27 @@ def model_inputs(
     return image.unsqueeze(0), torch.from_numpy(ego).unsqueeze(0), torch.from_numpy(goal)[None]
 
 
+def batch_inputs(
+    records: Sequence[dict[str, np.ndarray]],
+    ego_inputs: tuple[str, ...] = EGO_FIELDS,
+    field: str | None = "image",
+) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+    """Several recorded steps -> ``image [B,3,H,W]``, ``ego [B,E]``, ``goal [B,G]``: the rows
+    :func:`model_inputs` gives each, converted in one stacked call per field (the same
+    values; a third of the per-record conversions' time at 8 records). ``field`` None: no
+    image (a planner that reads no context)."""
+    ego, goal = ego_goal_vectors(
+        np.stack([r["ego"] for r in records]),
+        np.array([r["command"] for r in records]),
+        np.stack([r["goal_xy"] for r in records]),
+        ego_inputs,
+    )
+    image = None
+    if field is not None:
+        image = torch.from_numpy(np.stack([r[field] for r in records])).float().div_(255.0)
+    return image, torch.from_numpy(ego), torch.from_numpy(goal)
+
+
 class ModelAgent:
     """A trained DrivingModel in the loop: FIFO buffer of K1 features, a plan every
     ``plan_every`` steps, the held plan re-expressed in the ego frame in between, PID.
@@ -60,7 +80,10 @@ class ModelAgent:
     ego-frame waypoints ``w_1 .. w_H`` at ``k * 0.5 s``. Only frames some plan step reads
     are encoded: frame t iff ``t + stride*i`` is a plan step for some i in 0..K1 (i = 0
     only, when the temporal module has ``uses_history = False``); features are dropped once
-    no later plan can read them.
+    no later plan can read them. Each frame is encoded once: a plan reads the buffered
+    features of its history frames, never re-encodes them. A planner with
+    ``reads_context = False`` (the constant-velocity reference) plans from ego and goal
+    alone: nothing is encoded and the temporal module does not run.
 
     Holding (P > 1): the plan is stored in the world frame with the ego position at planning
     time, ``p_0`` (the ego's own odometry: ``env.unwrapped.vehicle``, else the record's
@@ -84,8 +107,9 @@ class ModelAgent:
     (:func:`drivelab.data.labels.past_states`), masked before the episode start.
 
     Batching: :meth:`act_batch` steps several agents that share one model (one per env, the
-    lockstep evaluation of drivelab.eval.rollout) with one encode and one plan call for all;
-    :meth:`act` is that call with one agent, so both paths run the same code.
+    lockstep evaluation of drivelab.eval.rollout) with one input conversion, one encode and
+    one plan call for all, and re-times the held plans of all of them in one array
+    operation; :meth:`act` is that call with one agent, so both paths run the same code.
     """
 
     kind = "model"
@@ -105,9 +129,12 @@ class ModelAgent:
         self.plan_every = int(plan_every)
         self.torch_threads = None if torch_threads is None else int(torch_threads)
         self.k1, self.stride = int(self.spec.history), int(self.spec.stride)
+        self.field = SENSORS[getattr(self.spec, "sensor", "topdown")]  # the frame it sees
+        #: False: the planner ignores the context (Planner.reads_context), nothing is encoded
+        self.encodes = bool(getattr(self.model.planner, "reads_context", True))
         #: a recurrent temporal module: one state per episode, updated at every frame of the
         #: chunk rate it trained at (every ``stride`` steps), planning from the latest state
-        self.recurrent = bool(getattr(self.model.temporal, "recurrent", False))
+        self.recurrent = self.encodes and bool(getattr(self.model.temporal, "recurrent", False))
         if self.recurrent and self.plan_every % self.stride:
             raise ValueError(
                 f"plan_every={plan_every}: the recurrent temporal module updates its state "
@@ -115,14 +142,21 @@ class ModelAgent:
                 f"plans must fall on those frames: use a multiple of {self.stride}."
             )
         self.uses_history = (
-            bool(self.model.temporal.uses_history) and self.k1 > 0 and not self.recurrent
+            self.encodes
+            and bool(self.model.temporal.uses_history)
+            and self.k1 > 0
+            and not self.recurrent
         )
         lags = range(self.k1 + 1) if self.uses_history else range(1)
-        #: needed[t % P]: whether frame t is read by a plan step (t + stride*i, i in lags)
+        #: needed[t % P]: whether frame t is encoded although its step may not plan (a later
+        #: plan reads it, t + stride*i, i in lags; or the recurrent state takes it)
         self.needed = [
-            (r % self.stride == 0)
-            if self.recurrent
-            else any((r + self.stride * i) % self.plan_every == 0 for i in lags)
+            self.encodes
+            and (
+                (r % self.stride == 0)
+                if self.recurrent
+                else any((r + self.stride * i) % self.plan_every == 0 for i in lags)
+            )
             for r in range(self.plan_every)
         ]
         #: the planner's other inputs (Planner.reads): the loop has the past states (PAST_FIELDS)
@@ -134,9 +168,8 @@ class ModelAgent:
                 f"{list(PAST_FIELDS)} besides the image, ego and goal."
             )
         self.state: torch.Tensor | None = None  # the recurrent state after the last frame
-        #: (step, tokens [1,N,d]) of the encoded frames a later plan still reads, oldest first
-        self.features: deque[tuple[int, torch.Tensor]] = deque()
-        self._empty: tuple[torch.Tensor, torch.Tensor] | None = None  # no-history inputs
+        #: step -> tokens [N,d] of the encoded frames a later plan still reads, oldest first
+        self.features: dict[int, torch.Tensor] = {}
         self._resample: dict[int, np.ndarray] = {}  # s -> sampling weights over the plan
         self.reset()
 
@@ -182,21 +215,26 @@ class ModelAgent:
         }
         return {k: extra[k] for k in agents[0].reads}
 
-    def _history(self, t: int, current: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Features of frames t - stride*K1 ... t - stride (oldest first) and their mask."""
-        if not self.uses_history:
-            if self._empty is None or self._empty[0].shape[2:] != current.shape[1:]:
-                self._empty = (
-                    current.new_zeros(1, 0, *current.shape[1:]),
-                    torch.zeros(1, 0, dtype=torch.bool),
-                )
-            return self._empty
-        stored = dict(self.features)
-        steps = [t - self.stride * (self.k1 - i) for i in range(self.k1)]
-        zero = current.new_zeros(current.shape)
-        hist = torch.cat([stored.get(s, zero) for s in steps]).unsqueeze(0)
-        mask = torch.tensor([[s in stored for s in steps]], dtype=torch.bool)
-        return hist, mask
+    @staticmethod
+    def _histories(
+        agents: Sequence[ModelAgent], like: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``history [B,K1,N,d]`` (features of frames t - stride*K1 ... t - stride, oldest
+        first; zeros where not stored) and ``mask [B,K1]`` of the planning agents, in one
+        stack; ``like``: one frame's tokens ``[N,d]``."""
+        n = len(agents)
+        if not agents[0].uses_history:
+            return like.new_zeros(n, 0, *like.shape), torch.zeros(n, 0, dtype=torch.bool)
+        k1, stride = agents[0].k1, agents[0].stride
+        zero = like.new_zeros(like.shape)
+        frames, mask = [], []
+        for a in agents:
+            for i in range(k1):
+                feature = a.features.get(a.t - stride * (k1 - i))
+                mask.append(feature is not None)
+                frames.append(zero if feature is None else feature)
+        history = torch.stack(frames).view(n, k1, *like.shape)
+        return history, torch.tensor(mask, dtype=torch.bool).view(n, k1)
 
     @staticmethod
     def _infer_batch(
@@ -204,36 +242,36 @@ class ModelAgent:
     ) -> None:
         """Encode each agent's frame ``t`` in one ``encode`` call (kept if a later plan of that
         agent reads it) and plan, in one ``plan`` call, for the agents whose step plans."""
-        model = agents[0].model
-        inputs = [
-            model_inputs(r, a.spec.ego_inputs, SENSORS[a.spec.sensor])
-            for a, r in zip(agents, records, strict=True)
-        ]
-        image, ego, goal = (
-            x[0] if len(x) == 1 else torch.cat(x) for x in zip(*inputs, strict=True)
-        )
+        lead = agents[0]
+        model = lead.model
+        if not lead.encodes:  # the planner reads no context: ego and goal alone, no encoder
+            _, ego, goal = batch_inputs(records, lead.spec.ego_inputs, None)
+            plans = list(range(len(agents)))  # here only the agents that plan are busy
+            context = ego.new_zeros(len(agents), 0, int(model.planner.in_dim))
+            extra = ModelAgent._planner_extra(agents, plans)
+            p_out = model.planner(context, goal, ego, **extra)
+            ModelAgent._store_plans(agents, plans, p_out.waypoints, p_out.extras, {})
+            return
+        image, ego, goal = batch_inputs(records, lead.spec.ego_inputs, lead.field)
         tokens = model.encode(image, ego)
-        if agents[0].recurrent:
+        if lead.recurrent:
             ModelAgent._step_recurrent(agents, tokens, goal, ego)
             return
-        rows = [tokens[j : j + 1] for j in range(len(agents))] if len(agents) > 1 else [tokens]
+        rows = tokens.unbind(0)  # [N,d] views, one per agent
         for a, row in zip(agents, rows, strict=True):
             if a.uses_history:
                 oldest = a.t - a.stride * a.k1  # plans at steps >= t read no earlier frame
-                while a.features and a.features[0][0] < oldest:
-                    a.features.popleft()
-                a.features.append((a.t, row))
+                features = a.features
+                while features and (first := next(iter(features))) < oldest:
+                    del features[first]
+                features[a.t] = row
         plans = [j for j, a in enumerate(agents) if a.planned]
         if not plans:
             return
         if len(plans) < len(agents):
             idx = torch.tensor(plans)
             tokens, goal, ego = tokens[idx], goal[idx], ego[idx]
-        hist = [agents[j]._history(agents[j].t, rows[j]) for j in plans]
-        if len(hist) == 1:
-            history, mask = hist[0]
-        else:
-            history, mask = torch.cat([h for h, _ in hist]), torch.cat([m for _, m in hist])
+        history, mask = ModelAgent._histories([agents[j] for j in plans], rows[0])
         out = model.plan(tokens, history, mask, goal, ego, ModelAgent._planner_extra(agents, plans))
         ModelAgent._store_plans(agents, plans, out["waypoints"], out["planner"], out["temporal"])
 
@@ -308,10 +346,11 @@ class ModelAgent:
         # world = ego_xy + R(heading) (x, -y): x_w = c x + s y, y_w = s x - c y (y left)
         return np.asarray(points, dtype=np.float64) @ np.array([[c, s], [s, -c]]) + ego_xy
 
-    def held_waypoints(self, s: int, ego_xy: np.ndarray, heading: float) -> np.ndarray:
-        """The held plan ``s`` steps after planning, sampled at s + 5 (k+1) steps, ego frame."""
+    def _weights(self, s: int) -> np.ndarray:
+        """``[H, H+1]``: the held plan ``p_0, w_1..w_H`` -> its samples ``s + 5 k`` steps
+        after planning, k = 1..H (linear interpolation, extrapolation past w_H)."""
         weights = self._resample.get(s)
-        if weights is None:  # [H, H+1] linear interpolation (extrapolation past w_H) matrix
+        if weights is None:
             h = len(self.plan_world) - 1
             j = (s + WAYPOINT_STEPS * np.arange(1, h + 1)) / WAYPOINT_STEPS  # in 0.5 s units
             idx = np.minimum(np.floor(j).astype(np.int64), h - 1)
@@ -319,7 +358,27 @@ class ModelAgent:
             weights[np.arange(h), idx] = 1.0 - (j - idx)
             weights[np.arange(h), idx + 1] = j - idx
             self._resample[s] = weights
-        return world_to_ego(weights @ self.plan_world, ego_xy, heading).astype(np.float32)
+        return weights
+
+    def held_waypoints(self, s: int, ego_xy: np.ndarray, heading: float) -> np.ndarray:
+        """The held plan ``s`` steps after planning, sampled at s + 5 (k+1) steps, ego frame."""
+        return world_to_ego(self._weights(s) @ self.plan_world, ego_xy, heading).astype(np.float32)
+
+    @staticmethod
+    def _hold(
+        agents: Sequence[ModelAgent], s: int, poses: Sequence[tuple[np.ndarray, float]]
+    ) -> None:
+        """:meth:`held_waypoints` of several agents ``s`` steps after their plans, in one
+        array operation (elementwise the same arithmetic, so the same values)."""
+        if len(agents) == 1:
+            agents[0].waypoints = agents[0].held_waypoints(s, *poses[0])
+            return
+        world = agents[0]._weights(s) @ np.stack([a.plan_world for a in agents])  # [B,H,2]
+        xy = np.stack([p[0] for p in poses])[:, None]  # [B,1,2]
+        heading = np.array([p[1] for p in poses])[:, None]  # [B,1]
+        held = world_to_ego(world, xy, heading).astype(np.float32)
+        for a, w in zip(agents, held, strict=True):
+            a.waypoints = w
 
     def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
         """One control step: ``[acc, steer]`` from the record (and the env's ego pose)."""
@@ -359,27 +418,42 @@ class ModelAgent:
                 torch.set_num_threads(lead.torch_threads)
             try:
                 with torch.inference_mode():
-                    ModelAgent._infer_batch([agents[j] for j in busy], [records[j] for j in busy])
+                    if len(busy) == len(agents):
+                        ModelAgent._infer_batch(agents, records)
+                    else:
+                        ModelAgent._infer_batch(
+                            [agents[j] for j in busy], [records[j] for j in busy]
+                        )
             finally:
                 if torch.get_num_threads() != threads:
                     torch.set_num_threads(threads)
-        return [a._control(env, rec) for a, env, rec in zip(agents, envs, records, strict=True)]
+        return ModelAgent._control(agents, envs, records)
 
-    def _control(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
-        """The waypoints of this step (the new plan, or the held one re-timed) -> PID action."""
-        t = self.t
-        if self.plan_every == 1:
-            self.waypoints = self.plan_waypoints
-        elif self.planned:
-            self.plan_step, self.waypoints = t, self.plan_waypoints
-            ego_xy, heading = self.ego_pose(env, record)
-            self.plan_world = np.concatenate(
-                [ego_xy[None], self.ego_to_world(self.plan_waypoints, ego_xy, heading)]
-            )
-        else:
-            self.waypoints = self.held_waypoints(t - self.plan_step, *self.ego_pose(env, record))
-        self.t += 1
-        return self.controller.control(self.waypoints, float(record["ego"][0]))
+    @staticmethod
+    def _control(
+        agents: Sequence[ModelAgent], envs: Sequence[Any], records: Sequence[dict[str, np.ndarray]]
+    ) -> list[np.ndarray]:
+        """Each agent's waypoints of this step (the new plan, or the held one re-timed: one
+        array operation per hold phase) -> its PID's action."""
+        held: dict[int, list[tuple[ModelAgent, tuple[np.ndarray, float]]]] = {}
+        for a, env, rec in zip(agents, envs, records, strict=True):
+            if a.plan_every == 1:
+                a.waypoints = a.plan_waypoints
+            elif a.planned:
+                a.plan_step, a.waypoints = a.t, a.plan_waypoints
+                ego_xy, heading = a.ego_pose(env, rec)
+                a.plan_world = np.concatenate(
+                    [ego_xy[None], a.ego_to_world(a.plan_waypoints, ego_xy, heading)]
+                )
+            else:
+                held.setdefault(a.t - a.plan_step, []).append((a, a.ego_pose(env, rec)))
+        for s, group in held.items():
+            ModelAgent._hold([a for a, _ in group], s, [p for _, p in group])
+        actions = []
+        for a, rec in zip(agents, records, strict=True):
+            a.t += 1
+            actions.append(a.controller.control(a.waypoints, float(rec["ego"][0])))
+        return actions
 
 
 class ExpertAgent:
@@ -489,7 +563,9 @@ class StatePolicyAgent(ABC):
     in between, the tracks ticked after every step, exactly as :class:`drivelab.rl.envs.
     DrivingEnv` trains. ``state`` is the env's ``rl.state`` (``{bev: {...}}``: the BEV
     history and ego history at policy steps of ``repeat`` control steps, each decided action
-    recorded). Subclasses say how a state becomes an action."""
+    recorded). Subclasses say how a state becomes an action (:meth:`decide`, and for several
+    agents at once :meth:`decide_batch`); :meth:`act_batch` steps several agents of one
+    class and model in lockstep with one :meth:`decide_batch` call."""
 
     kind = "model"
     needs_observation = False  # the state is read from the simulator, no camera frame
@@ -502,6 +578,7 @@ class StatePolicyAgent(ABC):
         state: Any = None,
     ):
         self.spec = None
+        self.model: Any = None  # what agents of one lockstep batch share (act_batch)
         self.repeat = int(repeat)
         self.state = StateBuilder.from_config(state, neighbours=neighbours, every=self.repeat)
         self.torch_threads = torch_threads
@@ -513,31 +590,61 @@ class StatePolicyAgent(ABC):
     def decide(self, state: dict[str, np.ndarray]) -> np.ndarray:
         """``[acc, steer]`` for one state (PolicyAgent: a checkpoint; bench.sac: SB3's)."""
 
+    @staticmethod
+    def decide_batch(
+        agents: Sequence[StatePolicyAgent], states: Sequence[dict[str, np.ndarray]]
+    ) -> list[np.ndarray]:
+        """``agents[i]``'s action for ``states[i]``: each agent's :meth:`decide` (a subclass
+        with a batched policy overrides this with one call for all)."""
+        return [a.decide(s) for a, s in zip(agents, states, strict=True)]
+
     def reset(self, env: Any) -> None:
         self.state.reset(env)
         self.t, self.action = 0, np.zeros(2, np.float32)
 
     def act(self, env: Any, record: dict[str, np.ndarray]) -> np.ndarray:
-        if self.t > 0:
-            self.state.tick(env)  # the env advanced one control step since the last call
-        if self.t % self.repeat == 0:
+        return self.act_batch([self], [env], [record])[0]
+
+    @staticmethod
+    def act_batch(
+        agents: Sequence[StatePolicyAgent],
+        envs: Sequence[Any],
+        records: Sequence[dict[str, np.ndarray]],
+    ) -> list[np.ndarray]:
+        """One control step of several agents of one class, each in its own env: the agents
+        whose step decides get their actions from one :meth:`decide_batch` call."""
+        deciding = []
+        for j, (a, env) in enumerate(zip(agents, envs, strict=True)):
+            if a.t > 0:
+                a.state.tick(env)  # the env advanced one control step since the last call
+            if a.t % a.repeat == 0:
+                deciding.append(j)
+        if deciding:
+            lead = agents[deciding[0]]
+            states = [agents[j].state.observe(envs[j]) for j in deciding]
             threads = torch.get_num_threads()
-            if self.torch_threads is not None:
-                torch.set_num_threads(self.torch_threads)
+            if lead.torch_threads is not None:
+                torch.set_num_threads(lead.torch_threads)
             try:
-                self.action = np.asarray(self.decide(self.state.observe(env)), np.float32)
+                actions = type(lead).decide_batch([agents[j] for j in deciding], states)
             finally:
                 torch.set_num_threads(threads)
-            # the env clips what it applies; the state records the applied action
-            self.state.record_action(np.clip(self.action.reshape(2), -1.0, 1.0))
-        self.t += 1
-        return self.action.reshape(2)
+            for j, action in zip(deciding, actions, strict=True):
+                a = agents[j]
+                a.action = np.asarray(action, np.float32)
+                # the env clips what it applies; the state records the applied action
+                a.state.record_action(np.clip(a.action.reshape(2), -1.0, 1.0))
+        for a in agents:
+            a.t += 1
+        return [a.action.reshape(2) for a in agents]
 
 
 class PolicyAgent(StatePolicyAgent):
     """An RL policy (:class:`drivelab.training.reinforcement.ReinforcementModule`) in the loop:
     its deterministic action (the squashed Gaussian's mode for SAC) on the state it trained
-    on (``rl.state``), every ``rl.action_repeat`` control steps."""
+    on (``rl.state``), every ``rl.action_repeat`` control steps. Agents of one lockstep batch
+    decide in one batched call (rows are independent: the same actions up to float
+    rounding), a recurrent planner's per-episode states stacked along the batch."""
 
     def __init__(self, module: Any, torch_threads: int | None = 1):
         super().__init__(
@@ -547,21 +654,37 @@ class PolicyAgent(StatePolicyAgent):
         self.memory = None  # a recurrent planner's state in this episode (reset per episode)
 
     def decide(self, state: dict[str, np.ndarray]) -> np.ndarray:
+        return self.decide_batch([self], [state])[0]
+
+    @staticmethod
+    def decide_batch(
+        agents: Sequence[PolicyAgent], states: Sequence[dict[str, np.ndarray]]
+    ) -> list[np.ndarray]:
+        lead = agents[0]
+        if any(a.module is not lead.module for a in agents):
+            raise ValueError("PolicyAgent.decide_batch: the agents must share one module.")
+        module = lead.module
         # the env's dtypes, as the training module keeps them: float32, the BEV masks uint8
-        dtypes = self.state.dtypes
-        obs = {k: torch.from_numpy(np.asarray(v, dtypes[k]))[None] for k, v in state.items()}
+        dtypes = lead.state.dtypes
+        obs = {
+            k: torch.from_numpy(np.stack([np.asarray(s[k], dtypes[k]) for s in states]))
+            for k in states[0]
+        }
         with torch.inference_mode():
-            obs = self.module.add_predictions(obs)
-            if not getattr(self.module, "sequences", False):
-                return self.module.act(obs, deterministic=True)[0].numpy()
+            obs = module.add_predictions(obs)
+            if not getattr(module, "sequences", False):
+                return list(module.act(obs, deterministic=True).numpy())
             # a recurrent planner (a world model's belief): one state per episode
-            planner = self.module.planner
-            first = torch.tensor([self.memory is None])
-            memory = self.memory if self.memory is not None else planner.initial_state(1)
-            action, self.memory = planner.act_step(
-                *self.module.features(obs), memory, first, deterministic=True
+            planner = module.planner
+            first = torch.tensor([a.memory is None for a in agents])
+            rows = [planner.initial_state(1) if a.memory is None else a.memory for a in agents]
+            memory = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+            action, memory = planner.act_step(
+                *module.features(obs), memory, first, deterministic=True
             )
-            return action[0].numpy()
+            for j, a in enumerate(agents):
+                a.memory = {k: v[j : j + 1] for k, v in memory.items()}
+            return list(action.numpy())
 
     def reset(self, env: Any) -> None:
         super().reset(env)

@@ -3,11 +3,21 @@
 Every step each live episode records its observation, the agents act, and each env steps;
 an episode that ends leaves the batch. Model agents that share one checkpoint act through
 :meth:`drivelab.eval.agent.ModelAgent.act_batch`: one ``encode`` and one ``plan`` call for the
-whole batch, because a small model's batch-1 forward right after a simulator step is mostly
-torch's fixed cost per call (docs/closed-loop.md "Speed"). Episodes stay independent: each
-has its own env, seed, feature buffer, plan and PID, so ``batch_envs=1`` is one episode at a
-time and any other batch size gives the same episodes up to float rounding in the model.
+whole batch (RL policies through :meth:`~drivelab.eval.agent.StatePolicyAgent.act_batch`: one
+decision call for the agents whose step decides), because a small model's batch-1 forward
+right after a simulator step is mostly torch's fixed cost per call (docs/closed-loop.md
+"Speed"). Episodes stay independent: each has its own env, seed, feature buffer, plan and
+PID, so ``batch_envs=1`` is one episode at a time and any other batch size gives the same
+episodes up to float rounding in the model.
 The reference agents (expert, oracle) act one by one.
+
+Cost accounting (each episode's ``agent_cpu_s``, ``sim_cpu_s``, ``observe_cpu_s``; eval.json's
+``agent_cpu_over_sim``), in this process's CPU time: the agent is everything from the
+recorded step to the action (its ``act``, or its equal share of one ``act_batch`` call:
+input conversion, encode, plan, feature buffer, held-plan re-timing, PID); the simulator is
+``env.step`` alone (physics, traffic, the scenario's checks); the observation is the
+recorder's step record (the camera frame rendered, ego state, goal), the sensor, on
+neither side. Logging extras and GIF frames is on none of them.
 """
 
 from __future__ import annotations
@@ -85,8 +95,11 @@ class Episode:
         # config keys over the scenario's default_config()
         self.env = make_env(scenario, config=(settings.get("env_overrides") or {}).get(scenario))
         self.agent = build_agent(kind, settings)
-        # the camera the agent's model sees (its checkpoint's spec.sensor and camera settings)
+        # the camera the agent's model sees (its checkpoint's spec.sensor and camera settings);
+        # none for a model agent whose planner reads no frame (constant velocity)
         sensors = sensor_recorder(getattr(self.agent, "spec", None))
+        if not getattr(self.agent, "encodes", True):
+            sensors = {"sensors": ()}
         self.recorder = StepRecorder(**settings.get("recorder", {}), bev=False, **sensors)
         self._no_action = np.zeros(2, np.float32)  # the recorder's action field (unused here)
         self.extras: list[dict[str, np.ndarray]] = []
@@ -95,9 +108,10 @@ class Episode:
         #: seconds spent on this episode: its recording, env steps and GIF frames, plus its
         #: share of each batched agent call (the call's time over the agents in it)
         self.seconds = 0.0
-        #: CPU seconds of this process in the agent (its share of batched calls) and in
-        #: ``env.step``: the in-situ agent cost per simulator step (eval.json)
-        self.agent_cpu, self.sim_cpu = 0.0, 0.0
+        #: CPU seconds of this process in the agent (its share of batched calls), in
+        #: ``env.step`` and in the recorder: the in-situ agent cost per simulator step
+        #: (eval.json; the module docstring says what each holds)
+        self.agent_cpu, self.sim_cpu, self.observe_cpu = 0.0, 0.0, 0.0
 
     def start(self) -> None:
         started = time.perf_counter()
@@ -106,10 +120,11 @@ class Episode:
         self.seconds += time.perf_counter() - started
 
     def observe(self) -> dict[str, np.ndarray]:
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         record = (
             self.recorder.record(self.env, self._no_action) if self.agent.needs_observation else {}
         )
+        self.observe_cpu += time.process_time() - cpu
         self.seconds += time.perf_counter() - started
         return record
 
@@ -166,6 +181,7 @@ class Episode:
             "wall_time": round(self.seconds, 3),
             "agent_cpu_s": round(self.agent_cpu, 4),
             "sim_cpu_s": round(self.sim_cpu, 4),
+            "observe_cpu_s": round(self.observe_cpu, 4),
             **status,
         }
         if out_dir and self.gif is not None:
@@ -175,13 +191,17 @@ class Episode:
 
 
 def _act(live: list[Episode], records: list[dict[str, np.ndarray]]) -> list[np.ndarray]:
-    """The live episodes' actions: one batched call when their agents share one model."""
+    """The live episodes' actions: one batched call (the agent class's ``act_batch``: a
+    ModelAgent's or an RL policy's) when their agents are of one class and share one model."""
     agents = [e.agent for e in live]
     started, cpu = time.perf_counter(), time.process_time()
-    if len(agents) > 1 and all(
-        isinstance(a, ModelAgent) and a.model is agents[0].model for a in agents
+    lead = type(agents[0])
+    if (
+        len(agents) > 1
+        and hasattr(lead, "act_batch")
+        and all(type(a) is lead and a.model is agents[0].model for a in agents)
     ):
-        actions = ModelAgent.act_batch(agents, [e.env for e in live], records)
+        actions = lead.act_batch(agents, [e.env for e in live], records)
         share = (time.perf_counter() - started) / len(live)
         cpu_share = (time.process_time() - cpu) / len(live)
         for e in live:

@@ -213,10 +213,14 @@ class PIDController:
 
     def __call__(self, waypoints: np.ndarray, speed: float) -> np.ndarray:
         """One control step: ``[acc, steer]`` (float32, in [-1, 1], highway-env signs)."""
-        arr = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
-        if not len(arr) or not np.isfinite(arr).all():
+        arr = np.asarray(waypoints).reshape(-1, 2)
+        if arr.dtype.kind != "f":
+            arr = arr.astype(np.float64)
+        # Python floats (float32 -> float is exact): scalar math on 4 points, and the finite
+        # check, beat numpy calls per step (each costs microseconds after a simulator step)
+        wp = arr.tolist()
+        if not wp or not all(math.isfinite(v) for p in wp for v in p):
             raise ValueError(f"waypoints must be a finite [H, 2] array, got {arr.shape}")
-        wp = arr.tolist()  # Python floats: scalar math on 4 points beats numpy calls per step
         speed = float(speed)
         v_des = self.desired_speed(wp)
         stopping = v_des < self.brake_speed

@@ -88,7 +88,8 @@ class StepRecorder:
         sensors: which cameras to render (``collect.sensors``, :data:`SENSORS`):
             ``topdown`` is the ``image`` field (every dataset has it), ``front`` the
             ``front`` field (:class:`drivelab.sim.camera.FrontCamera`). Closed-loop evaluation
-            renders only the sensor its model sees (:func:`sensor_recorder`).
+            renders only the sensor its model sees (:func:`sensor_recorder`), and none
+            (``()``) for an agent that reads no frame.
         front: the front camera, or keyword arguments for one (its ``size`` defaults to
             ``image_size``), used when ``sensors`` has ``front``.
     """
@@ -121,7 +122,8 @@ class StepRecorder:
         self.include_objects = include_objects
         self.colour_gain = _rgb(colour_gain, "colour_gain", 1.0)
         self.colour_offset = _rgb(colour_offset, "colour_offset", 0.0)
-        self.sensors = check_sensors(sensors, "sensors")
+        # () renders no camera: a closed-loop agent that reads no frame (drivelab.eval.rollout)
+        self.sensors = () if sensors == () else check_sensors(sensors, "sensors")
         self.front = None
         if "front" in self.sensors:
             if isinstance(front, FrontCamera):

@@ -18,8 +18,11 @@ class ConstantVelocity(Planner):
     (TEX-Drive Sec. 4.1). It ignores the context and the goal, has no parameters and is meant
     for closed-loop evaluation only (the lower bound every learned planner should beat): with
     nothing to optimise it cannot be trained. Negative speeds are clamped to 0 (a standing
-    plan, which the PID controller turns into braking).
+    plan, which the PID controller turns into braking). ``reads_context = False``: the
+    closed-loop agent skips the encoder and temporal module for it.
     """
+
+    reads_context = False
 
     def __init__(
         self,
