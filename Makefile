@@ -173,7 +173,7 @@ oxav-past-states: ## Open X-AV Table 5 row 5: DiffusionLTF with and without past
 
 # STF-SAC's prediction tables (plugin drivelab-stf; docs/results-stf.md): 4 predictors x 3
 # seeds on the expert data's neighbour tracks, one job per core (~20 min at small on 2 cores)
-stf-predictor: ## STF-SAC trajectory prediction: STF, BiLSTM, Transformer, EGCN x 3 seeds; ADE/FDE, params, FLOPs, ms -> results/stf_predictor
+stf-predictor: ## STF-SAC trajectory prediction: STF, BiLSTM, Transformer, EGCN x 5 seeds; ADE/FDE, params, FLOPs, ms -> results/stf_predictor
 	$(PY) -m drivelab.collect scale=$(SCALE)
 	$(PY) -m drivelab_stf.predictor_train --config-dir sweeps --config-name stf_predictor scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_stf.predictor_timing --runs outputs/sweeps/stf_predictor-$(SCALE); \

@@ -5,11 +5,14 @@ The timed part of ``bench/gpu_check.sh``: KTP + E-MoE (``experiment=tex_drive``)
 CPU, which the script refuses unless ``--allow-cpu``), one torch thread for the host side:
 
 - training: ``--steps`` optimiser steps of the ImitationModule's own loss and fused AdamW on
-  synthetic window batches of the small scale's size, in float32 and under bf16 autocast,
-  as windows per second (CUDA-synchronised wall time, the first 10 steps dropped);
-- planning: the closed-loop plan step (:class:`drivelab.eval.agent.ModelAgent`'s model
-  calls: encode the current frame, temporal over the K1-frame buffer, plan) at batch 1 and
-  8, median latency in ms, eager and under ``torch.compile`` (inductor).
+  synthetic window batches of the small scale's size, float32 and bf16 autocast alternated
+  step by step, as windows per second (CUDA-synchronised wall time, the first 10 dropped);
+- planning: the closed-loop plan step (the agent's model calls: encode the current frame,
+  temporal over the K1-frame feature buffer, plan) at batch 1 and 8, median latency in ms,
+  eager and ``model.compile=true`` (inductor) alternated call by call.
+
+On a CPU (``--allow-cpu``) the same numbers say what bf16 and compile buy here
+(docs/performance.md).
 
 Writes one JSON with the device's name, torch's version and every number.
 """
@@ -29,7 +32,6 @@ from omegaconf import OmegaConf
 
 from drivelab.config import compose
 from drivelab.config.checks import _spec
-from drivelab.model import build_model
 
 
 def _sync(device: torch.device) -> None:
@@ -47,61 +49,87 @@ def _batch(spec: Any, size: int, device: torch.device) -> dict[str, torch.Tensor
     return out
 
 
-def train_rate(cfg: Any, device: torch.device, steps: int, bf16: bool) -> dict[str, float]:
-    """Windows per second of ``steps`` training steps (forward, losses, backward, AdamW)."""
+def _module(cfg: Any, device: torch.device, compiled: bool = False):
     from drivelab.training.imitation import ImitationModule
 
-    spec = _spec(cfg)
-    module = ImitationModule(
-        model=OmegaConf.to_container(cfg.model, resolve=True),
-        spec=asdict(spec),
-        optimizer=OmegaConf.to_container(cfg.model.optimizer, resolve=True),
-    ).to(device)
-    opt = torch.optim.AdamW(module.parameters(), lr=1e-4, fused=True)
-    bs = int(cfg.data.batch_size)
-    batch = _batch(spec, bs, device)
-    times = []
-    for _ in range(steps + 10):
-        _sync(device)
-        t0 = time.perf_counter()
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            total = module.losses(batch, module.model(batch))
-        loss = total[0] if isinstance(total, tuple) else total
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
-        opt.step()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-    step = statistics.median(times[10:])
-    return {"batch": bs, "step_ms": 1e3 * step, "windows_per_s": bs / step, "loss": float(loss)}
-
-
-def plan_latency(cfg: Any, device: torch.device, batch: int, compiled: bool) -> dict[str, float]:
-    """Median ms of one plan step at ``batch`` envs (inference mode)."""
-    spec = _spec(cfg)
     node = OmegaConf.to_container(cfg.model, resolve=True)
     node["compile"] = bool(compiled)
-    model, _ = build_model(node, spec)
-    model = model.to(device).eval()
-    b = _batch(spec, batch, device)
-    times = []
-    with torch.inference_mode():
-        # the agent's FIFO buffer holds the K1 history features, encoded at earlier steps
-        _, history = model.encode_window(b)
-        mask = b["history_mask"][:, : history.shape[1]]
-        extra = model.planner_inputs(b)
-        t_first = time.perf_counter()
-        for i in range(60):
+    torch.manual_seed(0)
+    module = ImitationModule(
+        model=node,
+        spec=asdict(_spec(cfg)),
+        optimizer=OmegaConf.to_container(cfg.model.optimizer, resolve=True),
+    )
+    return module.to(device)
+
+
+def train_rates(cfg: Any, device: torch.device, steps: int) -> dict[str, dict[str, float]]:
+    """Windows per second of training steps (forward, losses, backward, clip, fused AdamW)
+    in float32 and under bf16 autocast, the two alternated step by step (one machine load)."""
+    sides = {"fp32": False, "bf16_autocast": True}
+    modules = {k: _module(cfg, device) for k in sides}
+    opts = {k: torch.optim.AdamW(m.parameters(), lr=1e-4, fused=True) for k, m in modules.items()}
+    bs = int(cfg.data.batch_size)
+    batch = _batch(_spec(cfg), bs, device)
+    times: dict[str, list[float]] = {k: [] for k in sides}
+    losses: dict[str, float] = {}
+    for _ in range(steps + 10):
+        for side, bf16 in sides.items():
+            module = modules[side]
             _sync(device)
             t0 = time.perf_counter()
-            current = model.encode(b["image"], b["ego"])
-            model.plan(current, history, mask, b["goal"], b["ego"], extra)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                total = module.losses(batch, module.model(batch))
+            loss = total[0] if isinstance(total, tuple) else total
+            opts[side].zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
+            opts[side].step()
             _sync(device)
-            times.append(time.perf_counter() - t0)
-            if i == 0:
-                first = time.perf_counter() - t_first
-    return {"batch": batch, "ms": 1e3 * statistics.median(times[10:]), "first_call_s": first}
+            times[side].append(time.perf_counter() - t0)
+            losses[side] = float(loss.detach())
+    out = {}
+    for side in sides:
+        step = statistics.median(times[side][10:])
+        out[side] = {"batch": bs, "step_ms": 1e3 * step, "windows_per_s": bs / step}
+        out[side]["last_loss"] = losses[side]
+    out["bf16_over_fp32"] = out["bf16_autocast"]["windows_per_s"] / out["fp32"]["windows_per_s"]
+    return out
+
+
+def plan_latency(cfg: Any, device: torch.device, batch: int, compiled: bool) -> dict[str, Any]:
+    """Median ms of one plan step at ``batch`` envs (inference mode), eager and (``compiled``)
+    torch.compile'd models alternated call by call; the compiled side's first call (its
+    compile) reported apart."""
+    spec = _spec(cfg)
+    sides = ["eager", "compiled"] if compiled else ["eager"]
+    models = {k: _module(cfg, device, compiled=k == "compiled").model.eval() for k in sides}
+    b = _batch(spec, batch, device)
+    times: dict[str, list[float]] = {k: [] for k in sides}
+    first: dict[str, float] = {}
+    with torch.inference_mode():
+        for i in range(60):
+            for side, model in models.items():
+                # the agent's FIFO buffer holds the K1 history features, encoded earlier
+                _, history = model.encode_window(b)
+                mask = b["history_mask"][:, : history.shape[1]]
+                extra = model.planner_inputs(b)
+                _sync(device)
+                t0 = time.perf_counter()
+                current = model.encode(b["image"], b["ego"])
+                model.plan(current, history, mask, b["goal"], b["ego"], extra)
+                _sync(device)
+                dt = time.perf_counter() - t0
+                if i == 0:
+                    first[side] = dt
+                times[side].append(dt)
+    out: dict[str, Any] = {"batch": batch}
+    for side in sides:
+        out[f"{side}_ms"] = 1e3 * statistics.median(times[side][10:])
+        out[f"{side}_first_call_s"] = first[side]
+    if compiled:
+        out["eager_over_compiled"] = out["eager_ms"] / out["compiled_ms"]
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -122,15 +150,8 @@ def main(argv: list[str] | None = None) -> None:
         "torch": torch.__version__,
         "experiment": "tex_drive",
         "scale": "small",
-        "train": {
-            "fp32": train_rate(cfg, device, args.steps, bf16=False),
-            "bf16_autocast": train_rate(cfg, device, args.steps, bf16=True),
-        },
-        "plan": {
-            f"batch_{b}_{'compiled' if c else 'eager'}": plan_latency(cfg, device, b, c)
-            for b in (1, 8)
-            for c in ((False,) if args.no_compile else (False, True))
-        },
+        "train": train_rates(cfg, device, args.steps),
+        "plan": {f"batch_{b}": plan_latency(cfg, device, b, not args.no_compile) for b in (1, 8)},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

@@ -1,5 +1,5 @@
 # STF-SAC's trajectory-prediction tables (Luo, Sun & Hong 2024, Sec. 3.1; docs/results-stf.md):
-# STF and its BiLSTM, Transformer-encoder and EGCN baselines x 3 seeds; each job trains one
+# STF and its BiLSTM, Transformer-encoder and EGCN baselines x 5 seeds; each job trains one
 # predictor on the train episodes of both splits and scores it on their test episodes
 # (drivelab_stf.predictor_train: result.json, checkpoints/predictor.ckpt), then the report.
 #   make stf-predictor SCALE=small     # = the sweep + timing alone + the report
@@ -20,7 +20,7 @@ hydra:
   sweeper:
     params:
       predictor: stf,bilstm,transformer,egcn
-      seed: 0,1,2
+      seed: 0,1,2,3,4
 
 # Read by `python -m drivelab.report` only (the jobs ignore it).
 report:

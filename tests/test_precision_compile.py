@@ -202,19 +202,32 @@ def test_an_acting_planner_compiles_its_networks():
     assert sac.actor in targets and all(c in targets for c in sac.critics)
 
 
+#: compiled by inductor (minutes each on a CPU: its C++ codegen); every other case by
+#: aot_eager, which traces the same graphs (dynamo, AOT autograd) without generating code
+INDUCTOR_CASES = ("example", "tex_table4/ktp_emoe", "oxav/diffusion_ltf")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("study,experiment", [pytest.param(*p.values, id=p.id) for p in _models()])
 def test_compiled_model_matches_eager(study, experiment, tmp_path, monkeypatch):
-    """inductor (torch.compile's default, a C++ compiler on a CPU) on every study's model:
-    the same loss as eager on a fixed batch, and gradients that are finite."""
+    """model.compile on every study's model: the same loss as eager on a fixed batch, and
+    finite gradients. Inductor draws its own random numbers unless told to fall back to
+    eager's (the diffusion planner's timesteps and noise): the test tells it to."""
+    import torch._inductor.config as inductor_config
+
     monkeypatch.chdir(tmp_path)
     cfg = _compose_study(study, experiment, tmp_path)
+    case = experiment or study
+    backend = {} if case in INDUCTOR_CASES else {"backend": "aot_eager"}
     eager = _loss(*_model_and_batch(cfg))
-    model, losses, batch = _model_and_batch(cfg, compile_value=True)
-    compiled = _loss(model, losses, batch)
-    compiled.backward()
+    model, losses, batch = _model_and_batch(cfg, compile_value=backend or True)
+    with inductor_config.patch(fallback_random=True):
+        compiled = _loss(model, losses, batch)
+        compiled.backward()
     assert torch.isfinite(compiled)
-    assert abs(float(compiled) - float(eager)) <= COMPILE_RTOL * abs(float(eager)) + 1e-6
+    compiled, eager = float(compiled.detach()), float(eager)
+    assert abs(compiled - eager) <= COMPILE_RTOL * abs(eager) + 1e-6, (compiled, eager)
+    torch._dynamo.reset()
 
 
 @pytest.mark.slow

@@ -30,8 +30,6 @@ WITHOUT_RECORDS = {
     "oxav_table2/table": "made before job records; runs gone",
     "oxav_table3/table": "made before job records; runs gone",
     "oxav_table4/table": "made before job records; runs gone",
-    "stf_predictor/cost": "made before job records; runs gone",
-    "stf_predictor/prediction": "made before job records; runs gone",
     "stf_sac/highway": "made before job records; runs gone",
     "stf_sac/intersection": "made before job records; runs gone",
     "stf_sac/obstacles_ac": "made before job records; runs gone (and pooled the setups)",

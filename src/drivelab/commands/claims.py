@@ -305,6 +305,17 @@ def _decide(r: dict[str, Any], m: int) -> None:
         r["seeds_needed_measured"] = stats.seeds_for_power(
             r["estimate"], r.get("sd", math.nan), alpha=ALPHA / m, power=POWER
         )
+        if r["seeds_needed"] is not None and r["seeds_needed"] <= r["n_seeds"]:
+            # seeds enough for the paper's effect, and still undecided: the effect here is
+            # smaller than the paper's, so the cost is the one at drivelab's own estimate
+            measured = r["seeds_needed_measured"]
+            r["seeds_needed"], r["cpu_hours_needed"] = _cost(
+                r, m, have=r["n_seeds"], seeds=measured
+            )
+            r["why"] += (
+                f"; {r['n_seeds']} seeds would resolve the paper's effect, so drivelab's is "
+                f"smaller: at its estimate {measured if measured is not None else 'no finite number of'} seeds"
+            )
         split = r.get("_noise")
         if split:
             seeds_var, episodes_var = split["sigma_t2"], split["sigma_e2"] / split["m"]
@@ -317,12 +328,18 @@ def _decide(r: dict[str, Any], m: int) -> None:
         r["seeds_needed"], r["cpu_hours_needed"] = None, None
 
 
-def _cost(r: dict[str, Any], m: int, have: int) -> tuple[int | None, float | None]:
+def _cost(
+    r: dict[str, Any], m: int, have: int, seeds: int | None = -1
+) -> tuple[int | None, float | None]:
+    """Seeds for 80% power at the paper's effect (or ``seeds``, when given) and the CPU hours
+    the missing ones cost."""
     sd = r.get("sd", math.nan)
     cost = r["_cost"]
     if math.isnan(sd) and "sd" in cost:  # a never-run claim: the spread assumed in its YAML
         sd = float(cost["sd"])
     n = stats.seeds_for_power(r["paper_effect"], sd, alpha=ALPHA / m, power=POWER)
+    if seeds != -1:
+        n = seeds
     if n is None or not {"jobs_per_seed", "cpu_hours_per_job"} <= set(cost):
         return n, None
     extra = max(0, n - have) * float(cost["jobs_per_seed"]) * float(cost["cpu_hours_per_job"])
