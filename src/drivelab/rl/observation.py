@@ -208,17 +208,23 @@ class StateBuilder:
             {id(v): np.array([*v.position, *v.velocity], dtype=np.float64) for v in users}
         )
 
-    def _track(self, key: int, now: np.ndarray) -> np.ndarray:
-        """``[TRACK_IN, 4]`` world samples of one road user, oldest first (back-extrapolated;
-        ``now``, its state at this step, stands in where it was never sampled)."""
-        seen = [h[key] for h in self.history if key in h] or [now]
+    def _tracks(self, users: list[Any], now: np.ndarray) -> np.ndarray:
+        """``[len(users), TRACK_IN, 4]`` world samples of road users, oldest first
+        (back-extrapolated at the earliest velocity; ``now[row]``, a user's state at this
+        step, stands in where it was never sampled)."""
         dt = TRACK_STEPS * 0.1
-        first = seen[0]
-        missing = TRACK_IN - len(seen)
-        back = [
-            np.array([*(first[:2] - first[2:] * dt * k), *first[2:]]) for k in range(missing, 0, -1)
-        ]
-        return np.stack(back + seen)
+        out = np.empty((len(users), TRACK_IN, 4), dtype=np.float64)
+        for row, v in enumerate(users):
+            key = id(v)
+            seen = [h[key] for h in self.history if key in h] or [now[row]]
+            missing = TRACK_IN - len(seen)
+            out[row, missing:] = seen
+            if missing:
+                first = seen[0]
+                back = np.arange(missing, 0, -1)[:, None]
+                out[row, :missing, :2] = first[:2] - first[2:] * dt * back
+                out[row, :missing, 2:] = first[2:]
+        return out
 
     def observe(self, env: Any) -> dict[str, np.ndarray]:
         u = env.unwrapped
@@ -231,6 +237,7 @@ class StateBuilder:
         neighbours = np.zeros((self.m, 1 + len(TRACK_FEATURES)), dtype=np.float32)
         tracks = np.zeros((self.m + 1, TRACK_IN, len(TRACK_FEATURES)), dtype=np.float32)
         users = [ego]
+        now = np.array([[*ego.position, *ego.velocity]], dtype=np.float64)
         if others:
             world = np.array([[*o.position, *o.velocity] for o in others], dtype=np.float64)
             rel = to_target_frame(world, ego_xy, heading)
@@ -240,9 +247,9 @@ class StateBuilder:
             neighbours[: len(idx), 0] = 1.0
             neighbours[: len(idx), 1:] = rel[idx] / np.asarray(NEIGHBOUR_SCALE, np.float32)
             users += [others[k] for k in idx]
-        for row, v in enumerate(users):
-            now = np.array([*v.position, *v.velocity], dtype=np.float64)
-            tracks[row] = to_target_frame(self._track(id(v), now), ego_xy, heading)
+            now = np.concatenate([now, world[idx]])
+        # every user's track at once (to_target_frame works per sample)
+        tracks[: len(users)] = to_target_frame(self._tracks(users, now), ego_xy, heading)
         out = {"ego": ego_v, "goal": goal_v, "neighbours": neighbours, "tracks": tracks}
         for piece in self.pieces.values():
             out.update(piece.observe(env))

@@ -74,6 +74,18 @@ class _Geometry:
     lane_ids: dict[int, int]  # id(lane object) -> index into lane_keys
     n_lanes: int
 
+    def __post_init__(self) -> None:
+        # per frame: which segments draw which lane-line value on which side, in drawing
+        # order (striped first, continuous wins), and the route lanes' keys
+        self.line_masks: list[tuple[int, int, np.ndarray]] = []
+        for value in sorted(set(LINE_VALUES.values())):
+            types = [t for t, v in LINE_VALUES.items() if v == value]
+            for side, values in enumerate((self.left, self.right)):
+                mask = np.isin(values, types)
+                if mask.any():
+                    self.line_masks.append((value, side, mask))
+        self.key_to_id = {key: i for i, key in enumerate(self.lane_keys)}
+
 
 def _lane_segments(lane: Any, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Centre-line vertices ``[n+1, 2]`` and per-chord widths ``[n]`` of one lane."""
@@ -175,7 +187,10 @@ class BEVRasterizer:
         ys = self.y_max - (np.arange(w) + 0.5) * self.resolution
         px, py = np.meshgrid(xs, ys, indexing="ij")
         self._px, self._py = px.ravel(), py.ravel()  # pixel centres, ego frame, [H*W]
+        self._xs, self._ys = xs, ys  # the same, per row and per column
         self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        self._ego_boxes: dict[tuple[float, float], np.ndarray] = {}  # (L, W) -> pixel mask
+        self._fracs: dict[int, np.ndarray] = {}  # m -> linspace(-1, 1, m)[None, :]
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -201,6 +216,11 @@ class BEVRasterizer:
     # ------------------------------------------------------------------ rendering
 
     def __call__(self, env: Any) -> np.ndarray:
+        return self.render(env)
+
+    def render(self, env: Any, dynamic: bool = True) -> np.ndarray:
+        """The BEV of ``env`` now; ``dynamic=False`` leaves the ``vehicles`` and ``signal``
+        channels empty (a caller drawing them itself, :meth:`fill_boxes`)."""
         u = env.unwrapped
         ego = u.vehicle
         pos = np.asarray(ego.position, dtype=np.float64)
@@ -210,17 +230,32 @@ class BEVRasterizer:
         geom = self.geometry(u.road.network)
 
         self._draw_lanes(out, geom, pos, c, s, self._route_ids(u, geom))
-        self.draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
-        ego_box = (np.abs(self._px) <= ego.LENGTH / 2 + 1e-6) & (
-            np.abs(self._py) <= ego.WIDTH / 2 + 1e-6
-        )
-        out[_CH["ego"], ego_box] = 255
-        self.draw_signals(out[_CH["signal"]], u, pos, c, s)
+        if dynamic:
+            self.draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
+        out[_CH["ego"], self._ego_box(ego.LENGTH, ego.WIDTH)] = 255
+        if dynamic:
+            self.draw_signals(out[_CH["signal"]], u, pos, c, s)
         return out.reshape(len(BEV_CHANNELS), self.height, self.width)
+
+    def _ego_box(self, length: float, width: float) -> np.ndarray:
+        """The pixels (bool ``[H*W]``) of the ego box: the same for every frame of one size."""
+        key = (float(length), float(width))
+        box = self._ego_boxes.get(key)
+        if box is None:
+            box = (np.abs(self._px) <= length / 2 + 1e-6) & (np.abs(self._py) <= width / 2 + 1e-6)
+            self._ego_boxes[key] = box
+        return box
 
     def _to_ego(self, wx: np.ndarray, wy: np.ndarray, pos: np.ndarray, c: float, s: float):
         dx, dy = wx - pos[0], wy - pos[1]
         return c * dx + s * dy, s * dx - c * dy  # x forward, y left (see base.world_to_ego)
+
+    def _flat(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat pixel indices of ego-frame points (any shape) and whether each is inside."""
+        rows = np.floor((self.ahead - x) / self.resolution).astype(np.int64)
+        cols = np.floor((self.y_max - y) / self.resolution).astype(np.int64)
+        ok = (rows >= 0) & (rows < self.height) & (cols >= 0) & (cols < self.width)
+        return rows * self.width + cols, ok
 
     def _draw_lanes(
         self,
@@ -237,23 +272,24 @@ class BEVRasterizer:
         dx = c * g.direction[:, 0] + s * g.direction[:, 1]
         dy = s * g.direction[:, 0] - c * g.direction[:, 1]
         # Liang-Barsky: clip every segment (parameter t in metres) to the view rectangle
-        # grown by half the lane width plus a pixel, so partially visible lanes are kept.
+        # grown by half the lane width plus a pixel, so partially visible lanes are kept;
+        # the four edges at once (t0: the largest entry, t1: the smallest exit)
         margin = g.width / 2 + self.resolution
-        t0 = np.zeros_like(g.length)
-        t1 = g.length.copy()
-        keep = np.ones(len(t0), dtype=bool)
-        for p, q in (
-            (-dx, x0 - (self.x_min - margin)),
-            (dx, (self.x_max + margin) - x0),
-            (-dy, y0 - (self.y_min - margin)),
-            (dy, (self.y_max + margin) - y0),
-        ):
-            parallel = np.abs(p) < 1e-12
-            keep &= ~(parallel & (q < 0))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = np.where(parallel, 0.0, q / np.where(parallel, 1.0, p))
-            t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
-            t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
+        p = np.stack((-dx, dx, -dy, dy))
+        q = np.stack(
+            (
+                x0 - (self.x_min - margin),
+                (self.x_max + margin) - x0,
+                y0 - (self.y_min - margin),
+                (self.y_max + margin) - y0,
+            )
+        )
+        parallel = np.abs(p) < 1e-12
+        keep = ~(parallel & (q < 0)).any(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = q / np.where(parallel, 1.0, p)
+        t0 = np.where(~parallel & (p < 0), r, 0.0).max(axis=0)
+        t1 = np.where(~parallel & (p > 0), r, g.length).min(axis=0)
         vis = np.flatnonzero(keep & (t1 >= t0))
         if not len(vis):
             return
@@ -268,25 +304,32 @@ class BEVRasterizer:
         lx, ly = dy[seg], -dx[seg]
         half = g.width[seg] / 2
         m = max(2, math.ceil(float(g.width[vis].max()) / ds) + 1)
-        frac = np.linspace(-1.0, 1.0, m)[None, :]
+        frac = self._fracs.get(m)
+        if frac is None:
+            frac = self._fracs[m] = np.linspace(-1.0, 1.0, m)[None, :]
         # samples exactly on a lane edge would spill into the next pixel: pull them 0.1 mm in
         r = (half[:, None] - 1e-4) * frac  # [N, m]
         ax = cx[:, None] + r * lx[:, None]
         ay = cy[:, None] + r * ly[:, None]
-        out[_CH["drivable"], self._pixels(ax.ravel(), ay.ravel())] = 255
+        pix, ok = self._flat(ax, ay)  # [N, m]
+        out[_CH["drivable"], pix[ok]] = 255
         if len(route_ids):
-            on_route = np.isin(g.lane[seg], route_ids)
+            route = np.zeros(g.n_lanes, dtype=bool)
+            route[route_ids] = True
+            on_route = route[g.lane[seg]]
             if on_route.any():
-                out[_CH["route"], self._pixels(ax[on_route].ravel(), ay[on_route].ravel())] = 255
+                out[_CH["route"], pix[on_route][ok[on_route]]] = 255
         lines = out[_CH["lane_lines"]]
-        for value in sorted(set(LINE_VALUES.values())):  # striped first, continuous wins
-            types = [t for t, v in LINE_VALUES.items() if v == value]
-            for side, sign in ((g.left, -1.0), (g.right, 1.0)):
-                sel = np.isin(side[seg], types)
-                if sel.any():
-                    hx = cx[sel] + sign * half[sel] * lx[sel]
-                    hy = cy[sel] + sign * half[sel] * ly[sel]
-                    lines[self._pixels(hx, hy)] = value
+        edges: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for value, side, mask in g.line_masks:  # striped first, continuous wins
+            sel = mask[seg]
+            if not sel.any():
+                continue
+            if side not in edges:
+                sign = 1.0 if side else -1.0
+                edges[side] = self._flat(cx + sign * half * lx, cy + sign * half * ly)
+            hp, hok = edges[side]
+            lines[hp[sel & hok]] = value
 
     def _route_ids(self, u: Any, g: _Geometry) -> np.ndarray:
         """Indices (into ``g.lane_keys``) of the route lanes, see the module docstring."""
@@ -296,7 +339,7 @@ class BEVRasterizer:
         if not lanes:
             lanes = getattr(u.vehicle, "route", None) or [u.vehicle.lane_index]
         ids: list[int] = []
-        key_to_id = {key: i for i, key in enumerate(g.lane_keys)}
+        key_to_id = g.key_to_id
         for item in lanes:
             if item is None:
                 continue
@@ -325,24 +368,43 @@ class BEVRasterizer:
         heading)``: the ``vehicles`` channel's drawing, for scenes recorded earlier too."""
         if not objs:
             return
-        xy = np.array([o.position for o in objs], dtype=np.float64)
-        hv = np.array([o.heading for o in objs], dtype=np.float64)
-        half_l = np.array([o.LENGTH for o in objs], dtype=np.float64) / 2
-        half_w = np.array([o.WIDTH for o in objs], dtype=np.float64) / 2
+        xy, hv, half = box_arrays(objs)
+        self.fill_boxes(channel[None], xy, hv, half, np.zeros(len(objs), np.int64), pos, heading)
+
+    def fill_boxes(
+        self,
+        channels: np.ndarray,
+        xy: np.ndarray,
+        hv: np.ndarray,
+        half: np.ndarray,
+        frame: np.ndarray,
+        pos: np.ndarray,
+        heading: float,
+    ) -> None:
+        """:meth:`draw_boxes` of several frames at once: box ``b`` (world centre ``xy[b]``,
+        heading ``hv[b]``, half length and width ``half[b]``) fills ``channels[frame[b]]``
+        (``[F, H*W]``). Pixel centres are tested per row and column (the same sums as the
+        flat test: the pixel grid is separable)."""
         c, s = math.cos(heading), math.sin(heading)
         vx, vy = self._to_ego(xy[:, 0], xy[:, 1], pos, c, s)
+        half_l, half_w = half[:, 0], half[:, 1]
         near = np.hypot(vx, vy) <= self.radius + np.hypot(half_l, half_w)
         if not near.any():
             return
         vx, vy, rel = vx[near], vy[near], hv[near] - heading
-        half_l, half_w = half_l[near], half_w[near]
+        half_l, half_w, frame = half_l[near], half_w[near], frame[near]
         # a world heading h_v points along (cos(h_v - h), -sin(h_v - h)) in the ego frame
-        fx, fy = np.cos(rel), -np.sin(rel)
-        ddx = self._px[None, :] - vx[:, None]
-        ddy = self._py[None, :] - vy[:, None]
-        along = np.abs(ddx * fx[:, None] + ddy * fy[:, None]) <= half_l[:, None] + 1e-6
-        across = np.abs(-ddx * fy[:, None] + ddy * fx[:, None]) <= half_w[:, None] + 1e-6
-        channel[(along & across).any(axis=0)] = 255
+        fx, fy = np.cos(rel)[:, None, None], -np.sin(rel)[:, None, None]
+        ddx = self._xs[None, :, None] - vx[:, None, None]  # [N, H, 1]
+        ddy = self._ys[None, None, :] - vy[:, None, None]  # [N, 1, W]
+        along = np.abs(ddx * fx + ddy * fy) <= half_l[:, None, None] + 1e-6
+        across = np.abs(-ddx * fy + ddy * fx) <= half_w[:, None, None] + 1e-6
+        inside = (along & across).reshape(len(vx), -1)
+        if len(channels) == 1:
+            channels[0, inside.any(axis=0)] = 255
+            return
+        for f in np.unique(frame):
+            channels[f, inside[frame == f].any(axis=0)] = 255
 
     def draw_signals(
         self, channel: np.ndarray, u: Any, pos: np.ndarray, c: float, s: float
@@ -370,6 +432,16 @@ class BEVRasterizer:
             wy = sig.position[1] + aa * sh + rr * ch
             ex, ey = self._to_ego(wx.ravel(), wy.ravel(), pos, c, s)
             channel[self._pixels(ex, ey)] = SIGNAL_VALUES[sig.state]
+
+
+def box_arrays(objs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World centres ``[N, 2]``, headings ``[N]`` and half (length, width) ``[N, 2]`` of road
+    objects (``position``, ``heading``, ``LENGTH``, ``WIDTH``), as
+    :meth:`BEVRasterizer.fill_boxes` reads them."""
+    xy = np.array([o.position for o in objs], dtype=np.float64).reshape(-1, 2)
+    hv = np.array([o.heading for o in objs], dtype=np.float64)
+    half = np.array([(o.LENGTH, o.WIDTH) for o in objs], dtype=np.float64).reshape(-1, 2) / 2
+    return xy, hv, half
 
 
 def rasterize(env: Any, **kwargs: Any) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 from drivelab.rl.observation import SPEED_SCALE, EnvConfigError, road_users
 from drivelab.runs import to_plain
 from drivelab.schema import BEV_CHANNELS
-from drivelab.sim.bev import BEVRasterizer
+from drivelab.sim.bev import BEVRasterizer, box_arrays
 
 #: BEV channels drawn once, at the current step (in this order, the first of ``bev``)
 STATIC_CHANNELS = ("drivable", "lane_lines", "ego", "route")
@@ -110,37 +110,44 @@ class BEVSpec:
 
 
 @dataclasses.dataclass
-class _Box:
-    """A road user's pose and size at one policy step (what the BEV's box test reads)."""
-
-    position: np.ndarray
-    heading: float
-    LENGTH: float  # highway-env's attribute names for a road object's size
-    WIDTH: float
-
-
-@dataclasses.dataclass
 class _Frame:
-    """The dynamic scene at one policy step: its control step, boxes, signals, ego speed."""
+    """The dynamic scene at one policy step: its control step, the road users' boxes
+    (world centres ``[N, 2]``, headings ``[N]``, half length and width ``[N, 2]``:
+    :func:`drivelab.sim.bev.box_arrays`), signals and the ego speed."""
 
     step: int
-    boxes: list[_Box]
+    xy: np.ndarray
+    heading: np.ndarray
+    half: np.ndarray
     signals: list[Any]
     speed: float
 
 
 class _HistoryRasterizer(BEVRasterizer):
-    """The BEV rasterizer plus the dynamic channels of a recorded frame drawn in another
+    """The BEV rasterizer plus the dynamic channels of recorded frames drawn in another
     (the current) ego pose: the same box and stop-line drawing as the live frame."""
 
-    def dynamic(self, frame: _Frame, road: Any, pos: np.ndarray, heading: float) -> np.ndarray:
-        """``uint8 [len(DYNAMIC_CHANNELS), H, W]`` of ``frame`` seen from ``(pos, heading)``."""
-        out = np.zeros((len(DYNAMIC_CHANNELS), self.height * self.width), dtype=np.uint8)
-        self.draw_boxes(out[DYNAMIC_CHANNELS.index("vehicles")], frame.boxes, pos, heading)
-        scene = SimpleNamespace(signals=lambda: frame.signals, road=road)
+    def dynamic(
+        self, frames: list[_Frame], road: Any, pos: np.ndarray, heading: float
+    ) -> np.ndarray:
+        """``uint8 [len(frames), len(DYNAMIC_CHANNELS), H, W]`` of ``frames`` seen from
+        ``(pos, heading)``, the boxes of all frames tested at once."""
+        out = np.zeros((len(frames), len(DYNAMIC_CHANNELS), self.height * self.width), np.uint8)
+        if not frames:
+            return out.reshape(0, len(DYNAMIC_CHANNELS), self.height, self.width)
+        xy = np.concatenate([f.xy for f in frames])
+        hv = np.concatenate([f.heading for f in frames])
+        half = np.concatenate([f.half for f in frames])
+        index = np.repeat(np.arange(len(frames)), [len(f.heading) for f in frames])
+        self.fill_boxes(
+            out[:, DYNAMIC_CHANNELS.index("vehicles")], xy, hv, half, index, pos, heading
+        )
         c, s = math.cos(heading), math.sin(heading)
-        self.draw_signals(out[DYNAMIC_CHANNELS.index("signal")], scene, pos, c, s)
-        return out.reshape(len(DYNAMIC_CHANNELS), self.height, self.width)
+        for f, frame in enumerate(frames):
+            if frame.signals:
+                scene = SimpleNamespace(signals=lambda fr=frame: fr.signals, road=road)
+                self.draw_signals(out[f, DYNAMIC_CHANNELS.index("signal")], scene, pos, c, s)
+        return out.reshape(len(frames), len(DYNAMIC_CHANNELS), self.height, self.width)
 
 
 _STATIC_IDX = [BEV_CHANNELS.index(c) for c in STATIC_CHANNELS]
@@ -193,14 +200,15 @@ class BEVHistory:
         self.actions.append(np.array([speed, a[0], a[1]], dtype=np.float32))
 
     def _record_frame(self, env: Any) -> None:
+        self.frames.append(self._frame(env))
+
+    def _frame(self, env: Any) -> _Frame:
+        """The dynamic scene of ``env`` now (copies: the simulator moves on)."""
         u = env.unwrapped
-        boxes = [
-            _Box(np.array(o.position, dtype=np.float64), float(o.heading), o.LENGTH, o.WIDTH)
-            for o in road_users(u)
-        ]
+        xy, hv, half = box_arrays(road_users(u))
         signals = u.signals() if callable(getattr(u, "signals", None)) else []
         signals = [dataclasses.replace(sig) for sig in signals]
-        self.frames.append(_Frame(self.steps, boxes, signals, float(u.vehicle.speed)))
+        return _Frame(self.steps, xy, hv, half, signals, float(u.vehicle.speed))
 
     def observe(self, env: Any) -> dict[str, np.ndarray]:
         ego = env.unwrapped.vehicle
@@ -210,16 +218,18 @@ class BEVHistory:
     def _bev(self, env: Any, pos: np.ndarray, heading: float) -> np.ndarray:
         """``uint8 [C_s + C_d * T, H, W]``: static channels, then the dynamic ones oldest step
         first; the current step rasterised live, the past ones from their recorded frames."""
-        now = self.rasterizer(env)
-        current = now[_DYNAMIC_IDX]
+        now = self.rasterizer.render(env, dynamic=False)  # the static channels
         past = [f for f in self.frames if f.step < self.steps]
         past = past[max(0, len(past) - (self.spec.history - 1)) :] if self.spec.history > 1 else []
-        road = env.unwrapped.road
-        drawn = [self.rasterizer.dynamic(f, road, pos, heading) for f in past]
-        missing = self.spec.history - 1 - len(drawn)
-        earliest = drawn[0] if drawn else current
-        stack = [now[_STATIC_IDX], *([earliest] * missing), *drawn, current]
-        return np.concatenate(stack, axis=0)
+        # the past frames and the live one (its signals live, as the rasterizer draws them)
+        live = self._frame(env)
+        live.signals = []
+        drawn = self.rasterizer.dynamic([*past, live], env.unwrapped.road, pos, heading)
+        c, s = math.cos(heading), math.sin(heading)
+        signal = DYNAMIC_CHANNELS.index("signal")
+        self.rasterizer.draw_signals(drawn[-1, signal].reshape(-1), env.unwrapped, pos, c, s)
+        missing = self.spec.history - len(drawn)
+        return np.concatenate([now[_STATIC_IDX], *([drawn[0]] * missing), *drawn], axis=0)
 
     def _ego_history(self) -> np.ndarray:
         """``float32 [previous * 3]``: (speed / SPEED_SCALE, acc, steer) per previous policy
