@@ -218,8 +218,9 @@ class ActingPlanner(Planner):
         here after ``backward(loss)``. Returns named scalars to log."""
 
     def random_actions(self, n: int) -> Tensor:
-        """The warm-up's actions before ``rl.learning_starts``: uniform in [-1, 1]^2."""
-        return torch.rand(int(n), 2) * 2.0 - 1.0
+        """The warm-up's actions before ``rl.learning_starts``: uniform in [-1, 1]^2, drawn on
+        the CPU (they go to the environments; the same draws on any device)."""
+        return torch.rand(int(n), 2, device="cpu") * 2.0 - 1.0
 
     def forward(self, context: Tensor, goal: Tensor, ego: Tensor) -> PlannerOutput:
         return PlannerOutput(actions=self.act(context, goal, ego, deterministic=True))

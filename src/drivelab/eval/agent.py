@@ -33,6 +33,14 @@ from drivelab.sim.base import world_to_ego
 from drivelab.sim.expert import make_expert
 
 
+def device_of(module: Any) -> torch.device:
+    """Where a module's weights live (the CPU for one without any): the agent's inputs,
+    made from numpy records, move there."""
+    for tensor in (*module.parameters(), *module.buffers()):
+        return tensor.device
+    return torch.device("cpu")
+
+
 def model_inputs(
     record: dict[str, np.ndarray],
     ego_inputs: tuple[str, ...] = EGO_FIELDS,
@@ -100,6 +108,7 @@ class ModelAgent:
                 f"planner calls and must be >= 1 (5 = TEX-Drive's 2 Hz)."
             )
         self.model = module.model.eval()
+        self.device = device_of(self.model)
         self.spec = module.spec
         self.controller = controller
         self.plan_every = int(plan_every)
@@ -176,9 +185,10 @@ class ModelAgent:
             return {}
         rows = [agents[j]._past() for j in plans]
         past, mask = PAST_FIELDS
+        device = agents[0].device
         extra = {
-            past: torch.from_numpy(np.stack([p for p, _ in rows])),
-            mask: torch.from_numpy(np.stack([m for _, m in rows])),
+            past: torch.from_numpy(np.stack([p for p, _ in rows])).to(device),
+            mask: torch.from_numpy(np.stack([m for _, m in rows])).to(device),
         }
         return {k: extra[k] for k in agents[0].reads}
 
@@ -188,14 +198,14 @@ class ModelAgent:
             if self._empty is None or self._empty[0].shape[2:] != current.shape[1:]:
                 self._empty = (
                     current.new_zeros(1, 0, *current.shape[1:]),
-                    torch.zeros(1, 0, dtype=torch.bool),
+                    torch.zeros(1, 0, dtype=torch.bool, device=current.device),
                 )
             return self._empty
         stored = dict(self.features)
         steps = [t - self.stride * (self.k1 - i) for i in range(self.k1)]
         zero = current.new_zeros(current.shape)
         hist = torch.cat([stored.get(s, zero) for s in steps]).unsqueeze(0)
-        mask = torch.tensor([[s in stored for s in steps]], dtype=torch.bool)
+        mask = torch.tensor([[s in stored for s in steps]], dtype=torch.bool, device=current.device)
         return hist, mask
 
     @staticmethod
@@ -210,7 +220,8 @@ class ModelAgent:
             for a, r in zip(agents, records, strict=True)
         ]
         image, ego, goal = (
-            x[0] if len(x) == 1 else torch.cat(x) for x in zip(*inputs, strict=True)
+            (x[0] if len(x) == 1 else torch.cat(x)).to(agents[0].device)
+            for x in zip(*inputs, strict=True)
         )
         tokens = model.encode(image, ego)
         if agents[0].recurrent:
@@ -227,7 +238,7 @@ class ModelAgent:
         if not plans:
             return
         if len(plans) < len(agents):
-            idx = torch.tensor(plans)
+            idx = torch.tensor(plans, device=tokens.device)
             tokens, goal, ego = tokens[idx], goal[idx], ego[idx]
         hist = [agents[j]._history(agents[j].t, rows[j]) for j in plans]
         if len(hist) == 1:
@@ -248,12 +259,12 @@ class ModelAgent:
         """Row r of the plan call's outputs (waypoints, the planner's and the temporal
         module's per-row tensors) to agent ``plans[r]``."""
         extras = {
-            f"{part}/{k}": v.numpy()
+            f"{part}/{k}": v.cpu().numpy()
             for part, values in (("planner", planner), ("temporal", temporal))
             for k, v in values.items()
             if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(plans)
         }
-        wp = waypoints.numpy()
+        wp = waypoints.cpu().numpy()
         for row, j in enumerate(plans):
             agents[j].plan_waypoints = wp[row]
             agents[j].extras = {k: v[row] for k, v in extras.items()}
@@ -266,7 +277,7 @@ class ModelAgent:
         (reset where the episode starts), then the agents whose step plans plan from it."""
         model = agents[0].model
         temporal = model.temporal
-        first = torch.tensor([a.state is None for a in agents])
+        first = torch.tensor([a.state is None for a in agents], device=tokens.device)
         states = [temporal.initial_state(1, tokens) if a.state is None else a.state for a in agents]
         state = torch.cat(states) if len(states) > 1 else states[0]
         out, state = temporal.step(tokens, state, first)
@@ -275,7 +286,7 @@ class ModelAgent:
         plans = [j for j, a in enumerate(agents) if a.planned]
         if not plans:
             return
-        idx = torch.tensor(plans)
+        idx = torch.tensor(plans, device=tokens.device)
         extra = ModelAgent._planner_extra(agents, plans)
         p_out = model.planner(out.context[idx], goal[idx], ego[idx], **extra)
         info = {  # the module's per-agent info, for the agents that plan
@@ -551,17 +562,17 @@ class PolicyAgent(StatePolicyAgent):
         dtypes = self.state.dtypes
         obs = {k: torch.from_numpy(np.asarray(v, dtypes[k]))[None] for k, v in state.items()}
         with torch.inference_mode():
-            obs = self.module.add_predictions(obs)
+            obs = self.module.add_predictions(obs)  # the module moves the state to its device
             if not getattr(self.module, "sequences", False):
-                return self.module.act(obs, deterministic=True)[0].numpy()
+                return self.module.act(obs, deterministic=True)[0].cpu().numpy()
             # a recurrent planner (a world model's belief): one state per episode
             planner = self.module.planner
-            first = torch.tensor([self.memory is None])
+            first = torch.tensor([self.memory is None], device=device_of(planner))
             memory = self.memory if self.memory is not None else planner.initial_state(1)
             action, self.memory = planner.act_step(
                 *self.module.features(obs), memory, first, deterministic=True
             )
-            return action[0].numpy()
+            return action[0].cpu().numpy()
 
     def reset(self, env: Any) -> None:
         super().reset(env)

@@ -19,6 +19,9 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from drivelab.errors import ConfigError
 
+#: where the replay lives: host memory, whatever device the policy runs on (its samples move
+#: there, drivelab.training.reinforcement); its indices and draws are made here too
+HOST = torch.device("cpu")
 #: per-transition fields beside the state fields (``obs/<f>``, ``next/<f>``)
 TRANSITION_FIELDS = ("action", "reward", "terminated")
 
@@ -35,7 +38,7 @@ class ReplayBuffer:
                 f"model.planner.batch_size."
             )
         self.capacity, self.batch_size = int(capacity), int(batch_size)
-        self._storage = LazyTensorStorage(self.capacity)
+        self._storage = LazyTensorStorage(self.capacity, device=HOST)
         self._rb = TensorDictReplayBuffer(storage=self._storage)
         self.added = 0  # transitions ever added (wrapping keeps the last `capacity`)
 
@@ -68,7 +71,7 @@ class ReplayBuffer:
         # uniform indices into the filled storage, read in one gather: the same distribution as
         # torchrl's RandomSampler, without its sampler bookkeeping (0.28 against 0.47 ms per
         # batch of 256 here)
-        idx = torch.randint(0, len(self._rb), (int(batch_size or self.batch_size),))
+        idx = torch.randint(0, len(self._rb), (int(batch_size or self.batch_size),), device=HOST)
         td = self._storage[idx]
         out: dict[str, torch.Tensor | dict[str, torch.Tensor]] = {"obs": {}, "next": {}}
         for key, value in td.items():
@@ -139,14 +142,15 @@ class SequenceReplay:
             raise ConfigError(f"rl.replay_priority={priority} must lie in [0, 1].")
         self.batch_size, self.priority = int(batch_size), float(priority)
         self.data: dict[str, torch.Tensor] = {}
-        self.count = torch.zeros(self.envs, dtype=torch.long)  # rows ever written per env
+        self.count = torch.zeros(self.envs, dtype=torch.long, device=HOST)  # rows per env
         self.added = 0
 
     def __len__(self) -> int:
         return int(torch.clamp(self.count, max=self.per_env).sum())
 
     def _alloc(self, key: str, value: torch.Tensor) -> None:
-        self.data[key] = torch.zeros(self.envs, self.per_env, *value.shape[1:], dtype=value.dtype)
+        shape = (self.envs, self.per_env, *value.shape[1:])
+        self.data[key] = torch.zeros(shape, dtype=value.dtype, device=HOST)
 
     def add(
         self,
@@ -186,7 +190,7 @@ class SequenceReplay:
         stored = torch.clamp(self.count, max=self.per_env)
         starts = torch.clamp(stored - self.length + 1, min=0).double()
         env = torch.multinomial(starts, n, replacement=True)
-        offset = (torch.rand(n) * starts[env]).long()
+        offset = (torch.rand(n, device=HOST) * starts[env]).long()
         return env, self.count[env] - stored[env] + offset
 
     def _terminal_windows(self, n: int) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -195,14 +199,15 @@ class SequenceReplay:
         hits = []
         for e in range(self.envs):
             lo = int(self.count[e] - stored[e])
-            rows = torch.arange(lo + self.length - 1, int(self.count[e]))
+            rows = torch.arange(lo + self.length - 1, int(self.count[e]), device=HOST)
             if len(rows):
                 rows = rows[term[e, rows % self.per_env]]
                 hits.append(torch.stack([torch.full_like(rows, e), rows], 1))
         if not hits or not sum(len(h) for h in hits):
             return None
-        hit = torch.cat(hits)[torch.randint(0, sum(len(h) for h in hits), (n,))]
-        back = torch.randint(0, max(1, self.length // 4), (n,))  # end in the last quarter
+        hit = torch.cat(hits)[torch.randint(0, sum(len(h) for h in hits), (n,), device=HOST)]
+        # end in the last quarter
+        back = torch.randint(0, max(1, self.length // 4), (n,), device=HOST)
         end = torch.minimum(hit[:, 1] + back, self.count[hit[:, 0]] - 1)
         return hit[:, 0], end - self.length + 1
 
@@ -216,7 +221,7 @@ class SequenceReplay:
             if pri is None:
                 pri = self._windows(k)
             env, start = torch.cat([env, pri[0]]), torch.cat([start, pri[1]])
-        idx = (start[:, None] + torch.arange(self.length)) % self.per_env
+        idx = (start[:, None] + torch.arange(self.length, device=HOST)) % self.per_env
         out: dict[str, torch.Tensor | dict[str, torch.Tensor]] = {"obs": {}}
         for key, value in self.data.items():
             seq = value[env[:, None], idx]

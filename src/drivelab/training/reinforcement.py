@@ -39,6 +39,16 @@ from drivelab.schema import EGO_DIM, GOAL_DIM, TRACK_FEATURES, TRACK_OUT
 from drivelab.training.rng import collect_rng_states, set_rng_states
 
 log = logging.getLogger("drivelab.rl")
+#: where the environments' states, actions and rewards and the replay live (host memory); the
+#: policy runs on the module's device, and its inputs and updates' batches move there
+HOST = torch.device("cpu")
+
+
+def to_device(value: Any, device: torch.device) -> Any:
+    """``value``'s tensors (nested in dicts) on ``device``."""
+    if isinstance(value, dict):
+        return {k: to_device(v, device) for k, v in value.items()}
+    return value.to(device, non_blocking=True) if torch.is_tensor(value) else value
 
 
 def state_shapes(
@@ -147,7 +157,9 @@ class ReinforcementModule(L.LightningModule):
 
     # ------------------------------------------------------------------ the policy
     def features(self, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
-        """(context ``[B,N,d]``, goal, ego) of a batch of states."""
+        """(context ``[B,N,d]``, goal, ego) of a batch of states (moved to the module's
+        device)."""
+        obs = to_device(obs, self.device)
         tokens = self.encoder(**{f: obs[f] for f in self.encoder.reads})
         empty = tokens.new_zeros(tokens.shape[0], 0, *tokens.shape[1:])
         mask = torch.zeros(tokens.shape[0], 0, dtype=torch.bool, device=tokens.device)
@@ -160,7 +172,7 @@ class ReinforcementModule(L.LightningModule):
     def dry_run(self) -> None:
         """One action on a zero state of the environment's shapes: contradictions fail here."""
         obs = {
-            k: torch.zeros(2, *s, dtype=torch.uint8 if k == "bev" else torch.float32)
+            k: torch.zeros(2, *s, dtype=torch.uint8 if k == "bev" else torch.float32, device=HOST)
             for k, s in self.shapes.items()
         }
         try:
@@ -175,16 +187,18 @@ class ReinforcementModule(L.LightningModule):
             raise CompositionError(f"The planner returned actions {list(a.shape)}; want [B, 2].")
 
     def add_predictions(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
-        """``predictions`` from the frozen predictor (ego = node 0, absent rows zeroed)."""
+        """``predictions`` from the frozen predictor (ego = node 0, absent rows zeroed), run
+        on the module's device and stored beside the other fields (on their device)."""
         if self.predictor is None:
             return obs
+        neighbours = obs["neighbours"].to(self.device)
         present = torch.cat(
-            [torch.ones_like(obs["neighbours"][:, :1, 0]), obs["neighbours"][:, :, 0]], dim=1
+            [torch.ones_like(neighbours[:, :1, 0]), neighbours[:, :, 0]], dim=1
         ).bool()
         with torch.no_grad():
-            future = self.predictor(obs["tracks"], present)
+            future = self.predictor(obs["tracks"].to(self.device), present)
         obs = dict(obs)
-        obs["predictions"] = future * present[:, :, None, None]
+        obs["predictions"] = (future * present[:, :, None, None]).to(obs["tracks"].device)
         return obs
 
     # ------------------------------------------------------------------ data flow
@@ -195,11 +209,13 @@ class ReinforcementModule(L.LightningModule):
 
     @staticmethod
     def _tensors(obs: dict[str, np.ndarray]) -> dict[str, Tensor]:
-        """float32 state fields; uint8 ones (the BEV masks) stay uint8 (4x less replay)."""
+        """float32 state fields; uint8 ones (the BEV masks) stay uint8 (4x less replay); on
+        the host, as the replay keeps them."""
         out = {}
         for k, v in obs.items():
             v = np.asarray(v)
-            out[k] = torch.as_tensor(v, dtype=torch.uint8 if v.dtype == np.uint8 else torch.float32)
+            dtype = torch.uint8 if v.dtype == np.uint8 else torch.float32
+            out[k] = torch.as_tensor(v, dtype=dtype, device=HOST)
         return out
 
     def train_dataloader(self):
@@ -245,15 +261,15 @@ class ReinforcementModule(L.LightningModule):
         self._returns, self._lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
         self._clock = (time.perf_counter(), self.env_steps, self.grad_updates)
         if self.sequences:  # every env's stream starts an episode
-            self._first = torch.ones(n, dtype=torch.bool)
+            self._first = torch.ones(n, dtype=torch.bool, device=self.device)
             self._pstate = self.planner.initial_state(n)
             self._add_rows(
-                torch.arange(n),
+                torch.arange(n, device=HOST),
                 self._obs,
-                torch.zeros(n, 2),
-                torch.zeros(n),
-                torch.zeros(n, dtype=torch.bool),
-                torch.ones(n, dtype=torch.bool),
+                torch.zeros(n, 2, device=HOST),
+                torch.zeros(n, device=HOST),
+                torch.zeros(n, dtype=torch.bool, device=HOST),
+                torch.ones(n, dtype=torch.bool, device=HOST),
             )
 
     def on_train_end(self) -> None:
@@ -267,17 +283,19 @@ class ReinforcementModule(L.LightningModule):
         assert obs is not None
         if self.env_steps < int(self.rl["learning_starts"]):
             actions = self.planner.random_actions(n)
-            self._first = torch.ones(n, dtype=torch.bool)  # the policy's state starts afresh
+            # the policy's state starts afresh
+            self._first = torch.ones(n, dtype=torch.bool, device=self.device)
         elif self.sequences:
             assert self._pstate is not None and self._first is not None
             with torch.no_grad():
                 actions, self._pstate = self.planner.act_step(
                     *self.features(obs), self._pstate, self._first, deterministic=False
                 )
-            self._first = torch.zeros(n, dtype=torch.bool)
+            self._first = torch.zeros(n, dtype=torch.bool, device=self.device)
         else:
             with torch.no_grad():
                 actions = self.act(obs, deterministic=False)
+        actions = actions.to(HOST)  # to the environments and the replay
         asynchronous = hasattr(self.envs, "step_async")
         if asynchronous:
             self.envs.step_async(actions.numpy())
@@ -294,7 +312,9 @@ class ReinforcementModule(L.LightningModule):
             real_next = {k: v.clone() for k, v in next_t.items()}
             for i in ended:
                 for k, v in info["final_obs"][i].items():
-                    real_next[k][i] = torch.as_tensor(np.asarray(v), dtype=torch.float32)
+                    real_next[k][i] = torch.as_tensor(
+                        np.asarray(v), dtype=torch.float32, device=HOST
+                    )
         real_t = self.add_predictions(real_next)
         keep = self.stored_fields
         if self.sequences:
@@ -303,9 +323,9 @@ class ReinforcementModule(L.LightningModule):
             self.buffer.add(
                 {k: obs[k] for k in keep},
                 actions,
-                torch.as_tensor(reward, dtype=torch.float32),
+                torch.as_tensor(reward, dtype=torch.float32, device=HOST),
                 {k: real_t[k] for k in keep},
-                torch.as_tensor(terminated),
+                torch.as_tensor(terminated, device=HOST),
             )
         self._obs = real_t
         if len(ended) and self.predictor is not None:  # forecasts for the reset rows only
@@ -329,12 +349,12 @@ class ReinforcementModule(L.LightningModule):
         for each env that started a new episode (SAME_STEP autoreset)."""
         n = actions.shape[0]
         self._add_rows(
-            torch.arange(n),
+            torch.arange(n, device=HOST),
             real_t,
             actions,
-            torch.as_tensor(reward, dtype=torch.float32),
-            torch.as_tensor(terminated),
-            torch.zeros(n, dtype=torch.bool),
+            torch.as_tensor(reward, dtype=torch.float32, device=HOST),
+            torch.as_tensor(terminated, device=HOST),
+            torch.zeros(n, dtype=torch.bool, device=HOST),
         )
         if len(ended):
             rows = torch.from_numpy(ended)
@@ -342,13 +362,13 @@ class ReinforcementModule(L.LightningModule):
             self._add_rows(
                 rows,
                 {f: v[rows] for f, v in next_t.items()},
-                torch.zeros(k, 2),
-                torch.zeros(k),
-                torch.zeros(k, dtype=torch.bool),
-                torch.ones(k, dtype=torch.bool),
+                torch.zeros(k, 2, device=HOST),
+                torch.zeros(k, device=HOST),
+                torch.zeros(k, dtype=torch.bool, device=HOST),
+                torch.ones(k, dtype=torch.bool, device=HOST),
             )
             assert self._first is not None
-            self._first[rows] = True
+            self._first[rows.to(self._first.device)] = True
 
     def _ready(self) -> bool:
         if self.sequences:
@@ -369,9 +389,8 @@ class ReinforcementModule(L.LightningModule):
         logs: dict[str, Tensor] = {}
         for _ in range(count):
             self.grad_updates += 1
-            logs = self.planner.update(
-                self.buffer.sample(), self.features, optimizers, self.manual_backward
-            )
+            batch = to_device(self.buffer.sample(), self.device)
+            logs = self.planner.update(batch, self.features, optimizers, self.manual_backward)
             bad = [k for k, v in logs.items() if not bool(torch.isfinite(v))]
             if bad:
                 raise DivergenceError(

@@ -50,7 +50,7 @@ class ReturnNorm(nn.Module):
     @torch.no_grad()
     def update(self, returns: Tensor) -> None:
         flat = returns.detach().flatten().float()
-        q = torch.quantile(flat, torch.tensor([self.low, self.high], dtype=flat.dtype))
+        q = torch.quantile(flat, flat.new_tensor([self.low, self.high]))
         if not bool(self.seen):
             self.lo.copy_(q[0])
             self.hi.copy_(q[1])

@@ -201,7 +201,9 @@ class DreamerPlanner(RecurrentActingPlanner):
         return {k: v.clone() for k, v in self.rssm.initial(n).items()}
 
     def random_actions(self, n: int) -> Tensor:
-        return self.table[torch.randint(0, self.n_actions, (int(n),))]
+        # drawn on the CPU, as the base class's: the same warm-up on any device
+        idx = torch.randint(0, self.n_actions, (int(n),), device="cpu")
+        return self.table[idx.to(self.table.device)]
 
     def policy(self, feat: Tensor) -> Tensor:
         """π(. | s) ``[..., A]`` with unimix."""

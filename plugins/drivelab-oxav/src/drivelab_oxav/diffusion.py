@@ -365,7 +365,7 @@ class DiffusionLTFPlanner(Planner):
     def sample(self, keys: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """DDIM from ``inference_start``: (x0, logits, corrupted anchors, t of the last call)."""
         b = keys.shape[0]
-        t0 = torch.full((b,), self.timesteps[0], dtype=torch.long)
+        t0 = torch.full((b,), self.timesteps[0], dtype=torch.long, device=keys.device)
         noisy = self.corrupt(t0, self._noise(b, keys))
         start = noisy
         x0 = logits = None
@@ -376,7 +376,8 @@ class DiffusionLTFPlanner(Planner):
             x0, logits = self.denoiser(noisy, tt, keys, shared=shared and i == 0)
             if i + 1 < len(self.timesteps):
                 noisy = self.scheduler.step(x0, t, noisy, eta=0.0).prev_sample
-        return x0, logits, start, torch.full((b,), self.timesteps[-1], dtype=torch.long)
+        last = torch.full((b,), self.timesteps[-1], dtype=torch.long, device=keys.device)
+        return x0, logits, start, last
 
     def forward(
         self,

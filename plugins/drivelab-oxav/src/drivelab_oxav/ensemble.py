@@ -48,7 +48,7 @@ def ensemble(
         return props[:, 0], {
             "proposals": top,
             "groups": torch.zeros_like(top),
-            "group_size": torch.ones(b, dtype=torch.long),
+            "group_size": torch.ones(b, dtype=torch.long, device=logits.device),
         }
     # max over waypoints of the distance between proposals i and j: [B,N,N]
     dist = (props[:, :, None] - props[:, None]).norm(dim=-1).amax(dim=-1)
@@ -61,6 +61,6 @@ def ensemble(
     member = group[:, None, :] == torch.arange(n, device=logits.device)[None, :, None]  # [B,G,N]
     totals = (member * w[:, None]).sum(-1).masked_fill(~member.any(-1), float("-inf"))
     best = totals.argmax(dim=-1)  # [B] leader rank of the best group
-    chosen = member[torch.arange(b), best].to(props.dtype)  # [B,N]
+    chosen = member[rows[:, 0], best].to(props.dtype)  # [B,N]
     mean = (chosen[..., None, None] * props).sum(1) / chosen.sum(1)[:, None, None]
     return mean, {"proposals": top, "groups": group, "group_size": chosen.sum(1).long()}

@@ -233,7 +233,8 @@ def displacement_errors(pred: torch.Tensor, future: torch.Tensor, future_mask: t
 
 def constant_velocity(tracks: torch.Tensor, out_steps: int, steps: int) -> torch.Tensor:
     """Every node's last input position moved at its last velocity (the reference row)."""
-    dt = steps * CONTROL_DT * torch.arange(1, out_steps + 1, dtype=tracks.dtype)
+    k = torch.arange(1, out_steps + 1, dtype=tracks.dtype, device=tracks.device)
+    dt = steps * CONTROL_DT * k
     last = tracks[:, :, -1:, :]
     pos = last[..., :2] + last[..., 2:] * dt[:, None]
     return torch.cat([pos, last[..., 2:].expand_as(pos)], dim=-1)
@@ -347,7 +348,8 @@ def lightning_module(predictor: torch.nn.Module, fit: Mapping[str, Any], total_s
             pred = self.predictor(tracks, mask)
             weight = future_mask.to(pred.dtype)
             if fit["loss_nodes"] == "target":
-                weight = weight * (torch.arange(weight.shape[1]) == 0)[None, :, None]
+                node = torch.arange(weight.shape[1], device=weight.device)
+                weight = weight * (node == 0)[None, :, None]
             if fit["loss"] == "huber":  # smooth L1, quadratic below 1 m (1 m/s)
                 sq = nn.functional.huber_loss(pred, future, reduction="none", delta=1.0)
             else:
@@ -369,7 +371,7 @@ def lightning_module(predictor: torch.nn.Module, fit: Mapping[str, Any], total_s
             tracks, mask, future, future_mask = batch
             pred = self.predictor(tracks, mask)
             ade, fde, _, _ = displacement_errors(pred, future, future_mask)
-            self._val.append(torch.stack([ade, fde, torch.tensor(float(len(tracks)))]))
+            self._val.append(torch.stack([ade, fde, ade.new_tensor(float(len(tracks)))]))
 
         def on_validation_epoch_end(self) -> None:
             if not self._val:

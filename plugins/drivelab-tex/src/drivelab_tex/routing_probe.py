@@ -56,7 +56,7 @@ def probe(module: Any, loader: Any, taus: Sequence[float] = TAUS) -> dict[str, A
         n = memory.shape[0]
         top1 = torch.bincount(scores.argmax(dim=-1), minlength=n)
         unit = memory / memory.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        cos = (unit @ unit.T)[~torch.eye(n, dtype=torch.bool)]
+        cos = (unit @ unit.T)[~torch.eye(n, dtype=torch.bool, device=unit.device)]
         entropy = {}
         for tau in taus:
             r = (scores / (tau * planner.temperature)).softmax(dim=-1)
