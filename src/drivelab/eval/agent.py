@@ -32,6 +32,14 @@ from drivelab.sim.base import world_to_ego
 from drivelab.sim.expert import make_expert
 
 
+def device_of(module: Any) -> torch.device:
+    """Where a module's weights live (the CPU for one without any): the agent's inputs,
+    made from numpy records, move there."""
+    for tensor in (*module.parameters(), *module.buffers()):
+        return tensor.device
+    return torch.device("cpu")
+
+
 def model_inputs(
     record: dict[str, np.ndarray],
     ego_inputs: tuple[str, ...] = EGO_FIELDS,
@@ -124,6 +132,7 @@ class ModelAgent:
                 f"planner calls and must be >= 1 (5 = TEX-Drive's 2 Hz)."
             )
         self.model = module.model.eval()
+        self.device = device_of(self.model)
         self.spec = module.spec
         self.controller = controller
         self.plan_every = int(plan_every)
@@ -209,9 +218,10 @@ class ModelAgent:
             return {}
         rows = [agents[j]._past() for j in plans]
         past, mask = PAST_FIELDS
+        device = agents[0].device
         extra = {
-            past: torch.from_numpy(np.stack([p for p, _ in rows])),
-            mask: torch.from_numpy(np.stack([m for _, m in rows])),
+            past: torch.from_numpy(np.stack([p for p, _ in rows])).to(device),
+            mask: torch.from_numpy(np.stack([m for _, m in rows])).to(device),
         }
         return {k: extra[k] for k in agents[0].reads}
 
@@ -224,7 +234,8 @@ class ModelAgent:
         stack; ``like``: one frame's tokens ``[N,d]``."""
         n = len(agents)
         if not agents[0].uses_history:
-            return like.new_zeros(n, 0, *like.shape), torch.zeros(n, 0, dtype=torch.bool)
+            empty = torch.zeros(n, 0, dtype=torch.bool, device=like.device)
+            return like.new_zeros(n, 0, *like.shape), empty
         k1, stride = agents[0].k1, agents[0].stride
         zero = like.new_zeros(like.shape)
         frames, mask = [], []
@@ -234,7 +245,7 @@ class ModelAgent:
                 mask.append(feature is not None)
                 frames.append(zero if feature is None else feature)
         history = torch.stack(frames).view(n, k1, *like.shape)
-        return history, torch.tensor(mask, dtype=torch.bool).view(n, k1)
+        return history, torch.tensor(mask, dtype=torch.bool, device=like.device).view(n, k1)
 
     @staticmethod
     def _infer_batch(
@@ -246,13 +257,16 @@ class ModelAgent:
         model = lead.model
         if not lead.encodes:  # the planner reads no context: ego and goal alone, no encoder
             _, ego, goal = batch_inputs(records, lead.spec.ego_inputs, None)
+            ego, goal = ego.to(lead.device), goal.to(lead.device)
             plans = list(range(len(agents)))  # here only the agents that plan are busy
             context = ego.new_zeros(len(agents), 0, int(model.planner.in_dim))
             extra = ModelAgent._planner_extra(agents, plans)
             p_out = model.planner(context, goal, ego, **extra)
             ModelAgent._store_plans(agents, plans, p_out.waypoints, p_out.extras, {})
             return
-        image, ego, goal = batch_inputs(records, lead.spec.ego_inputs, lead.field)
+        image, ego, goal = (
+            x.to(lead.device) for x in batch_inputs(records, lead.spec.ego_inputs, lead.field)
+        )
         tokens = model.encode(image, ego)
         if lead.recurrent:
             ModelAgent._step_recurrent(agents, tokens, goal, ego)
@@ -269,7 +283,7 @@ class ModelAgent:
         if not plans:
             return
         if len(plans) < len(agents):
-            idx = torch.tensor(plans)
+            idx = torch.tensor(plans, device=tokens.device)
             tokens, goal, ego = tokens[idx], goal[idx], ego[idx]
         history, mask = ModelAgent._histories([agents[j] for j in plans], rows[0])
         out = model.plan(tokens, history, mask, goal, ego, ModelAgent._planner_extra(agents, plans))
@@ -286,12 +300,12 @@ class ModelAgent:
         """Row r of the plan call's outputs (waypoints, the planner's and the temporal
         module's per-row tensors) to agent ``plans[r]``."""
         extras = {
-            f"{part}/{k}": v.numpy()
+            f"{part}/{k}": v.cpu().numpy()
             for part, values in (("planner", planner), ("temporal", temporal))
             for k, v in values.items()
             if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(plans)
         }
-        wp = waypoints.numpy()
+        wp = waypoints.cpu().numpy()
         for row, j in enumerate(plans):
             agents[j].plan_waypoints = wp[row]
             agents[j].extras = {k: v[row] for k, v in extras.items()}
@@ -304,7 +318,7 @@ class ModelAgent:
         (reset where the episode starts), then the agents whose step plans plan from it."""
         model = agents[0].model
         temporal = model.temporal
-        first = torch.tensor([a.state is None for a in agents])
+        first = torch.tensor([a.state is None for a in agents], device=tokens.device)
         states = [temporal.initial_state(1, tokens) if a.state is None else a.state for a in agents]
         state = torch.cat(states) if len(states) > 1 else states[0]
         out, state = temporal.step(tokens, state, first)
@@ -313,7 +327,7 @@ class ModelAgent:
         plans = [j for j, a in enumerate(agents) if a.planned]
         if not plans:
             return
-        idx = torch.tensor(plans)
+        idx = torch.tensor(plans, device=tokens.device)
         extra = ModelAgent._planner_extra(agents, plans)
         p_out = model.planner(out.context[idx], goal[idx], ego[idx], **extra)
         info = {  # the module's per-agent info, for the agents that plan
@@ -671,12 +685,12 @@ class PolicyAgent(StatePolicyAgent):
             for k in states[0]
         }
         with torch.inference_mode():
-            obs = module.add_predictions(obs)
+            obs = module.add_predictions(obs)  # the module moves the state to its device
             if not getattr(module, "sequences", False):
-                return list(module.act(obs, deterministic=True).numpy())
+                return list(module.act(obs, deterministic=True).cpu().numpy())
             # a recurrent planner (a world model's belief): one state per episode
             planner = module.planner
-            first = torch.tensor([a.memory is None for a in agents])
+            first = torch.tensor([a.memory is None for a in agents], device=device_of(planner))
             rows = [planner.initial_state(1) if a.memory is None else a.memory for a in agents]
             memory = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
             action, memory = planner.act_step(
@@ -684,7 +698,7 @@ class PolicyAgent(StatePolicyAgent):
             )
             for j, a in enumerate(agents):
                 a.memory = {k: v[j : j + 1] for k, v in memory.items()}
-            return list(action.numpy())
+            return list(action.cpu().numpy())
 
     def reset(self, env: Any) -> None:
         super().reset(env)
