@@ -202,6 +202,18 @@ def test_an_acting_planner_compiles_its_networks():
     assert sac.actor in targets and all(c in targets for c in sac.critics)
 
 
+def _architecture(cfg) -> str:
+    """The components a model composes (names, widths, losses): hyper-parameter variants of
+    one model (Table 3's mu and tau, the batching study's batch sizes) share it."""
+    node = OmegaConf.to_container(cfg.model, resolve=True)
+    keep = {k: node[k] for k in ("encoder", "temporal", "planner") if k in node}
+    keep["losses"] = sorted(str(loss.get("name")) for loss in node.get("losses") or [])
+    keep["batching"] = str(cfg.data.get("batching", ""))
+    return yaml.safe_dump(keep, sort_keys=True)
+
+
+_COMPILED: dict[str, str] = {}
+
 #: compiled by inductor (minutes each on a CPU: its C++ codegen); every other case by
 #: aot_eager, which traces the same graphs (dynamo, AOT autograd) without generating code
 INDUCTOR_CASES = ("example", "tex_table4/ktp_emoe", "oxav/diffusion_ltf")
@@ -216,16 +228,21 @@ def test_compiled_model_matches_eager(study, experiment, tmp_path, monkeypatch):
     import torch._inductor.config as inductor_config
 
     monkeypatch.chdir(tmp_path)
+    # a cache of its own: two workers compiling into one cache race on its files
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
     cfg = _compose_study(study, experiment, tmp_path)
     case = experiment or study
     backend = {} if case in INDUCTOR_CASES else {"backend": "aot_eager"}
+    arch = _architecture(cfg)
+    if case not in INDUCTOR_CASES and _COMPILED.setdefault(arch, case) != case:
+        pytest.skip(f"the same components as {_COMPILED[arch]} (only hyper-parameters differ)")
     eager = _loss(*_model_and_batch(cfg))
     model, losses, batch = _model_and_batch(cfg, compile_value=backend or True)
     with inductor_config.patch(fallback_random=True):
         compiled = _loss(model, losses, batch)
         compiled.backward()
     assert torch.isfinite(compiled)
-    compiled, eager = float(compiled.detach()), float(eager)
+    compiled, eager = float(compiled.detach()), float(eager.detach())
     assert abs(compiled - eager) <= COMPILE_RTOL * abs(eager) + 1e-6, (compiled, eager)
     torch._dynamo.reset()
 
