@@ -82,6 +82,62 @@ def test_state_and_bev_equal_the_golden():
         assert any(now[k][ch].any() for k in now if k.endswith("bev64")), ch
 
 
+def test_batched_state_and_bev_equal_the_per_env_ones():
+    """``StateBuilder.observe_batch`` / ``BEVRasterizer.render_batch`` over the envs of
+    :data:`SCENES` in lockstep (different roads, lane widths, signals, obstacles, episodes
+    started at different steps, one scene twice) equal each env's own state and BEV."""
+    pytest.importorskip("drivelab_dreamer")
+    from drivelab.rl.observation import StateBuilder
+    from drivelab.sim.bev import BEVRasterizer
+    from drivelab.sim.suite import make_env
+    from drivelab_dreamer.state import BEVHistory
+
+    scenes = (*SCENES, SCENES[0])
+    envs, builders, rngs = [], [], []
+    for name, seed in scenes:
+        env = make_env(name, render=False)
+        env.reset(seed=seed)
+        piece = BEVHistory({"size": 32, "resolution": 2.0, "history": 4, "previous": 4}, every=2)
+        builders.append(StateBuilder(neighbours=8, pieces={"bev": piece}, every=2))
+        builders[-1].reset(env)
+        envs.append(env)
+        rngs.append(np.random.default_rng(seed))
+    rasters = (BEVRasterizer(), BEVRasterizer(size=128, resolution=0.5))
+    actions = [np.zeros(2, np.float32) for _ in envs]
+    checked = 0
+    for t in range(STEPS):
+        live = [j for j in range(len(envs)) if t >= j % 3]  # staggered starts
+        if t > 0:
+            for j in live:
+                if t - 1 >= j % 3:
+                    builders[j].tick(envs[j])
+        if t % 2 == 0:
+            for order in (live, live[::-1]):
+                batch = StateBuilder.observe_batch(
+                    [builders[j] for j in order], [envs[j] for j in order]
+                )
+                for j, got in zip(order, batch, strict=True):
+                    want = builders[j].observe(envs[j])
+                    assert sorted(got) == sorted(want)
+                    for key in want:
+                        assert got[key].dtype == want[key].dtype, key
+                        np.testing.assert_array_equal(got[key], want[key], err_msg=f"{j}/{key}")
+                for raster in rasters:
+                    for dynamic in (True, False):
+                        stack = raster.render_batch([envs[j] for j in order], dynamic)
+                        for j, got in zip(order, stack, strict=True):
+                            np.testing.assert_array_equal(got, raster.render(envs[j], dynamic))
+                checked += len(order)
+            for j in live:
+                actions[j] = rngs[j].uniform(-0.6, 0.6, 2).astype(np.float32)
+                builders[j].record_action(actions[j])
+        for j in live:
+            envs[j].step(actions[j])
+    assert checked >= 4 * len(envs)
+    for env in envs:
+        env.close()
+
+
 if __name__ == "__main__":  # rewrite the golden file from this checkout's state code
     np.savez_compressed(GOLDEN, **scene_states())
     print(f"wrote {GOLDEN}", file=sys.stderr)

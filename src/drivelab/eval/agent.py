@@ -621,7 +621,10 @@ class StatePolicyAgent(ABC):
                 deciding.append(j)
         if deciding:
             lead = agents[deciding[0]]
-            states = [agents[j].state.observe(envs[j]) for j in deciding]
+            # all deciding envs' states in one pass (the BEV of all rasterised together)
+            states = type(lead.state).observe_batch(
+                [agents[j].state for j in deciding], [envs[j] for j in deciding]
+            )
             threads = torch.get_num_threads()
             if lead.torch_threads is not None:
                 torch.set_num_threads(lead.torch_threads)

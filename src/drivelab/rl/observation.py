@@ -17,7 +17,7 @@ entry-point group, built with that key's options, whose fields the state then ad
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -227,6 +227,37 @@ class StateBuilder:
         return out
 
     def observe(self, env: Any) -> dict[str, np.ndarray]:
+        return StateBuilder.observe_batch([self], [env])[0]
+
+    @staticmethod
+    def observe_batch(
+        builders: Sequence[StateBuilder], envs: Sequence[Any]
+    ) -> list[dict[str, np.ndarray]]:
+        """:meth:`observe` of several builders, each in its own env (the lockstep envs of
+        evaluation): a piece whose class has ``observe_batch(pieces, envs)`` (the BEV history)
+        builds its fields of all envs in one pass; each state equals its builder's own
+        :meth:`observe`."""
+        out = [b._observe_base(env) for b, env in zip(builders, envs, strict=True)]
+        lead = builders[0]
+        names = list(lead.pieces)
+        if any(list(b.pieces) != names for b in builders[1:]):  # mixed states: one at a time
+            for b, env, state in zip(builders, envs, out, strict=True):
+                for piece in b.pieces.values():
+                    state.update(piece.observe(env))
+            return out
+        for name in names:
+            pieces = [b.pieces[name] for b in builders]
+            batch = getattr(type(pieces[0]), "observe_batch", None)
+            if batch is not None and all(type(p) is type(pieces[0]) for p in pieces):
+                fields = batch(pieces, envs)
+            else:
+                fields = [p.observe(env) for p, env in zip(pieces, envs, strict=True)]
+            for state, f in zip(out, fields, strict=True):
+                state.update(f)
+        return out
+
+    def _observe_base(self, env: Any) -> dict[str, np.ndarray]:
+        """The fields of the state without its pieces'."""
         u = env.unwrapped
         ego = u.vehicle
         roi = self.roi or tuple(u.config.get("roi") or DEFAULT_ROI)
@@ -250,7 +281,4 @@ class StateBuilder:
             now = np.concatenate([now, world[idx]])
         # every user's track at once (to_target_frame works per sample)
         tracks[: len(users)] = to_target_frame(self._tracks(users, now), ego_xy, heading)
-        out = {"ego": ego_v, "goal": goal_v, "neighbours": neighbours, "tracks": tracks}
-        for piece in self.pieces.values():
-            out.update(piece.observe(env))
-        return out
+        return {"ego": ego_v, "goal": goal_v, "neighbours": neighbours, "tracks": tracks}

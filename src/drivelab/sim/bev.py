@@ -87,6 +87,65 @@ class _Geometry:
         self.key_to_id = {key: i for i, key in enumerate(self.lane_keys)}
 
 
+@dataclass
+class _Stack:
+    """The segments of several envs' geometries end to end (:meth:`BEVRasterizer.
+    render_batch`): ``env`` the env of each segment, ``lane`` an index over all the
+    geometries' lanes (env ``k``'s from ``lane_offset[k]``)."""
+
+    start: np.ndarray
+    direction: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    lane: np.ndarray
+    env: np.ndarray
+    lane_offset: np.ndarray
+    n_lanes: int
+    n_envs: int
+    line_masks: list[tuple[int, int, np.ndarray]]
+    geoms: tuple[_Geometry, ...]
+
+    @classmethod
+    def of(cls, geoms: Sequence[_Geometry]) -> _Stack:
+        cat = np.concatenate
+        sizes = [len(g.length) for g in geoms]
+        lanes = np.array([g.n_lanes for g in geoms], dtype=np.int64)
+        offset = np.concatenate(([0], np.cumsum(lanes)[:-1])).astype(np.int64)
+        masks = []  # the drawing order of _Geometry.line_masks: value, then side
+        for value in sorted(set(LINE_VALUES.values())):
+            for side in (0, 1):
+                parts = [
+                    dict(((v, sd), m) for v, sd, m in g.line_masks).get((value, side))
+                    for g in geoms
+                ]
+                if any(m is not None for m in parts):
+                    masks.append(
+                        (
+                            value,
+                            side,
+                            cat(
+                                [
+                                    np.zeros(n, bool) if m is None else m
+                                    for m, n in zip(parts, sizes, strict=True)
+                                ]
+                            ),
+                        )
+                    )
+        return cls(
+            cat([g.start.reshape(-1, 2) for g in geoms]),
+            cat([g.direction.reshape(-1, 2) for g in geoms]),
+            cat([g.length for g in geoms]),
+            cat([g.width for g in geoms]),
+            cat([g.lane.astype(np.int64) + o for g, o in zip(geoms, offset, strict=True)]),
+            np.repeat(np.arange(len(geoms)), sizes),
+            offset,
+            int(lanes.sum()),
+            len(geoms),
+            masks,
+            tuple(geoms),
+        )
+
+
 def _lane_segments(lane: Any, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Centre-line vertices ``[n+1, 2]`` and per-chord widths ``[n]`` of one lane."""
     # local (import cost): highway-env takes seconds, and drivelab.data.episodes (dataset
@@ -191,6 +250,7 @@ class BEVRasterizer:
         self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
         self._ego_boxes: dict[tuple[float, float], np.ndarray] = {}  # (L, W) -> pixel mask
         self._fracs: dict[int, np.ndarray] = {}  # m -> linspace(-1, 1, m)[None, :]
+        self._stacks: dict[tuple[int, ...], _Stack] = {}  # id(geometries) -> _Stack
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -221,21 +281,61 @@ class BEVRasterizer:
     def render(self, env: Any, dynamic: bool = True) -> np.ndarray:
         """The BEV of ``env`` now; ``dynamic=False`` leaves the ``vehicles`` and ``signal``
         channels empty (a caller drawing them itself, :meth:`fill_boxes`)."""
-        u = env.unwrapped
-        ego = u.vehicle
-        pos = np.asarray(ego.position, dtype=np.float64)
-        heading = float(ego.heading)
-        c, s = math.cos(heading), math.sin(heading)
-        out = np.zeros((len(BEV_CHANNELS), self.height * self.width), dtype=np.uint8)
-        geom = self.geometry(u.road.network)
+        return self.render_batch([env], dynamic)[0]
 
-        self._draw_lanes(out, geom, pos, c, s, self._route_ids(u, geom))
+    def render_batch(self, envs: Sequence[Any], dynamic: bool = True) -> np.ndarray:
+        """``uint8 [len(envs), C, H, W]``: :meth:`render` of several envs in one pass (their
+        lane segments end to end, clipped, sampled and scattered together; their boxes in
+        one test), each env's BEV bit-identical to its own :meth:`render`."""
+        us = [env.unwrapped for env in envs]
+        egos = [u.vehicle for u in us]
+        n, hw = len(us), self.height * self.width
+        pos = np.array([np.asarray(e.position, dtype=np.float64) for e in egos]).reshape(n, 2)
+        headings = [float(e.heading) for e in egos]
+        c = np.array([math.cos(h) for h in headings])
+        s = np.array([math.sin(h) for h in headings])
+        out = np.zeros((len(BEV_CHANNELS), n * hw), dtype=np.uint8)
+        geoms = [self.geometry(u.road.network) for u in us]
+        st = self._stacked(geoms)
+        route = np.zeros(st.n_lanes, dtype=bool)
+        for k, (u, g) in enumerate(zip(us, geoms, strict=True)):
+            route[self._route_ids(u, g) + st.lane_offset[k]] = True
+        self._draw_lanes(out, st, pos, c, s, route)
         if dynamic:
-            self.draw_boxes(out[_CH["vehicles"]], self._others(u, ego), pos, heading)
-        out[_CH["ego"], self._ego_box(ego.LENGTH, ego.WIDTH)] = 255
-        if dynamic:
-            self.draw_signals(out[_CH["signal"]], u, pos, c, s)
-        return out.reshape(len(BEV_CHANNELS), self.height, self.width)
+            boxes = [box_arrays(self._others(u, e)) for u, e in zip(us, egos, strict=True)]
+            counts = [len(b[1]) for b in boxes]
+            if sum(counts):
+                frame = np.repeat(np.arange(n), counts)
+                self.fill_boxes_posed(
+                    out[_CH["vehicles"]].reshape(n, hw),
+                    np.concatenate([b[0] for b in boxes]),
+                    np.concatenate([b[1] for b in boxes]),
+                    np.concatenate([b[2] for b in boxes]),
+                    frame,
+                    pos[frame],
+                    np.asarray(headings)[frame],
+                    c[frame],
+                    s[frame],
+                )
+        ego_ch = out[_CH["ego"]].reshape(n, hw)
+        signal = out[_CH["signal"]].reshape(n, hw)
+        for k, (u, e) in enumerate(zip(us, egos, strict=True)):
+            ego_ch[k, self._ego_box(e.LENGTH, e.WIDTH)] = 255
+            if dynamic:
+                self.draw_signals(signal[k], u, pos[k], float(c[k]), float(s[k]))
+        out = out.reshape(len(BEV_CHANNELS), n, self.height, self.width)
+        return np.ascontiguousarray(out.transpose(1, 0, 2, 3))
+
+    def _stacked(self, geoms: list[_Geometry]) -> _Stack:
+        """The segments of ``geoms`` end to end (cached for the same geometries)."""
+        key = tuple(id(g) for g in geoms)
+        hit = self._stacks.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit.geoms, geoms, strict=True)):
+            return hit
+        if len(self._stacks) >= 16:
+            self._stacks.clear()
+        st = self._stacks[key] = _Stack.of(geoms)
+        return st
 
     def _ego_box(self, length: float, width: float) -> np.ndarray:
         """The pixels (bool ``[H*W]``) of the ego box: the same for every frame of one size."""
@@ -260,17 +360,23 @@ class BEVRasterizer:
     def _draw_lanes(
         self,
         out: np.ndarray,
-        g: _Geometry,
+        g: _Stack,
         pos: np.ndarray,
-        c: float,
-        s: float,
-        route_ids: np.ndarray,
+        c: np.ndarray,
+        s: np.ndarray,
+        route: np.ndarray,
     ) -> None:
+        """The static channels of every env of ``g`` into ``out`` ``[C, E*H*W]`` (env ``k``
+        at ``[k*H*W, (k+1)*H*W)``), seen from its pose ``pos[k]`` (``c[k], s[k]``: cos and
+        sin of its heading); ``route``: bool per lane of ``g``."""
         if not len(g.length):
             return
-        x0, y0 = self._to_ego(g.start[:, 0], g.start[:, 1], pos, c, s)
-        dx = c * g.direction[:, 0] + s * g.direction[:, 1]
-        dy = s * g.direction[:, 0] - c * g.direction[:, 1]
+        e = g.env
+        ce, se = c[e], s[e]
+        x0 = ce * (g.start[:, 0] - pos[e, 0]) + se * (g.start[:, 1] - pos[e, 1])
+        y0 = se * (g.start[:, 0] - pos[e, 0]) - ce * (g.start[:, 1] - pos[e, 1])
+        dx = ce * g.direction[:, 0] + se * g.direction[:, 1]
+        dy = se * g.direction[:, 0] - ce * g.direction[:, 1]
         # Liang-Barsky: clip every segment (parameter t in metres) to the view rectangle
         # grown by half the lane width plus a pixel, so partially visible lanes are kept;
         # the four edges at once (t0: the largest entry, t1: the smallest exit)
@@ -303,19 +409,34 @@ class BEVRasterizer:
         # highway-env's lateral axis (-dir_y, dir_x) (+r, the lane's right) in the ego frame
         lx, ly = dy[seg], -dx[seg]
         half = g.width[seg] / 2
-        m = max(2, math.ceil(float(g.width[vis].max()) / ds) + 1)
-        frac = self._fracs.get(m)
-        if frac is None:
-            frac = self._fracs[m] = np.linspace(-1.0, 1.0, m)[None, :]
+        # lateral samples per env: from its widest visible lane (an env with fewer repeats
+        # its last sample, the same point again)
+        if g.n_envs == 1:
+            ms = {0: max(2, math.ceil(float(g.width[vis].max()) / ds) + 1)}
+        else:
+            envs = g.env[vis]
+            wide = np.zeros(g.n_envs)
+            np.maximum.at(wide, envs, g.width[vis])
+            ms = {j: max(2, math.ceil(float(wide[j]) / ds) + 1) for j in np.unique(envs).tolist()}
+        m = max(ms.values())
+        if len(set(ms.values())) == 1:
+            frac = self._frac(m)
+        else:
+            table = np.ones((g.n_envs, m))
+            for j, mj in ms.items():
+                table[j, :mj] = self._frac(mj)[0]
+            frac = table[e[seg]]
         # samples exactly on a lane edge would spill into the next pixel: pull them 0.1 mm in
         r = (half[:, None] - 1e-4) * frac  # [N, m]
         ax = cx[:, None] + r * lx[:, None]
         ay = cy[:, None] + r * ly[:, None]
         pix, ok = self._flat(ax, ay)  # [N, m]
+        hw = self.height * self.width
+        if g.n_envs > 1:
+            offset = e[seg] * hw
+            pix += offset[:, None]
         out[_CH["drivable"], pix[ok]] = 255
-        if len(route_ids):
-            route = np.zeros(g.n_lanes, dtype=bool)
-            route[route_ids] = True
+        if route.any():
             on_route = route[g.lane[seg]]
             if on_route.any():
                 out[_CH["route"], pix[on_route][ok[on_route]]] = 255
@@ -327,9 +448,18 @@ class BEVRasterizer:
                 continue
             if side not in edges:
                 sign = 1.0 if side else -1.0
-                edges[side] = self._flat(cx + sign * half * lx, cy + sign * half * ly)
+                hp, hok = self._flat(cx + sign * half * lx, cy + sign * half * ly)
+                if g.n_envs > 1:
+                    hp += offset
+                edges[side] = hp, hok
             hp, hok = edges[side]
             lines[hp[sel & hok]] = value
+
+    def _frac(self, m: int) -> np.ndarray:
+        frac = self._fracs.get(m)
+        if frac is None:
+            frac = self._fracs[m] = np.linspace(-1.0, 1.0, m)[None, :]
+        return frac
 
     def _route_ids(self, u: Any, g: _Geometry) -> np.ndarray:
         """Indices (into ``g.lane_keys``) of the route lanes, see the module docstring."""
@@ -386,12 +516,31 @@ class BEVRasterizer:
         (``[F, H*W]``). Pixel centres are tested per row and column (the same sums as the
         flat test: the pixel grid is separable)."""
         c, s = math.cos(heading), math.sin(heading)
-        vx, vy = self._to_ego(xy[:, 0], xy[:, 1], pos, c, s)
+        self.fill_boxes_posed(channels, xy, hv, half, frame, pos, heading, c, s)
+
+    def fill_boxes_posed(
+        self,
+        channels: np.ndarray,
+        xy: np.ndarray,
+        hv: np.ndarray,
+        half: np.ndarray,
+        frame: np.ndarray,
+        pos: np.ndarray,
+        heading: Any,
+        c: Any,
+        s: Any,
+    ) -> None:
+        """:meth:`fill_boxes` with a pose per box (frames of several envs at once): ``pos``
+        ``[2]`` or ``[N, 2]``, ``heading``, ``c``, ``s`` (its cos and sin) scalars or ``[N]``."""
+        pos = np.asarray(pos)
+        px, py = (pos[0], pos[1]) if pos.ndim == 1 else (pos[:, 0], pos[:, 1])
+        dx, dy = xy[:, 0] - px, xy[:, 1] - py
+        vx, vy = c * dx + s * dy, s * dx - c * dy  # x forward, y left (see _to_ego)
         half_l, half_w = half[:, 0], half[:, 1]
         near = np.hypot(vx, vy) <= self.radius + np.hypot(half_l, half_w)
         if not near.any():
             return
-        vx, vy, rel = vx[near], vy[near], hv[near] - heading
+        vx, vy, rel = vx[near], vy[near], (hv - heading)[near]
         half_l, half_w, frame = half_l[near], half_w[near], frame[near]
         # a world heading h_v points along (cos(h_v - h), -sin(h_v - h)) in the ego frame
         fx, fy = np.cos(rel)[:, None, None], -np.sin(rel)[:, None, None]
@@ -403,8 +552,16 @@ class BEVRasterizer:
         if len(channels) == 1:
             channels[0, inside.any(axis=0)] = 255
             return
-        for f in np.unique(frame):
-            channels[f, inside[frame == f].any(axis=0)] = 255
+        # the boxes of each frame OR-ed together (one reduceat over frame-sorted boxes)
+        if len(frame) > 1 and (np.diff(frame) < 0).any():
+            order = np.argsort(frame, kind="stable")
+            frame, inside = frame[order], inside[order]
+        starts = np.flatnonzero(np.concatenate(([True], frame[1:] != frame[:-1])))
+        hit = np.logical_or.reduceat(inside, starts, axis=0)
+        rows = frame[starts]
+        drawn = channels[rows]
+        drawn[hit] = 255
+        channels[rows] = drawn
 
     def draw_signals(
         self, channel: np.ndarray, u: Any, pos: np.ndarray, c: float, s: float

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from types import SimpleNamespace
 from typing import Any
 
@@ -132,22 +132,47 @@ class _HistoryRasterizer(BEVRasterizer):
     ) -> np.ndarray:
         """``uint8 [len(frames), len(DYNAMIC_CHANNELS), H, W]`` of ``frames`` seen from
         ``(pos, heading)``, the boxes of all frames tested at once."""
-        out = np.zeros((len(frames), len(DYNAMIC_CHANNELS), self.height * self.width), np.uint8)
-        if not frames:
-            return out.reshape(0, len(DYNAMIC_CHANNELS), self.height, self.width)
-        xy = np.concatenate([f.xy for f in frames])
-        hv = np.concatenate([f.heading for f in frames])
-        half = np.concatenate([f.half for f in frames])
-        index = np.repeat(np.arange(len(frames)), [len(f.heading) for f in frames])
-        self.fill_boxes(
-            out[:, DYNAMIC_CHANNELS.index("vehicles")], xy, hv, half, index, pos, heading
-        )
-        c, s = math.cos(heading), math.sin(heading)
-        for f, frame in enumerate(frames):
-            if frame.signals:
-                scene = SimpleNamespace(signals=lambda fr=frame: fr.signals, road=road)
-                self.draw_signals(out[f, DYNAMIC_CHANNELS.index("signal")], scene, pos, c, s)
-        return out.reshape(len(frames), len(DYNAMIC_CHANNELS), self.height, self.width)
+        return self.dynamic_batch([(frames, road, pos, heading)])[0]
+
+    def dynamic_batch(
+        self, scenes: Sequence[tuple[list[_Frame], Any, np.ndarray, float]]
+    ) -> list[np.ndarray]:
+        """:meth:`dynamic` of several ``(frames, road, pos, heading)`` (the envs of one
+        lockstep step), the boxes of all their frames tested at once."""
+        d, hw = len(DYNAMIC_CHANNELS), self.height * self.width
+        sizes = [len(frames) for frames, *_ in scenes]
+        out = np.zeros((sum(sizes), d, hw), np.uint8)
+        frames = [f for fr, *_ in scenes for f in fr]
+        cs = [(math.cos(h), math.sin(h)) for *_, h in scenes]
+        if frames:
+            counts = [len(f.heading) for f in frames]
+            index = np.repeat(np.arange(len(frames)), counts)
+            # each box's pose: its scene's
+            scene = np.repeat(np.repeat(np.arange(len(scenes)), sizes), counts)
+            pos = np.array([np.asarray(p, np.float64) for _, _, p, _ in scenes]).reshape(-1, 2)
+            heading = np.array([h for *_, h in scenes], dtype=np.float64)
+            c, s = np.array(cs).reshape(-1, 2).T
+            self.fill_boxes_posed(
+                out[:, DYNAMIC_CHANNELS.index("vehicles")],
+                np.concatenate([f.xy for f in frames]).reshape(-1, 2),
+                np.concatenate([f.heading for f in frames]),
+                np.concatenate([f.half for f in frames]).reshape(-1, 2),
+                index,
+                pos[scene],
+                heading[scene],
+                c[scene],
+                s[scene],
+            )
+        signal = DYNAMIC_CHANNELS.index("signal")
+        result, first = [], 0
+        for (fr, road, pos_k, _), (c_k, s_k), size in zip(scenes, cs, sizes, strict=True):
+            for f, frame in enumerate(fr):
+                if frame.signals:
+                    scene_ns = SimpleNamespace(signals=lambda x=frame: x.signals, road=road)
+                    self.draw_signals(out[first + f, signal], scene_ns, pos_k, c_k, s_k)
+            result.append(out[first : first + size].reshape(size, d, self.height, self.width))
+            first += size
+        return result
 
 
 _STATIC_IDX = [BEV_CHANNELS.index(c) for c in STATIC_CHANNELS]
@@ -211,25 +236,45 @@ class BEVHistory:
         return _Frame(self.steps, xy, hv, half, signals, float(u.vehicle.speed))
 
     def observe(self, env: Any) -> dict[str, np.ndarray]:
-        ego = env.unwrapped.vehicle
-        pos, heading = np.asarray(ego.position, dtype=np.float64), float(ego.heading)
-        return {"bev": self._bev(env, pos, heading), "ego_history": self._ego_history()}
+        return BEVHistory.observe_batch([self], [env])[0]
 
-    def _bev(self, env: Any, pos: np.ndarray, heading: float) -> np.ndarray:
-        """``uint8 [C_s + C_d * T, H, W]``: static channels, then the dynamic ones oldest step
-        first; the current step rasterised live, the past ones from their recorded frames."""
-        now = self.rasterizer.render(env, dynamic=False)  # the static channels
-        past = [f for f in self.frames if f.step < self.steps]
-        past = past[max(0, len(past) - (self.spec.history - 1)) :] if self.spec.history > 1 else []
-        # the past frames and the live one (its signals live, as the rasterizer draws them)
-        live = self._frame(env)
-        live.signals = []
-        drawn = self.rasterizer.dynamic([*past, live], env.unwrapped.road, pos, heading)
-        c, s = math.cos(heading), math.sin(heading)
+    @staticmethod
+    def observe_batch(pieces: Sequence[BEVHistory], envs: Sequence[Any]) -> list[dict]:
+        """:meth:`observe` of several pieces, each in its own env (the lockstep envs of
+        evaluation): the static channels of all envs rasterised in one pass and the boxes of
+        all their frames tested at once; each result equals its piece's own :meth:`observe`.
+        Pieces of different specs are observed one at a time."""
+        lead = pieces[0]
+        if any(p.spec != lead.spec for p in pieces[1:]):
+            return [
+                BEVHistory.observe_batch([p], [env])[0] for p, env in zip(pieces, envs, strict=True)
+            ]
+        raster = lead.rasterizer
+        # the static channels (the current step)
+        static = raster.render_batch(envs, dynamic=False)
+        scenes = []
+        for p, env in zip(pieces, envs, strict=True):
+            ego = env.unwrapped.vehicle
+            pos, heading = np.asarray(ego.position, dtype=np.float64), float(ego.heading)
+            past = [f for f in p.frames if f.step < p.steps]
+            keep = p.spec.history - 1
+            past = past[max(0, len(past) - keep) :] if keep > 0 else []
+            # the past frames and the live one (its signals live, as the rasterizer draws them)
+            live = p._frame(env)
+            live.signals = []
+            scenes.append(([*past, live], env.unwrapped.road, pos, heading))
+        drawn_all = raster.dynamic_batch(scenes)
         signal = DYNAMIC_CHANNELS.index("signal")
-        self.rasterizer.draw_signals(drawn[-1, signal].reshape(-1), env.unwrapped, pos, c, s)
-        missing = self.spec.history - len(drawn)
-        return np.concatenate([now[_STATIC_IDX], *([drawn[0]] * missing), *drawn], axis=0)
+        out = []
+        for k, (p, env) in enumerate(zip(pieces, envs, strict=True)):
+            drawn = drawn_all[k]
+            pos, heading = scenes[k][2], scenes[k][3]
+            c, s = math.cos(heading), math.sin(heading)
+            raster.draw_signals(drawn[-1, signal].reshape(-1), env.unwrapped, pos, c, s)
+            missing = p.spec.history - len(drawn)
+            bev = np.concatenate([static[k][_STATIC_IDX], *([drawn[0]] * missing), *drawn])
+            out.append({"bev": bev, "ego_history": p._ego_history()})
+        return out
 
     def _ego_history(self) -> np.ndarray:
         """``float32 [previous * 3]``: (speed / SPEED_SCALE, acc, steer) per previous policy
