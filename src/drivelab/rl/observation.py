@@ -237,7 +237,10 @@ class StateBuilder:
         evaluation): a piece whose class has ``observe_batch(pieces, envs)`` (the BEV history)
         builds its fields of all envs in one pass; each state equals its builder's own
         :meth:`observe`."""
-        out = [b._observe_base(env) for b, env in zip(builders, envs, strict=True)]
+        if len(builders) == 1:  # one env (the training env): its own, leaner sums
+            out = [builders[0]._observe_base(envs[0])]
+        else:
+            out = StateBuilder._observe_bases(builders, envs)
         lead = builders[0]
         names = list(lead.pieces)
         if any(list(b.pieces) != names for b in builders[1:]):  # mixed states: one at a time
@@ -282,3 +285,98 @@ class StateBuilder:
         # every user's track at once (to_target_frame works per sample)
         tracks[: len(users)] = to_target_frame(self._tracks(users, now), ego_xy, heading)
         return {"ego": ego_v, "goal": goal_v, "neighbours": neighbours, "tracks": tracks}
+
+    @staticmethod
+    def _observe_bases(
+        builders: Sequence[StateBuilder], envs: Sequence[Any]
+    ) -> list[dict[str, np.ndarray]]:
+        """:meth:`_observe_base` of several envs: what the simulator says read per
+        env, the frame changes, neighbour choice and track transforms of all envs at once
+        (elementwise the same operations as one env's)."""
+        n = len(builders)
+        ego_raw, commands, goal_d, origin, cos_sin, rois = [], [], [], [], [], []
+        others_all, world_all, env_of = [], [], []
+        for k, (b, env) in enumerate(zip(builders, envs, strict=True)):
+            u = env.unwrapped
+            ego = u.vehicle
+            rois.append(b.roi or tuple(u.config.get("roi") or DEFAULT_ROI))
+            ego_xy, heading = np.asarray(ego.position, dtype=np.float64), float(ego.heading)
+            origin.append(ego_xy)
+            cos_sin.append((np.cos(heading), np.sin(heading)))
+            goal_d.append(np.asarray(u.goal_position(), dtype=np.float64) - ego_xy)
+            ego_raw.append(StepRecorder.ego_state(env))
+            commands.append(u.command())
+            others = road_users(u)
+            others_all.append(others)
+            world_all += [[*o.position, *o.velocity] for o in others]
+            env_of += [k] * len(others)
+        origin_a = np.array(origin).reshape(n, 2)
+        c, s = (np.array(v, dtype=np.float64) for v in zip(*cos_sin, strict=True))
+        # the goal in each ego frame (base.world_to_ego's sums)
+        d = np.array(goal_d).reshape(n, 2)
+        goal_xy = np.stack([c * d[:, 0] + s * d[:, 1], -(-s * d[:, 0] + c * d[:, 1])], axis=-1)
+        ego_v, goal_v = ego_goal_vectors(np.stack(ego_raw), np.asarray(commands), goal_xy)
+        sel_env = np.zeros(0, np.int64)
+        sel_rank = sel_env
+        rel = np.zeros((0, 4), np.float32)
+        picked = np.zeros(0, np.int64)
+        if world_all:
+            world = np.array(world_all, dtype=np.float64)
+            env_a = np.asarray(env_of, dtype=np.int64)
+            rel = _to_frame(world, origin_a[env_a], c[env_a], s[env_a])
+            roi = np.array(rois, dtype=np.float64).reshape(n, 2)[env_a]
+            inside = (np.abs(rel[:, 1]) <= roi[:, 0]) & (np.abs(rel[:, 0]) <= roi[:, 1])
+            cand = np.flatnonzero(inside)
+            dist = np.hypot(rel[cand, 0], rel[cand, 1])
+            # nearest first within each env (stable: ties keep the road's order)
+            cand = cand[np.lexsort((dist, env_a[cand]))]
+            first = np.searchsorted(env_a[cand], np.arange(n))
+            rank = np.arange(len(cand)) - first[env_a[cand]]
+            limit = np.array([b.m for b in builders])[env_a[cand]]
+            keep = rank < limit
+            picked, sel_env, sel_rank = cand[keep], env_a[cand][keep], rank[keep]
+        starts = np.concatenate(([0], np.cumsum([len(o) for o in others_all])))
+        users_all, track_env, track_row = [], [], []
+        for k, (b, env) in enumerate(zip(builders, envs, strict=True)):
+            ego = env.unwrapped.vehicle
+            mine = picked[sel_env == k]
+            users = [ego, *(others_all[k][j - starts[k]] for j in mine)]
+            now = np.array([[*ego.position, *ego.velocity]], dtype=np.float64)
+            if len(mine):
+                now = np.concatenate([now, world[mine]])
+            users_all.append(b._tracks(users, now))
+            track_env += [k] * len(users)
+            track_row += range(len(users))
+        track_env_a = np.asarray(track_env, dtype=np.int64)
+        moved = _to_frame(
+            np.concatenate(users_all),
+            origin_a[track_env_a][:, None],
+            c[track_env_a][:, None],
+            s[track_env_a][:, None],
+        )
+        out = []
+        for k, b in enumerate(builders):
+            neighbours = np.zeros((b.m, 1 + len(TRACK_FEATURES)), dtype=np.float32)
+            tracks = np.zeros((b.m + 1, TRACK_IN, len(TRACK_FEATURES)), dtype=np.float32)
+            mine = sel_env == k
+            neighbours[sel_rank[mine], 0] = 1.0
+            neighbours[sel_rank[mine], 1:] = rel[picked[mine]] / np.asarray(
+                NEIGHBOUR_SCALE, np.float32
+            )
+            rows_k = track_env_a == k
+            tracks[np.asarray(track_row)[rows_k]] = moved[rows_k]
+            out.append(
+                {"ego": ego_v[k], "goal": goal_v[k], "neighbours": neighbours, "tracks": tracks}
+            )
+        return out
+
+
+def _to_frame(t: np.ndarray, origin: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """:func:`drivelab.data.tracks.to_target_frame` of rows with their own poses (``origin``
+    ``[..., 2]``, ``c``, ``s``: cos and sin of each heading, broadcast against ``t[..., 0]``):
+    the same sums, elementwise."""
+    dx, dy = t[..., 0] - origin[..., 0], t[..., 1] - origin[..., 1]
+    vx, vy = t[..., 2], t[..., 3]
+    return np.stack(
+        [c * dx + s * dy, s * dx - c * dy, c * vx + s * vy, s * vx - c * vy], axis=-1
+    ).astype(np.float32)

@@ -147,21 +147,23 @@ class _HistoryRasterizer(BEVRasterizer):
         if frames:
             counts = [len(f.heading) for f in frames]
             index = np.repeat(np.arange(len(frames)), counts)
-            # each box's pose: its scene's
-            scene = np.repeat(np.repeat(np.arange(len(scenes)), sizes), counts)
-            pos = np.array([np.asarray(p, np.float64) for _, _, p, _ in scenes]).reshape(-1, 2)
-            heading = np.array([h for *_, h in scenes], dtype=np.float64)
-            c, s = np.array(cs).reshape(-1, 2).T
+            if len(scenes) == 1:  # one pose for all boxes
+                pos, heading = np.asarray(scenes[0][2], np.float64), scenes[0][3]
+                c, s = cs[0]
+                pose = pos, heading, c, s
+            else:  # each box's pose: its scene's
+                scene = np.repeat(np.repeat(np.arange(len(scenes)), sizes), counts)
+                pos = np.array([np.asarray(p, np.float64) for _, _, p, _ in scenes])
+                heading = np.array([h for *_, h in scenes], dtype=np.float64)
+                c, s = np.array(cs).T
+                pose = pos[scene], heading[scene], c[scene], s[scene]
             self.fill_boxes_posed(
                 out[:, DYNAMIC_CHANNELS.index("vehicles")],
                 np.concatenate([f.xy for f in frames]).reshape(-1, 2),
                 np.concatenate([f.heading for f in frames]),
                 np.concatenate([f.half for f in frames]).reshape(-1, 2),
                 index,
-                pos[scene],
-                heading[scene],
-                c[scene],
-                s[scene],
+                *pose,
             )
         signal = DYNAMIC_CHANNELS.index("signal")
         result, first = [], 0
