@@ -323,6 +323,8 @@ class BEVRasterizer:
             ego_ch[k, self._ego_box(e.LENGTH, e.WIDTH)] = 255
             if dynamic:
                 self.draw_signals(signal[k], u, pos[k], float(c[k]), float(s[k]))
+        if n == 1:  # [C, H*W] is [1, C, H, W] already
+            return out.reshape(1, len(BEV_CHANNELS), self.height, self.width)
         out = out.reshape(len(BEV_CHANNELS), n, self.height, self.width)
         return np.ascontiguousarray(out.transpose(1, 0, 2, 3))
 
@@ -372,9 +374,12 @@ class BEVRasterizer:
         if not len(g.length):
             return
         e = g.env
-        ce, se = c[e], s[e]
-        x0 = ce * (g.start[:, 0] - pos[e, 0]) + se * (g.start[:, 1] - pos[e, 1])
-        y0 = se * (g.start[:, 0] - pos[e, 0]) - ce * (g.start[:, 1] - pos[e, 1])
+        if g.n_envs == 1:  # one pose: scalars (the same sums)
+            ce, se, px, py = c[0], s[0], pos[0, 0], pos[0, 1]
+        else:
+            ce, se, px, py = c[e], s[e], pos[e, 0], pos[e, 1]
+        wx, wy = g.start[:, 0] - px, g.start[:, 1] - py
+        x0, y0 = ce * wx + se * wy, se * wx - ce * wy  # x forward, y left (see _to_ego)
         dx = ce * g.direction[:, 0] + se * g.direction[:, 1]
         dy = se * g.direction[:, 0] - ce * g.direction[:, 1]
         # Liang-Barsky: clip every segment (parameter t in metres) to the view rectangle
@@ -552,8 +557,13 @@ class BEVRasterizer:
         if len(channels) == 1:
             channels[0, inside.any(axis=0)] = 255
             return
-        # the boxes of each frame OR-ed together (one reduceat over frame-sorted boxes)
-        if len(frame) > 1 and (np.diff(frame) < 0).any():
+        if len(channels) <= 8:  # a few frames (one env's history): one test per frame
+            for f in np.unique(frame):
+                channels[f, inside[frame == f].any(axis=0)] = 255
+            return
+        # many (several envs' histories): the boxes of each frame OR-ed together in one
+        # reduceat over frame-sorted boxes
+        if (np.diff(frame) < 0).any():
             order = np.argsort(frame, kind="stable")
             frame, inside = frame[order], inside[order]
         starts = np.flatnonzero(np.concatenate(([True], frame[1:] != frame[:-1])))
