@@ -312,9 +312,10 @@ def _decide(r: dict[str, Any], m: int) -> None:
             r["seeds_needed"], r["cpu_hours_needed"] = _cost(
                 r, m, have=r["n_seeds"], seeds=measured
             )
+            count = measured if measured is not None else "no finite number of"
             r["why"] += (
                 f"; {r['n_seeds']} seeds would resolve the paper's effect, so drivelab's is "
-                f"smaller: at its estimate {measured if measured is not None else 'no finite number of'} seeds"
+                f"smaller: at its estimate {count} seeds"
             )
         split = r.get("_noise")
         if split:
