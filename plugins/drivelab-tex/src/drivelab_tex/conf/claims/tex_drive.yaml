@@ -5,7 +5,7 @@
 # cost: one more training seed of a contrast trains and evaluates both rows
 # (cpu_hours_per_job: a job's train + eval wall time at small, one core each: the 3-seed
 # study's 61 min 50 s for 21 jobs on 2 cores, docs/results.md §3). Rows on tex_table4/ are
-# the 5-seed rerun (this code revision); rows on tex_table4_3seeds/ the 3-seed study before it.
+# the 5-seed rerun (the code of 2026-12-24); rows on tex_table4_3seeds/ the 3-seed study before it.
 paper: TEX-Drive
 claims:
   - id: tex.t4.tp_vs_none
@@ -20,7 +20,7 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 62.74, b: 53.77}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "KTP − no history (single decoder)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "KTP − no history (single decoder)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/ktp_single}, b: {experiment: tex_table4/none_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.ktp_vs_tp
     claim: KTP beats TP (single decoder)
@@ -76,7 +76,7 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 68.22, b: 53.77}
-    evidence: {file: tex_table4_3seeds/table.csv, row: {ktp: "✗", emoe: "✗"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table.csv, row: {ktp: "✗", emoe: "✗"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/ktp_emoe}, b: {experiment: tex_table4/none_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.full_vs_tp_moe_ma
     claim: KTP + E-MoE has a higher Multi-Ability score than TP + MoE
