@@ -7,7 +7,7 @@ from __future__ import annotations
 from omegaconf import OmegaConf
 
 from drivelab.config import compose
-from drivelab.runs import CONFIG_HASH_VERSION, NON_RESULT_KEYS, config_hash
+from drivelab.runs import ADDED_AT_DEFAULT, CONFIG_HASH_VERSION, NON_RESULT_KEYS, config_hash
 
 #: config_hash of the literal config below, at CONFIG_HASH_VERSION 1
 LITERAL_HASH = "2d5b795c2051"
@@ -67,3 +67,20 @@ def test_the_hash_of_a_composed_config_is_pinned(tmp_path):
         assert config_hash(job) == COMPOSED_HASH
     finally:
         HydraConfig.instance().cfg = None
+
+
+def test_keys_added_at_their_default_leave_the_hash_alone():
+    """model.compile=false and trainer.precision=32-true (added after studies ran) hash as
+    the configs without them; any other value changes the hash."""
+
+    def config(added=None):
+        literal = {**_literal(), "trainer": {"max_steps": 10}}
+        for (node, key), value in (added or {}).items():
+            literal[node][key] = value
+        return OmegaConf.create(literal)
+
+    base = config_hash(config())
+    for node, key, default in ADDED_AT_DEFAULT:
+        assert config_hash(config({(node, key): default})) == base, key
+        other = "bf16-mixed" if key == "precision" else True
+        assert config_hash(config({(node, key): other})) != base, key

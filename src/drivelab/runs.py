@@ -86,6 +86,14 @@ def is_rank_zero() -> bool:
 #: 1. the resolved config without NON_RESULT_KEYS, canonical JSON (sorted keys)
 CONFIG_HASH_VERSION = 1
 
+#: (node, key, default) of keys added to conf/ after studies had run: at their default, the
+#: value every earlier run had, they are left out of the hash, so adding them re-runs no
+#: finished job; any other value is hashed (bf16 changes results, and so may compile)
+ADDED_AT_DEFAULT: tuple[tuple[str, str, Any], ...] = (
+    ("model", "compile", False),
+    ("trainer", "precision", "32-true"),
+)
+
 
 def config_hash(cfg: DictConfig) -> str:
     """sha256 (12 hex) of the resolved config without the keys that do not affect results,
@@ -93,6 +101,10 @@ def config_hash(cfg: DictConfig) -> str:
     container = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(container, dict)
     kept: dict[str, Any] = {k: v for k, v in container.items() if k not in NON_RESULT_KEYS}
+    for node, key, default in ADDED_AT_DEFAULT:
+        sub = kept.get(node)
+        if isinstance(sub, dict) and key in sub and sub[key] == default:
+            kept[node] = {k: v for k, v in sub.items() if k != key}
     hashed = kept if CONFIG_HASH_VERSION == 1 else {"version": CONFIG_HASH_VERSION, "config": kept}
     blob = json.dumps(hashed, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
