@@ -13,7 +13,7 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 57.86, b: 53.77}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "TP − no history (single decoder)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "TP − no history (single decoder)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/tp_single}, b: {experiment: tex_table4/none_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.ktp_vs_none
     claim: KTP beats no history (single decoder)
@@ -27,7 +27,7 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 62.74, b: 57.86}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "KTP − TP (single decoder)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "KTP − TP (single decoder)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/ktp_single}, b: {experiment: tex_table4/tp_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.moe_vs_single
     claim: a MoE planner beats a single decoder (no history)
@@ -55,7 +55,7 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 58.27, b: 57.86}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "MoE − single (TP)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "MoE − single (TP)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/tp_moe}, b: {experiment: tex_table4/tp_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.emoe_on_ktp
     claim: E-MoE beats a single decoder on KTP (the full model against KTP + single)
