@@ -194,7 +194,9 @@ class ExperienceMoEPlanner(TexPlannerBase):
             sums, counts = both[:, :-1], both[:, -1:]
         mean = sums / counts.clamp(min=1.0)
         moved = self.memory.lerp(mean, self.momentum)  # M + mu (mean - M)
-        self.memory.copy_(torch.where(counts > 0, moved, self.memory))
+        # a new tensor, not an in-place copy: under torch.compile the forward's clone of M
+        # may alias the buffer, whose in-place write would then spoil the saved tensor
+        self.memory = torch.where(counts > 0, moved, self.memory)
         won = counts.squeeze(-1) > 0
         self.updates += won.long()
         self.idle.copy_(torch.where(won, torch.zeros_like(self.idle), self.idle + 1))
