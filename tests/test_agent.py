@@ -75,15 +75,7 @@ class FakeController:
 
 
 def _agent(k1=3, stride=2):
-    spec = DataSpec(
-        image_channels=3,
-        image_size=(4, 4),
-        ego_dim=5,
-        goal_dim=5,
-        horizon=4,
-        history=k1,
-        stride=stride,
-    )
+    spec = _tiny_spec(k1, stride)
     model = DrivingModel(FrameIdEncoder(), RecordingTemporal(), StraightPlanner())
     return ModelAgent(SimpleNamespace(model=model, spec=spec), FakeController()), model
 
@@ -180,9 +172,9 @@ class LinearPlanner(Planner):
         return PlannerOutput(waypoints=wp, extras={"routing": wp.mean(1).softmax(-1)})
 
 
-def _linear_agent(k1=3, stride=2, plan_every=5, uses_history=True, controller=None):
-    torch.manual_seed(0)
-    spec = DataSpec(
+def _tiny_spec(k1: int, stride: int) -> DataSpec:
+    """The 4x4-image spec of the linear test models, K1 history frames ``stride`` apart."""
+    return DataSpec(
         image_channels=3,
         image_size=(4, 4),
         ego_dim=5,
@@ -191,6 +183,11 @@ def _linear_agent(k1=3, stride=2, plan_every=5, uses_history=True, controller=No
         history=k1,
         stride=stride,
     )
+
+
+def _linear_agent(k1=3, stride=2, plan_every=5, uses_history=True, controller=None):
+    torch.manual_seed(0)
+    spec = _tiny_spec(k1, stride)
     model = DrivingModel(LinearEncoder(), MeanHistoryTemporal(uses_history), LinearPlanner())
     agent = ModelAgent(
         SimpleNamespace(model=model, spec=spec),
@@ -517,15 +514,7 @@ def _lockstep_drive(case: str) -> dict[str, np.ndarray]:
 
     k1, stride, plan_every = {"no_history": (0, 2, 5), "every_step": (3, 2, 1)}.get(case, (3, 2, 5))
     torch.manual_seed(0)
-    spec = DataSpec(
-        image_channels=3,
-        image_size=(4, 4),
-        ego_dim=5,
-        goal_dim=5,
-        horizon=4,
-        history=k1,
-        stride=stride,
-    )
+    spec = _tiny_spec(k1, stride)
     planner = {
         "past_states": PastLinearPlanner,
         "constant_velocity": lambda: build_component(
