@@ -156,7 +156,20 @@ OPTIONAL_STEP_FIELDS: dict[str, tuple[str, str]] = {
         "collect.sensors includes front, its settings in the manifest's collection.front)",
         "uint8",
     ),
+    # DAgger rounds (drivelab.commands.dagger): the student drove, so the waypoint labels are
+    # not the episode's own future but the privileged expert's, from shadow rollouts of a
+    # copy of the simulator at every plan step (drivelab.sim.relabel)
+    "label_waypoints": (
+        "[T,H,2] the expert's waypoints from this step's state, ego frame of the step "
+        "(zeros where not labelled)",
+        "float32",
+    ),
+    "label_mask": ("[T,H] True where label_waypoints[t, k] is real", "bool"),
+    "labelled": ("[T] True at the steps the expert labelled (every plan step)", "bool"),
+    "expert_driven": ("[T] True where the executed action was the expert's (β)", "bool"),
 }
+#: the stored-label fields of a DAgger shard (OPTIONAL_STEP_FIELDS): present together
+LABEL_FIELDS = ("label_waypoints", "label_mask", "labelled", "expert_driven")
 #: the sensors a dataset can record (``collect.sensors``) and the model can see
 #: (``data.spec.sensor``) -> the step field holding its frames
 SENSORS: dict[str, str] = {"topdown": "image", "front": "front"}

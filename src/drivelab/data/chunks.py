@@ -165,7 +165,11 @@ class EpisodeChunks(Dataset):
         out["window_pos"] = (ts - first) // self.step
         out["history_pos"] = np.where(hmask, (hist - first) // self.step, -1)
         out["history_mask"] = hmask
-        out["waypoints"], out["waypoint_mask"] = self._window_labels(small["pose"], ts)
+        if ds.stored[episode]:  # a relabelled episode: the expert's stored labels
+            out["waypoints"] = small["label_waypoints"][ts].astype(np.float32)
+            out["waypoint_mask"] = small["label_mask"][ts].astype(bool)
+        else:
+            out["waypoints"], out["waypoint_mask"] = self._window_labels(small["pose"], ts)
         out["ego_past"], out["ego_past_mask"] = episode_past_states(
             small["pose"], small["ego"], np.asarray(ts)
         )

@@ -34,7 +34,7 @@ from __future__ import annotations
 import hashlib
 import os
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -61,6 +61,8 @@ from drivelab.sim.record import DEFAULT_WIDTH
 
 #: per-step arrays a window needs besides frames; loaded whole when an episode is opened
 SMALL_FIELDS = ("ego", "command", "goal_xy", "action", "pose", "perturbed")
+#: what a relabelled episode adds to them: its stored labels
+STORED_LABELS = ("label_waypoints", "label_mask")
 VERIFY_MODES = ("none", "size", "sha256")
 
 
@@ -86,6 +88,14 @@ class EpisodeSource:
     ``skip_perturbed``: leave out steps whose label horizon (the actions of steps t ..
     t + 5H - 1) includes collection noise (:mod:`drivelab.sim.noise`), so every label is the
     expert's own driving -- the steps right after a perturbation then teach recovery.
+    ``extra_roots``: more datasets served with this one as one (DAgger's aggregate,
+    :mod:`drivelab.commands.dagger`: the offline dataset plus one per round), each with its
+    own manifest, checked against the same spec; the val split is every root's.
+    A dataset whose manifest says ``collection.relabel`` holds the expert's *stored* labels
+    (:data:`drivelab.schema.LABEL_FIELDS`, :mod:`drivelab.sim.relabel`): its windows are the
+    labelled steps (the plan steps; with ``full_horizon``, those whose stored label mask is
+    whole), their waypoints the stored ones, and failed episodes train too (the student
+    failed, not the expert who labelled them).
     """
 
     def __init__(
@@ -103,6 +113,7 @@ class EpisodeSource:
         max_open_files: int = 256,
         neighbours: bool = False,
         skip_perturbed: bool = True,
+        extra_roots: Sequence[str | os.PathLike] = (),
     ):
         s = dict(spec)
         size = s.get("image_size", 64)
@@ -121,23 +132,46 @@ class EpisodeSource:
         if verify not in VERIFY_MODES:
             raise DataError(f"verify={verify!r} is unknown; use one of {VERIFY_MODES}.")
         self._check_spec()
-        self.manifest = Manifest.load(self.root)
-        self._check_manifest()
+        self.roots = [self.root, *(os.fspath(r) for r in extra_roots or ())]
+        if len(set(self.roots)) != len(self.roots):
+            raise DataError(
+                f"data.source.extra_roots repeats a dataset ({self.roots}): each root once."
+            )
+        self.manifests = [Manifest.load(r) for r in self.roots]
+        self.manifest = self.manifests[0]
+        for manifest in self.manifests:
+            self._check_manifest(manifest)
+        #: per root: True where it holds stored (relabelled) labels
+        self.stored = [bool((m.collection or {}).get("relabel")) for m in self.manifests]
         self._records = {}
         for split in ("train", "val"):
-            records = self.manifest.episodes(split, include_failed=self.include_failed)
+            records = [
+                (i, r)
+                for i, m in enumerate(self.manifests)
+                for r in m.episodes(split, include_failed=self.include_failed or self.stored[i])
+            ]
             cap = max_episodes.get(split) if isinstance(max_episodes, Mapping) else max_episodes
             if cap is not None and len(records) > cap:
                 keep = sorted(
-                    records, key=lambda r: hashlib.sha256(r.episode_id.encode()).digest()
+                    records,
+                    key=lambda e: hashlib.sha256(
+                        f"{self.roots[e[0]] if e[0] else ''}{e[1].episode_id}".encode()
+                    ).digest(),
                 )[: int(cap)]
-                records = sorted(keep, key=lambda r: r.episode_id)
+                records = sorted(keep, key=lambda e: (e[0], e[1].episode_id))
             self._records[split] = records
         self._window_caps = {"train": train_windows, "val": val_windows}
         if verify != "none":
             self._verify(deep=verify == "sha256")
         self.failed_excluded = (
-            0 if self.include_failed else sum(not r.success for r in self.manifest.records.values())
+            0
+            if self.include_failed
+            else sum(
+                not r.success
+                for i, m in enumerate(self.manifests)
+                if not self.stored[i]
+                for r in m.records.values()
+            )
         )
         self._sizes = {split: len(self._windows(split)) for split in ("train", "val")}
 
@@ -155,10 +189,9 @@ class EpisodeSource:
                 f"data.spec needs stride >= 1, history >= 0 and horizon >= 1, got {self.spec}."
             )
 
-    def _check_manifest(self) -> None:
+    def _check_manifest(self, m: Manifest) -> None:
         """The dataset on disk must be what data.spec declares (sensor, image size, horizon)."""
-        m = self.manifest
-        size = list(m.image_size) if self.spec.sensor == "topdown" else self._check_sensor()
+        size = list(m.image_size) if self.spec.sensor == "topdown" else self._check_sensor(m)
         for key, have, want in (
             ("image_size", size, list(self.spec.image_size)),
             ("horizon", m.horizon, self.spec.horizon),
@@ -170,11 +203,11 @@ class EpisodeSource:
                     f"dataset with that {key} (`make collect`) into another data.source.root."
                 )
 
-    def _check_sensor(self) -> list[int]:
+    def _check_sensor(self, m: Manifest) -> list[int]:
         """``data.spec.sensor`` must be a camera this dataset recorded; fills
         ``spec.sensor_settings`` from the manifest (the checkpoint then carries them) and
         returns that camera's image size."""
-        m, sensor = self.manifest, self.spec.sensor
+        sensor = self.spec.sensor
         collection = m.collection or {}
         recorded = collection.get("sensors") or ["topdown"]
         if sensor not in recorded:
@@ -216,8 +249,8 @@ class EpisodeSource:
     def _verify(self, deep: bool) -> None:
         problems = []
         for records in self._records.values():
-            for record in records:
-                problem = self.manifest.problem(record, deep=deep)
+            for i, record in records:
+                problem = self.manifests[i].problem(record, deep=deep)
                 if problem is not None:
                     problems.append(problem)
         if problems:
@@ -227,6 +260,10 @@ class EpisodeSource:
                 f"{len(problems)} expert shard(s) under {self.root} are broken:\n  "
                 f"{shown}{more}\n{RECOLLECT}"
             )
+
+    def shard_paths(self, split: str) -> list[str]:
+        """The shard files of ``split``'s episodes, every root's, in window order."""
+        return [os.path.join(self.roots[i], r.shard) for i, r in self._records[split]]
 
     def _windows(self, split: str) -> EpisodeWindows:
         if split not in self._records:
@@ -257,12 +294,14 @@ class EpisodeSource:
 
     def describe(self) -> str:
         episodes = sum(len(r) for r in self._records.values())
-        scenarios = sorted({r.scenario for rs in self._records.values() for r in rs})
+        scenarios = sorted({r.scenario for rs in self._records.values() for _, r in rs})
         failed = (
             f"; {self.failed_excluded} failed episodes excluded" if self.failed_excluded else ""
         )
         return (
-            f"expert data at {self.root}: {self._sizes['train']} train / {self._sizes['val']} "
+            f"expert data at {self.root}"
+            f"{f' + {len(self.roots) - 1} more datasets' if len(self.roots) > 1 else ''}: "
+            f"{self._sizes['train']} train / {self._sizes['val']} "
             f"val windows from {episodes} episodes (scenarios {', '.join(scenarios) or 'none'})"
             f"{failed}"
         )
@@ -272,6 +311,7 @@ class EpisodeWindows(Dataset):
     """The windows of one split. Holds paths and offsets only; frames are read per item."""
 
     def __init__(self, source: EpisodeSource, records: list, max_windows: int | None):
+        """``records``: (root index into ``source.roots``, EpisodeRecord) of the split."""
         spec = source.spec
         self.spec = spec
         #: the step field the model's ``image`` is read from (data.spec.sensor)
@@ -283,16 +323,23 @@ class EpisodeWindows(Dataset):
         self.small_fields = SMALL_FIELDS + (("neighbours",) if self.neighbours else ())
         self.window_stride = source.window_stride
         self.max_open_files = source.max_open_files
-        self.paths = [os.path.join(source.root, r.shard) for r in records]
-        self.episode_ids = [r.episode_id for r in records]
-        self.scenarios = [r.scenario for r in records]
-        self.lengths = lengths = np.array([r.length for r in records], dtype=np.int64)
+        self.paths = [os.path.join(source.roots[i], r.shard) for i, r in records]
+        self.episode_ids = [r.episode_id for _, r in records]
+        self.scenarios = [r.scenario for _, r in records]
+        #: per episode: its labels are stored (a relabelled dataset), not its own future
+        self.stored = [source.stored[i] for i, _ in records]
+        self.lengths = lengths = np.array([r.length for _, r in records], dtype=np.int64)
         usable = lengths - (WAYPOINT_STEPS * spec.horizon if source.full_horizon else 0)
         steps = [np.arange(0, max(int(n), 0), self.window_stride, dtype=np.int32) for n in usable]
         if source.skip_perturbed:
             steps = [
-                self._clean(i, st, WAYPOINT_STEPS * spec.horizon) for i, st in enumerate(steps)
+                st if self.stored[i] else self._clean(i, st, WAYPOINT_STEPS * spec.horizon)
+                for i, st in enumerate(steps)
             ]
+        steps = [
+            self._labelled(i, source.full_horizon) if self.stored[i] else st
+            for i, st in enumerate(steps)
+        ]
         #: step t of every window, episode after episode (4 bytes a window)
         self.window_steps = np.concatenate(steps) if steps else np.zeros(0, np.int32)
         counts = np.array([len(st) for st in steps], dtype=np.int64)
@@ -321,6 +368,23 @@ class EpisodeWindows(Dataset):
         flat = self.picks if self.picks is not None else np.arange(int(self.offsets[-1]))
         episode = np.searchsorted(self.offsets, flat, side="right") - 1
         return episode.astype(np.int64), self.window_steps[flat].astype(np.int64)
+
+    def _labelled(self, episode: int, full_horizon: bool) -> np.ndarray:
+        """The steps of a relabelled episode that carry the expert's stored label (with
+        ``full_horizon``: a whole label, every waypoint real)."""
+        path = self.paths[episode]
+        try:
+            with open_shard(path) as h5:
+                labelled = np.asarray(h5["labelled"][...], dtype=bool)
+                mask = np.asarray(h5["label_mask"][...], dtype=bool)
+        except (OSError, KeyError) as exc:
+            raise DataError(
+                f"Shard {path} is in a relabelled dataset (collection.relabel) but has no "
+                f"readable stored labels ({exc!r}): run the DAgger round again "
+                f"(python -m drivelab.dagger resumes and redoes the episodes it is missing)."
+            ) from exc
+        keep = labelled & mask.all(axis=1) if full_horizon else labelled & mask.any(axis=1)
+        return np.flatnonzero(keep).astype(np.int32)
 
     def _clean(self, episode: int, steps: np.ndarray, horizon: int) -> np.ndarray:
         """``steps`` whose actions t .. t + horizon - 1 were all the expert's own."""
@@ -365,7 +429,8 @@ class EpisodeWindows(Dataset):
                     f"Shard {path} has '{self.image_field}' frames {image.shape[1:]}, data.spec "
                     f"expects (3, {h}, {w}). {RECOLLECT}"
                 )
-            small = {name: h5[name][...] for name in self.small_fields}
+            fields = self.small_fields + (STORED_LABELS if self.stored[episode] else ())
+            small = {name: h5[name][...] for name in fields}
             if any(len(v) != self.lengths[episode] for v in small.values()):
                 raise DataError(
                     f"Shard {path} does not hold the {self.lengths[episode]} steps "
@@ -419,6 +484,9 @@ class EpisodeWindows(Dataset):
             small["ego"][t], small["command"][t], small["goal_xy"][t], spec.ego_inputs
         )
         future, waypoints, waypoint_mask = waypoint_labels(small["pose"], t, spec.horizon)
+        if self.stored[episode]:  # the expert's label from this state (drivelab.sim.relabel)
+            waypoints = small["label_waypoints"][t].astype(np.float32)
+            waypoint_mask = small["label_mask"][t].astype(bool)
         past, past_mask = episode_past_states(small["pose"], small["ego"], t)
         window = {
             "image": torch.from_numpy(frames[-1]).float().div_(255.0),

@@ -557,10 +557,10 @@ class MixtureSource:
     def _shards_to_check(self, src: SourceConfig, episodes: Any) -> list[str]:
         """Every shard with verify=sha256, else the first of each split read from."""
         splits = ("train", "val") if src is self.target else ("train",)
-        records = [r for split in splits for r in episodes._records[split]]
+        paths = [episodes.shard_paths(split) for split in splits]
         if self._verify != "sha256":
-            records = [rs[0] for split in splits if (rs := episodes._records[split])]
-        return [os.path.join(src.root, r.shard) for r in records]
+            return [ps[0] for ps in paths if ps]
+        return [p for ps in paths for p in ps]
 
     def _check_labels(self, src: SourceConfig, episodes: Any) -> None:
         """A declared label must be in the shards (an undeclared one is never read)."""

@@ -78,6 +78,10 @@ TRAILING_SHAPES: dict[str, tuple[int | None, ...]] = {
     "neighbours": (None, 7),
     "perturbed": (),
     "front": (3, None, None),  # OPTIONAL_STEP_FIELDS
+    "label_waypoints": (None, 2),
+    "label_mask": (None,),
+    "labelled": (),
+    "expert_driven": (),
 }
 #: every field a shard may hold: STEP_FIELDS always, OPTIONAL_STEP_FIELDS when collected
 ALL_FIELDS: dict[str, tuple[str, str]] = {**STEP_FIELDS, **OPTIONAL_STEP_FIELDS}

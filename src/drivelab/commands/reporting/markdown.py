@@ -55,6 +55,15 @@ def fmt(value: Any) -> str:
     return str(value)
 
 
+def frame_table(df: pd.DataFrame) -> list[str]:
+    """A plain Markdown table of ``df`` (:func:`fmt` per cell): pandas' own ``to_markdown``
+    needs tabulate, which drivelab does not depend on for one table format."""
+    lines = ["| " + " | ".join(str(c) for c in df.columns) + " |", "|" + "---|" * len(df.columns)]
+    for row in df.itertuples(index=False):
+        lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+    return lines
+
+
 def num(value: Any, digits: int, sign: bool = False) -> str:
     return "–" if missing(value) else f"{float(value):{'+' if sign else ''}.{digits}f}"
 
