@@ -26,7 +26,7 @@ PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only dagger rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -61,6 +61,9 @@ train: ## the main job: collect expert data if absent, train TEX-Drive, evaluate
 
 train-only: ## training alone on the data that exists (python -m drivelab.train)
 	$(PY) -m drivelab.train scale=$(SCALE) $(if $(EXPERIMENT),experiment=$(EXPERIMENT),) $(ARGS)
+
+dagger: ## DAgger rounds with the privileged expert: offline round 0, then student rollouts (β), expert labels, retrain (python -m drivelab.dagger; SCALE=, EXPERIMENT=, ARGS=)
+	$(PY) -m drivelab.dagger scale=$(SCALE) $(if $(EXPERIMENT),experiment=$(EXPERIMENT),) $(ARGS)
 
 rl: ## reinforcement learning in the suite, then the evaluator (python -m drivelab.rl; ENV=straight, ARGS=)
 	$(PY) -m drivelab.rl scale=$(SCALE) $(if $(ENV),env=$(ENV),) $(ARGS)
