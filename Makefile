@@ -26,7 +26,7 @@ PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only rl collect evaluate robustness openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -70,6 +70,9 @@ collect: ## expert demonstrations into data/expert-$(SCALE) (resumes; ARGS="work
 
 evaluate: ## closed-loop suite: make evaluate CKPT=path/to.ckpt (or AGENT=expert|oracle|constant_velocity)
 	$(PY) -m drivelab.evaluate agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
+
+robustness: ## the default suite against shifted traffic (conf/robustness/*.yaml), paired gaps + the expert row: make robustness CKPT=path (AGENT=expert|...; resume: ARGS=hydra.run.dir=DIR)
+	$(PY) -m drivelab.robustness agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)
 
 openloop: ## open-loop L2/ADE/FDE/collision/trust-region score/FPS on the val split: make openloop CKPT=path (or AGENT=constant_velocity)
 	$(PY) -m drivelab.openloop agent=$(if $(CKPT),checkpoint,$(AGENT)) $(if $(CKPT),ckpt=$(CKPT),) scale=$(SCALE) $(ARGS)

@@ -275,7 +275,7 @@ def test_the_schemas_keep_every_key_and_type_of_the_yaml():
     }
     # options that extend another of their group: the schema after the base option
     extends = {"data_expert_front": "data/expert_front.yaml", "collect_front": "collect/front.yaml"}
-    assert set(files) | set(extends) | {"openloop", "raters"} == set(SCHEMAS)
+    assert set(files) | set(extends) | {"openloop", "raters", "robustness"} == set(SCHEMAS)
     for name, rel in extends.items():
         group, option = rel.split("/")
         raw = OmegaConf.load(CONF_DIR / rel)

@@ -49,9 +49,13 @@ GROUPS = (
 )
 #: Groups of the RL command (conf/rl.yaml), composed and built in tests/test_rl_configs.py.
 RL_GROUPS = ("env", "rl_scale")
+#: Folders of YAML files a command reads itself, not Hydra options: drivelab.robustness's
+#: shifts (conf/robustness/*.yaml), validated and driven in tests/test_robustness.py.
+COMMAND_FILES = ("robustness",)
 #: YAML files under conf/ that are not an option of one of GROUPS.
 NOT_IN_A_GROUP = {
     "train.yaml",
+    "robustness.yaml",
     "rl.yaml",
     "evaluate.yaml",
     "openloop.yaml",
@@ -143,7 +147,7 @@ def test_every_yaml_belongs_to_a_tested_group():
         rel = path.relative_to(CONF_DIR)
         if rel.as_posix() in NOT_IN_A_GROUP:
             continue
-        if rel.parent.as_posix() not in (*GROUPS, *RL_GROUPS):
+        if rel.parent.as_posix() not in (*GROUPS, *RL_GROUPS, *COMMAND_FILES):
             untested.append(rel.as_posix())
     assert not untested
 

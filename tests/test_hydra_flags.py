@@ -14,7 +14,7 @@ from collections.abc import Callable
 import pytest
 import yaml
 
-from drivelab.commands import collect, evaluate, openloop, pipeline, raters, train
+from drivelab.commands import collect, evaluate, openloop, pipeline, raters, robustness, train
 from drivelab.config import SWEEPS_DIR
 from drivelab.config.cli import hydra_argv
 from drivelab.testing import cli_runner
@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[Callable[[], None], str]] = {
     "train": (train.main, "task_name: train"),
     "pipeline": (pipeline.main, "task_name: train"),
     "evaluate": (evaluate.main, "task_name: evaluate"),
+    "robustness": (robustness.main, "task_name: robustness"),
     "collect": (collect.main, "task_name: collect"),
     "openloop": (openloop.main, "task_name: openloop"),
     "raters": (raters.main, "task_name: raters"),

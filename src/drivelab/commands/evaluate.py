@@ -78,6 +78,7 @@ __all__ = [
     "REFERENCES",
     "EvalSettings",
     "build_agent",
+    "command_settings",
     "eval_settings",
     "evaluate",
     "evaluate_agent",
@@ -521,6 +522,22 @@ def print_report(reports: list[dict[str, Any]]) -> None:
     Console(stderr=True, width=max(Console().width, 150)).print(table)
 
 
+def command_settings(cfg: DictConfig) -> tuple[str, str | None, EvalSettings]:
+    """A command's agent (``agent``), checkpoint (``ckpt``) and evaluation settings (the
+    ``eval`` node, ``episodes``), checked: a missing or unreadable checkpoint fails here,
+    not in a worker (drivelab.evaluate, drivelab.robustness)."""
+    kind = str(cfg.agent)
+    ckpt = cfg.get("ckpt")
+    settings = EvalSettings.from_config(cfg, ckpt)  # validates eval.env_overrides first
+    if cfg.get("episodes"):
+        settings = replace(settings, episodes=int(cfg.episodes))
+    if kind == "checkpoint":
+        if not ckpt:
+            raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
+        load_model(ckpt, settings.planner_overrides)  # fail here, not in a worker
+    return kind, ckpt, settings
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     check_config(cfg, "evaluate")  # the whole config (episodes, scenarios), before any worker
     run_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -531,15 +548,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         report = merge(run_dir)
         print_report([report])
         return report
-    kind = str(cfg.agent)
-    ckpt = cfg.get("ckpt")
-    settings = EvalSettings.from_config(cfg, ckpt)  # validates eval.env_overrides first
-    if cfg.get("episodes"):
-        settings = replace(settings, episodes=int(cfg.episodes))
-    if kind == "checkpoint":
-        if not ckpt:
-            raise DrivelabError("agent=checkpoint needs ckpt=PATH (a .ckpt from drivelab.train).")
-        load_model(ckpt, settings.planner_overrides)  # fail here, not in a worker
+    kind, ckpt, settings = command_settings(cfg)
     if kind in REFERENCES and shard is None and settings.gifs_per_scenario == 0:
         # a reference row without GIFs (a study's, Makefile): the pipeline's cache
         report = reference_report(kind, settings, Path(cfg.paths.data_dir) / "references")

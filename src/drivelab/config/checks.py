@@ -72,6 +72,15 @@ COMMANDS: dict[str, tuple[str, ...]] = {
         "outputs",
     ),
     "evaluate": ("root", "eval", "evaluate", "controller", "scenarios", "outputs"),
+    "robustness": (
+        "root",
+        "eval",
+        "evaluate",
+        "robustness",
+        "controller",
+        "scenarios",
+        "outputs",
+    ),
     "collect": ("root", "collect", "scenarios", "outputs"),
     "collect_mixture": ("root", "collect", "scenarios", "outputs"),
     "openloop": ("root", "data", "openloop", "outputs"),
@@ -85,6 +94,7 @@ COMMAND_OF_MODULE = {
     "drivelab.commands.train": "train",
     "drivelab.commands.pipeline": "pipeline",
     "drivelab.commands.evaluate": "evaluate",
+    "drivelab.commands.robustness": "robustness",
     "drivelab.commands.collect": "collect",
     "drivelab.commands.openloop": "openloop",
     "drivelab.commands.raters": "raters",
@@ -92,7 +102,9 @@ COMMAND_OF_MODULE = {
 }
 #: commands whose task function calls :func:`check_config` itself (drivelab.config.cli checks the
 #: others before their task runs)
-SELF_CHECKING = frozenset({"train", "pipeline", "evaluate", "collect", "openloop", "raters", "rl"})
+SELF_CHECKING = frozenset(
+    {"train", "pipeline", "evaluate", "robustness", "collect", "openloop", "raters", "rl"}
+)
 
 _MISSING = object()
 
@@ -416,7 +428,9 @@ def output_dir_problems(dirs: Iterable[tuple[str, Path]]) -> list[DrivelabError]
 
 def _output_dirs(cfg: DictConfig, command: str, run_dir: Path | None) -> list[tuple[str, Path]]:
     dirs: list[tuple[str, Path]] = []
-    if command in ("train", "pipeline", "evaluate", "openloop", "rl") and run_dir is not None:
+    if command in ("train", "pipeline", "evaluate", "robustness", "openloop", "rl") and (
+        run_dir is not None
+    ):
         dirs.append(("hydra.run.dir", Path(run_dir)))
     root = _get(cfg, "data.root") if "data" in cfg else None
     collecting = command in ("collect", "raters") or (
@@ -472,7 +486,8 @@ def config_problems(cfg: DictConfig, command: str) -> list[DrivelabError]:
                 ),
             )
         )
-    if command in ("evaluate", "pipeline") and cfg.get("agent", "checkpoint") != "checkpoint":
+    agent = cfg.get("agent", "checkpoint")
+    if command in ("evaluate", "robustness", "pipeline") and agent != "checkpoint":
         checks.append(("reference", lambda: reference_planner_problems(cfg)))
     for name, check in checks:
         key = _fingerprint(cfg, f"{command}:{name}")

@@ -507,6 +507,15 @@ class RatersSchema:
     pose_tolerance_m: float = key(POSITIVE)
 
 
+@dataclass
+class RobustnessSchema:
+    """The ``robustness`` node of conf/robustness.yaml (the shifts themselves: ``shifts``)."""
+
+    expert: bool = key(Flag())
+    expert_min_ds: float = key(Numbers(0, 100))  # DS (0-100) under which the table warns
+    level: float = key(Numbers(0, 1, lo_open=True, hi_open=True))  # of the t-intervals
+
+
 #: schema name (``/drivelab_schema/<name>``) -> (where it sits in a composed config, the
 #: dataclass, open to keys it does not define)
 SCHEMAS: dict[str, tuple[str, type, bool]] = {
@@ -522,6 +531,7 @@ SCHEMAS: dict[str, tuple[str, type, bool]] = {
     "paths": ("paths", PathsSchema, False),
     "openloop": ("openloop", OpenloopSchema, False),
     "raters": ("raters", RatersSchema, False),
+    "robustness": ("robustness", RobustnessSchema, False),
 }
 #: the check-only schemas (not given to Hydra) and where they sit
 CHECK_ONLY: tuple[tuple[str, type], ...] = (("", RootSchema), ("model.optimizer", OptimizerSchema))

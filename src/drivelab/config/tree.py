@@ -30,8 +30,9 @@ CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 SWEEPS_DIR = CONF_DIR.parent / "sweeps"
 #: config groups that configs include themselves, no option a user picks (``--help`` hides
 #: them): the typed schemas (:data:`drivelab.config.schema.GROUP`) and, with
-#: ``--config-dir sweeps``, the studies' shared bases and per-scale budgets
-INTERNAL_GROUPS = (schema.GROUP, "base", "budget")
+#: ``--config-dir sweeps``, the studies' shared bases and per-scale budgets; and
+#: drivelab.robustness's shift files (conf/robustness/, read by that command, not composed)
+INTERNAL_GROUPS = (schema.GROUP, "base", "budget", "robustness")
 
 
 def plugin_searchpath() -> list[str]:
