@@ -10,6 +10,7 @@ task_name: dagger
 dagger:
   name: null              # the run's folder, <paths.log_dir>/dagger/<name> (null:
                           # <scale>-<experiment>-seed<seed>); the same command resumes there
+  dir: null               # or the run's folder itself (a study: each job's own folder)
   rounds: 2               # R >= 1: rounds 1..R after the offline round 0
   beta:                   # the expert's share of the driving, per round
     decay: 0.5            # β_r = decay^r (Ross et al. 2011 Sec. 3; β_0 = 1: the offline data)

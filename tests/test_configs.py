@@ -56,6 +56,7 @@ COMMAND_FILES = ("robustness",)
 NOT_IN_A_GROUP = {
     "train.yaml",
     "robustness.yaml",
+    "dagger.yaml",  # drivelab.dagger's primary config: tests/test_dagger.py
     "rl.yaml",
     "evaluate.yaml",
     "openloop.yaml",
@@ -288,10 +289,11 @@ def test_experiment_composes_and_builds(hydra_cfg, group, option):
     # an experiment names its runs (outputs/<task_name>/...) so they do not mix with `train`
     assert cfg.task_name == option
     assert cfg.scale_name == "smoke"
-    # it changes the model
-    assert OmegaConf.to_container(cfg.model, resolve=True) != OmegaConf.to_container(
+    # it changes the model (but experiment=plain, which names the default one for a study)
+    same = OmegaConf.to_container(cfg.model, resolve=True) == OmegaConf.to_container(
         base.model, resolve=True
     )
+    assert same == (option == "plain")
     dm = instantiate(cfg.data)
     model, _ = build_model(cfg.model, dm.spec)
     with torch.no_grad():

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import read_json, run_cli
 from drivelab.commands.dagger import beta_schedule
 from drivelab.data.episodes import EpisodeSource
 from drivelab.data.labels import waypoint_labels
@@ -18,8 +17,10 @@ from drivelab.data.shards import write_episode
 from drivelab.errors import CompositionError
 from drivelab.eval.dagger import run_dagger_episode, segment_draws
 from drivelab.sim.expert import make_expert
-from drivelab.sim.relabel import RelabelError, check_relabel, shadow_labels
+from drivelab.sim.relabel import RelabelError, check_relabel
 from drivelab.sim.suite import make_env
+
+from conftest import read_json, run_cli
 
 HORIZON = 4
 #: data.spec of the expert data (drivelab.schema's widths), two history frames
@@ -58,7 +59,8 @@ def test_labels_at_states_the_expert_drove_equal_the_offline_labels(student):
     arrays, meta = run_dagger_episode("cut_in", 3, _settings(student, 1.0))
     assert arrays["expert_driven"].all() and meta["expert_steps"] == meta["length"]
     steps = np.flatnonzero(arrays["labelled"])
-    assert list(steps) == list(range(0, meta["length"], 5)) and meta["labelled_frames"] == len(steps)
+    assert list(steps) == list(range(0, meta["length"], 5))
+    assert meta["labelled_frames"] == len(steps)
     for t in steps:
         _, waypoints, mask = waypoint_labels(arrays["pose"], int(t), HORIZON)
         np.testing.assert_array_equal(arrays["label_mask"][t], mask)
@@ -255,8 +257,9 @@ def test_dagger_rounds_end_to_end(dagger_run):
     rows = summary["rounds"]
     assert [r["round"] for r in rows] == [0, 1] and rows[1]["beta"] == 0.5
     assert rows[1]["round_labelled_frames"] > 0
-    assert rows[1]["labelled_frames_total"] == rows[0]["labelled_frames_total"] + (
-        rows[1]["round_labelled_frames"]
+    assert (
+        rows[1]["labelled_frames_total"]
+        == rows[0]["labelled_frames_total"] + (rows[1]["round_labelled_frames"])
     )
     assert rows[1]["rollout/label_over_sim_step"] > 1  # a shadow rollout is 20 steps
     for r in rows:
@@ -305,3 +308,52 @@ def test_bad_dagger_settings_exit_2_before_anything_runs(tmp_path, override, mat
     import re
 
     assert re.search(match, proc.stderr), proc.stderr[-2000:]
+
+
+@pytest.mark.slow  # ~4 min on 2 cores: two smoke DAgger runs of 3 rounds, then the report
+def test_dagger_study_runs_and_reports_rounds_paired_with_offline(tmp_path):
+    from drivelab.testing import REPO
+
+    env = {"DRIVELAB_ROOT": str(tmp_path)}
+    only = ["collect.scenarios=[cut_in]"]
+    proc = run_cli(["-m", "drivelab.collect", "scale=smoke", *only], cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run_cli(
+        [
+            "-m",
+            "drivelab.dagger",
+            "--config-dir",
+            str(REPO / "sweeps"),
+            "--config-name",
+            "dagger_study",
+            "scale=smoke",
+            "logger=csv",
+            "hydra.sweeper.params.seed=0",
+            *only,
+            "eval.scenarios=[cut_in]",
+            "dagger.scenarios=[cut_in]",
+        ],
+        cwd=tmp_path,
+        env=env,
+        timeout=1500,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    runs = tmp_path / "outputs" / "sweeps" / "dagger_study-smoke"
+    result = read_json(runs / "tex_drive" / "seed_0" / "result.json")
+    assert set(result["variants"]) == {"round_1", "round_2"}
+    assert [r["round"] for r in result["dagger"]] == [0, 1, 2]
+    # every round trains from scratch on the same budget (windows_budget / batch size steps:
+    # equal training windows once batches are full, as at small; smoke's tiny offline data
+    # fills fewer chunk windows per batch)
+    assert {r["train_steps"] for r in result["dagger"]} == {8}
+    proc = run_cli(
+        ["-m", "drivelab.report", str(REPO / "sweeps" / "dagger_study.yaml"), "--scale", "smoke"],
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import pandas as pd
+
+    for table in ("tex_drive", "plain"):
+        df = pd.read_csv(tmp_path / "results" / "dagger_study" / f"{table}.csv")
+        assert list(df["data"]) == ["offline", "DAgger round 1", "DAgger round 2"]
+        assert df["ds_mean"].notna().all()

@@ -50,7 +50,7 @@ from drivelab.config.cli import hydra_entry
 from drivelab.data.manifest import Manifest
 from drivelab.data.shards import read_meta, sha256_file, write_episode
 from drivelab.errors import CompositionError, DataError
-from drivelab.runs import config_hash, read_json, write_json_atomic
+from drivelab.runs import config_hash, git_revision, read_json, run_status, write_json_atomic
 from drivelab.sim.record import StepRecorder
 from drivelab.sim.suite import SCENARIOS, suite_names
 
@@ -60,6 +60,7 @@ RETRAIN = ("finetune", "scratch")
 #: the dagger node's keys (conf/dagger.yaml)
 DAGGER_KEYS = (
     "name",
+    "dir",
     "rounds",
     "beta",
     "retrain",
@@ -72,7 +73,7 @@ DAGGER_KEYS = (
     "max_steps",
 )
 #: dagger keys that do not change what a round produces (left out of its identity)
-NOT_ROUND_IDENTITY = ("name", "rounds")
+NOT_ROUND_IDENTITY = ("name", "dir", "rounds")
 
 
 def _problem(key: str, value: Any, want: str) -> CompositionError:
@@ -454,13 +455,22 @@ def round_rollout_stats(root: Path) -> dict[str, Any]:
 
 
 def run_dagger(cfg: DictConfig) -> dict[str, Any]:
-    """Rounds 0..R (module docstring); returns and writes the per-round summary."""
-    started = time.perf_counter()
+    """Rounds 0..R (module docstring); returns and writes the per-round summary, and the
+    job's ``result.json`` (:func:`write_result`); ``status.json`` says failed on an error."""
     settings = dagger_settings(cfg)
     base = base_config(cfg)
     check_config(base, "pipeline")  # the whole train config, before collection and training
-    run_dir = Path(cfg.paths.log_dir) / "dagger" / settings["name"]
+    run_dir = Path(settings.get("dir") or Path(cfg.paths.log_dir) / "dagger" / settings["name"])
     run_dir.mkdir(parents=True, exist_ok=True)
+    with run_status(run_dir, config_hash(base)) as status:
+        status.running()
+        return _run_rounds(cfg, settings, base, run_dir)
+
+
+def _run_rounds(
+    cfg: DictConfig, settings: dict[str, Any], base: DictConfig, run_dir: Path
+) -> dict[str, Any]:
+    started = time.perf_counter()
     log.info(
         "DAgger run %s: %d rounds, β %s", run_dir, len(settings["betas"]) - 1, settings["betas"]
     )
@@ -469,6 +479,7 @@ def run_dagger(cfg: DictConfig) -> dict[str, Any]:
     prepare_plugins(base)
     offline_frames = None
     rows: list[dict[str, Any]] = []
+    reports: list[dict[str, Any]] = []
     for r in range(len(settings["betas"])):
         rdir = round_dir(run_dir, r)
         rollout: dict[str, Any] = {}
@@ -478,6 +489,7 @@ def run_dagger(cfg: DictConfig) -> dict[str, Any]:
         rcfg = round_config(cfg, settings, run_dir, r)
         metrics = train_round(rcfg, rdir / "train")
         report = evaluate_round(rcfg, student_checkpoint(rdir / "train"), rdir, r)
+        reports.append(report)
         if r == 0:
             offline_frames = int(metrics.get("train_windows_per_epoch") or 0)
         rows.append(
@@ -493,7 +505,48 @@ def run_dagger(cfg: DictConfig) -> dict[str, Any]:
             )
         )
         write_summary(run_dir, settings, rows, started)
+    write_result(base, run_dir, reports, rows)
     return {"run_dir": str(run_dir), "rounds": rows}
+
+
+def write_result(
+    base: DictConfig, run_dir: Path, reports: list[dict[str, Any]], rows: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """The job's ``result.json`` for a study's report (drivelab.commands.report): round 0, the
+    offline model, as the job's own evaluation, and round r as its variant ``round_r``
+    (a table row ``variant: round_r``: paired with offline over the same training seed and
+    evaluation episodes), the per-round table under ``dagger``."""
+    # local (import cost): the report helpers import the evaluator's metrics
+    from drivelab.commands.pipeline import study_coordinates
+    from drivelab.commands.report import episode_records
+
+    def evaluation(report: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "overall": report.get("overall", {}),
+            "per_ability": report.get("per_ability", {}),
+            "per_scenario": report.get("per_scenario", {}),
+            "episodes": episode_records(report.get("episodes") or []),
+        }
+
+    try:
+        coordinates = study_coordinates(base)
+    except ValueError:  # outside a Hydra run (tests calling it directly)
+        coordinates = {"experiment": "default", "overrides": {}}
+    result = {
+        **coordinates,
+        "seed": int(base.seed),
+        "scale": str(base.get("scale_name", "")),
+        "temporal": str(base.model.temporal.name),
+        "planner": str(base.model.planner.name),
+        **evaluation(reports[0]),
+        "variants": {f"round_{r}": evaluation(rep) for r, rep in enumerate(reports) if r},
+        "dagger": rows,
+        "config_hash": config_hash(base),
+        "result_hash": result_hash(base),
+        "git_rev": git_revision(),
+    }
+    write_json_atomic(run_dir / "result.json", result)
+    return result
 
 
 def _row(
@@ -519,6 +572,7 @@ def _row(
             f"success/{ability}": (row or {}).get("success_rate")
             for ability, row in (report.get("per_ability") or {}).items()
         },
+        "train_steps": metrics.get("steps"),
         "train_windows_seen": seen,
         # the windows behind this student: fine-tuning carries every earlier round's
         "train_windows_total": seen + sum(int(b["train_windows_seen"] or 0) for b in before)
