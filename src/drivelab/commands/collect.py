@@ -34,6 +34,21 @@ the manifest, and a resumed one must ask for the same. Collect it into its own d
 (docs/sensors.md): ``make collect SCALE=small ARGS="+collect.sensors=[topdown,front]
 data.root=data/expert-small-front"``.
 
+``collect.randomize`` (absent: the scenarios' default traffic) widens the traffic of the
+collected scenarios within what each declares (:attr:`drivelab.sim.spec.ScenarioSpec.randomize`,
+:mod:`drivelab.sim.randomize`): ``+collect.randomize=declared`` (the declared widest ranges), a
+fraction in (0, 1] of the way there (``+collect.randomize=0.5``), or per scenario and key
+(``'+collect.randomize.cut_in.cut_gap=[3,8]'``); anything else is refused before any episode
+runs. Each episode's env config comes from :func:`drivelab.sim.randomize.randomized_config`
+(and is kept in its shard's meta, ``randomized``); the manifest's ``collection.randomize``
+records the resolved ranges and a resumed collection must ask for the same. The expert must
+still solve the widened traffic: a randomised scenario whose expert success is below
+``collect.randomize_min_success`` (default :data:`RANDOMIZE_MIN_SUCCESS`) is warned about and
+listed in the summary's ``randomize_below_min_success`` (the command still succeeds: the
+episodes are on disk, failed ones flagged and left out of training; collect again into another
+``data.root`` with narrower ranges). Neither is a key of conf/collect/default.yaml, so the default
+manifest stays what it was (docs/randomize.md). Evaluation never reads them.
+
 ``expert=checkpoint ckpt=PATH`` (conf/expert/; default ``expert=rule``, the privileged
 rule-based expert) collects with a trained policy as the expert (Think2Drive Sec. 4.4): each
 worker loads the checkpoint once and drives every episode with the agent the evaluator builds
@@ -78,6 +93,7 @@ from drivelab.errors import DataError, DrivelabError
 from drivelab.runs import hold_dir
 from drivelab.schema import DEFAULT_SENSORS
 from drivelab.sim.noise import ActionNoise
+from drivelab.sim.randomize import randomized_config, resolve_randomize
 from drivelab.sim.record import (
     StepRecorder,
     camera_settings,
@@ -88,6 +104,10 @@ from drivelab.sim.record import (
 from drivelab.sim.suite import SCENARIOS, make_env, suite_names
 
 log = logging.getLogger("drivelab.collect")
+
+#: ``collect.randomize_min_success``'s default: a randomised scenario whose expert succeeds
+#: less often is reported (the declared limits are sized for the expert to solve them)
+RANDOMIZE_MIN_SUCCESS = 0.8
 
 
 def episode_id(scenario: str, seed: int) -> str:
@@ -207,7 +227,12 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
     started = time.perf_counter()
     camera = settings.get("camera") or {}  # collect.camera, normalised (camera_settings)
     scaling = camera.get("scaling")
-    env = make_env(scenario, config={"scaling": float(scaling)} if scaling is not None else None)
+    randomized = randomized_config(scenario, settings.get("randomize"), seed)
+    config = {
+        **({"scaling": float(scaling)} if scaling is not None else {}),
+        **(randomized or {}),
+    }
+    env = make_env(scenario, config=config or None)
     noise = ActionNoise(**(settings.get("noise") or {}))
     noise.reset(scenario, seed)
     try:
@@ -261,6 +286,8 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
         "reward": total_reward,
         "wall_time_s": round(time.perf_counter() - started, 3),
     }
+    if randomized:  # the episode's env config (shard meta only: default shards are unchanged)
+        meta["randomized"] = randomized
     return arrays, meta
 
 
@@ -328,6 +355,7 @@ def _collect(
     for m in {id(dataset): dataset, id(manifest): manifest}.values():
         _check_same_sensors(m, meta["collection"])
         _check_same_expert(m, meta["collection"].get("expert"))
+        _check_same_randomize(m, meta["collection"].get("randomize"))
         if m.path.is_file() and (m.collection or {}).get("camera") != camera:
             raise DataError(
                 f"{m.path} was collected with collect.camera="
@@ -360,6 +388,7 @@ def _collect(
         "sensors": meta["collection"].get("sensors"),
         "front": meta["collection"].get("front"),
         "expert": expert,
+        "randomize": meta["collection"].get("randomize"),
         "controller": OmegaConf.to_container(cfg.controller, resolve=True)
         if cfg.get("controller") is not None
         else None,
@@ -384,6 +413,9 @@ def _collect(
     summary = manifest.summary()
     summary["collected_now"] = len(jobs)
     summary["wall_time_s"] = round(time.perf_counter() - started, 2)
+    randomize = meta["collection"].get("randomize")
+    if randomize:
+        summary.update(randomize_report(summary, randomize, _min_success(c)))
     if shard is not None:
         summary["shard"] = str(shard)
         log.info(
@@ -394,6 +426,50 @@ def _collect(
             dataset.path,
         )
     return summary
+
+
+def _min_success(c: dict[str, Any]) -> float:
+    """``collect.randomize_min_success`` (absent: :data:`RANDOMIZE_MIN_SUCCESS`), checked."""
+    value = c.get("randomize_min_success")
+    if value is None:
+        return RANDOMIZE_MIN_SUCCESS
+    if c.get("randomize") is None:
+        raise DrivelabError(
+            f"collect.randomize_min_success={value} is set but collect.randomize is not: it is "
+            f"the expert success a randomised scenario must reach; add +collect.randomize=... "
+            f"or drop it."
+        )
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise DrivelabError(
+            f"collect.randomize_min_success={value!r} must be a success rate in [0, 1] "
+            f"(default {RANDOMIZE_MIN_SUCCESS})."
+        )
+    return float(value)
+
+
+def randomize_report(
+    summary: dict[str, Any], randomize: dict[str, dict[str, list]], min_success: float
+) -> dict[str, Any]:
+    """The summary's randomisation part: the threshold, the randomised scenarios, and those
+    whose expert success over the dataset's episodes is below it (each warned about)."""
+    per = summary.get("per_scenario", {})
+    low = [n for n in randomize if n in per and per[n]["success_rate"] < min_success]
+    for name in low:
+        log.warning(
+            "collect.randomize: the expert solves %s in only %.0f%% of its %d episodes (below "
+            "collect.randomize_min_success=%.2f) at %s: its failed episodes stay out of "
+            "training; narrow the ranges (collect into another data.root) for more demonstrations",
+            name,
+            100 * per[name]["success_rate"],
+            per[name]["episodes"],
+            min_success,
+            randomize[name],
+        )
+    return {
+        "randomize": randomize,
+        "randomize_min_success": min_success,
+        "randomize_below_min_success": low,
+    }
 
 
 def merge(root: Path, planned: list[tuple[str, int]], meta: dict[str, Any]) -> dict[str, Any]:
@@ -428,6 +504,16 @@ def _dataset_meta(cfg: DictConfig, c: dict[str, Any]) -> dict[str, Any]:
     expert = expert_meta(cfg)
     if expert is not None:  # the rule expert (expert=rule) leaves the manifest as it was too
         collection["expert"] = expert
+    randomize = resolve_randomize(c.get("randomize"), c.get("scenarios") or suite_names())
+    _min_success(c)  # a bad threshold fails here, before anything is created
+    if randomize:  # the default traffic leaves the manifest as it was too
+        collection["randomize"] = randomize
+    elif c.get("randomize") is not None:
+        log.warning(
+            "collect.randomize=%s: none of the collected scenarios declares anything to "
+            "randomise (ScenarioSpec.randomize); collecting the default traffic",
+            c.get("randomize"),
+        )
     return {
         "image_size": recorder.image_size,
         "bev_size": recorder.bev_size,
@@ -471,19 +557,48 @@ def _check_same_expert(manifest: Any, expert: dict[str, Any] | None) -> None:
         )
 
 
+def _check_same_randomize(manifest: Any, randomize: dict[str, Any] | None) -> None:
+    """A resumed collection must randomise the traffic as the dataset's episodes were."""
+    if not manifest.path.is_file():
+        return
+    old = (manifest.collection or {}).get("randomize")
+    if (old or None) != (randomize or None):
+        raise DataError(
+            f"{manifest.path} was collected with collect.randomize={old} (null: the default "
+            f"traffic), this collection asks for collect.randomize={randomize}: collect into "
+            f"another data directory (data.root=...) rather than mixing two traffic "
+            f"distributions in one dataset."
+        )
+
+
 def print_summary(summary: dict[str, Any]) -> None:
-    table = Table(title="expert dataset")
-    for col in ("scenario", "episodes", "success", "train", "val", "frames"):
-        table.add_column(col, justify="right" if col != "scenario" else "left")
+    randomize = summary.get("randomize") or {}
+    low = set(summary.get("randomize_below_min_success") or ())
+    title = "expert dataset"
+    if randomize:
+        title += (
+            f" (collect.randomize: expert success at the randomised ranges, min "
+            f"{summary.get('randomize_min_success', RANDOMIZE_MIN_SUCCESS):.0%})"
+        )
+    table = Table(title=title)
+    cols = ["scenario", "episodes", "success", "train", "val", "frames"]
+    if randomize:
+        cols.append("randomised")
+    for col in cols:
+        table.add_column(col, justify="right" if col not in ("scenario", "randomised") else "left")
     for name, row in summary.get("per_scenario", {}).items():
-        table.add_row(
+        cells = [
             name,
             str(row["episodes"]),
-            f"{row['success_rate']:.0%}",
+            f"{row['success_rate']:.0%}" + (" LOW" if name in low else ""),
             str(row["train"]),
             str(row["val"]),
             str(row["frames"]),
-        )
+        ]
+        if randomize:
+            n = len(randomize.get(name) or {})  # the ranges: the manifest's collection.randomize
+            cells.append(f"{n} key{'s' * (n != 1)}" if n else "default")
+        table.add_row(*cells, style="bold red" if name in low else None)
     Console(stderr=True).print(table)
 
 

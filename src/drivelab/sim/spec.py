@@ -5,12 +5,20 @@ A scenario is its gymnasium env class, the ability it tests (TEX-Drive Table 2's
 ``drivelab.experts``) and whether the default suite runs it. The env class is named as a
 ``"module:Class"`` string, so reading a spec (listing the suite, checking a config) does not
 import highway-env or the scenario; only making the env does.
+
+``randomize`` declares how far collection may widen the scenario's traffic
+(``+collect.randomize``, :mod:`drivelab.sim.randomize`): config key of the env's
+``default_config()`` -> the widest ``(lo, hi)`` allowed. Its form is checked here; that each
+key exists and each range contains the default is checked against the env class when the
+declarations are first used (:func:`drivelab.sim.randomize.declarations`).
 """
 
 from __future__ import annotations
 
+import math
 import re
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 from drivelab.errors import DrivelabError
 from drivelab.sim.base import ABILITIES
@@ -38,6 +46,10 @@ class ScenarioSpec:
     #: evaluation, tables), so an installed plugin never reorders the others; the built-in
     #: nine are 0-8, a plugin's default comes after them
     order: int = 1000
+    #: config key of the env's ``default_config()`` -> the widest ``(lo, hi)`` collection may
+    #: randomise it over (``+collect.randomize``, :mod:`drivelab.sim.randomize`); empty: none.
+    #: A ``[lo, hi]`` default widens to a range inside it, a number is drawn from it per episode
+    randomize: Mapping[str, tuple[float, float]] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         if self.ability not in ABILITIES:
@@ -55,6 +67,30 @@ class ScenarioSpec:
                 f"ScenarioSpec({self.env_id!r}): entry_point={self.entry_point!r} must name "
                 f"the env class as 'package.module:Class'."
             )
+        object.__setattr__(self, "randomize", self._check_randomize(self.randomize))
+
+    def _check_randomize(self, value: object) -> dict[str, tuple[float, float]]:
+        """``randomize`` as a plain dict of ``key -> (lo, hi)``: finite numbers, lo <= hi."""
+        where = f"ScenarioSpec({self.env_id!r}): randomize"
+        if not isinstance(value, Mapping):
+            raise DrivelabError(
+                f"{where} must map config keys to (lo, hi) limits, e.g. "
+                f"{{'vehicles_count': (4, 10)}}; got {value!r}."
+            )
+        out: dict[str, tuple[float, float]] = {}
+        for key, limits in value.items():
+            pair = tuple(limits) if isinstance(limits, (list, tuple)) else ()
+            numbers = len(pair) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in pair
+            )
+            if not isinstance(key, str) or not numbers or pair[0] > pair[1]:
+                raise DrivelabError(
+                    f"{where}[{key!r}]={limits!r}: give the widest range as (lo, hi), two "
+                    f"finite numbers with lo <= hi."
+                )
+            out[key] = (pair[0], pair[1])
+        return out
 
     @property
     def summary(self) -> str:

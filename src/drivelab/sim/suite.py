@@ -42,7 +42,7 @@ def _load(entry: registry.PluginEntry) -> ScenarioSpec:
         raise PluginError(
             f"{where} is a {type(spec).__name__}, not a drivelab.sim.spec.ScenarioSpec: a "
             f"drivelab.scenarios entry point names a ScenarioSpec(env_id, entry_point, "
-            f"ability, expert, suite, order)."
+            f"ability, expert, suite, order, randomize)."
         )
     experts = registry.available(registry.EXPERTS)
     if spec.expert not in experts:

@@ -26,7 +26,8 @@ class RoundaboutEnv(UrbanScenarioMixin, ConnectedLaneRoundaboutEnv):
     Traffic on the ring has priority; NPCs (IDM) do not yield to an entering ego, so the ego
     must find a gap. v1's scene (an incoming car timed to meet the ego at the entry, two ring
     cars, one entering from the east) is kept; on top, NPCs keep arriving on the other three
-    entries at ``spawn_probability`` per second.
+    entries at ``spawn_probability`` per second, and ``ring_vehicles`` more NPCs start on the ring
+    (0 by default: v1's scene; ``+collect.randomize`` widens it for a busier ring).
     Success: ``exit_distance`` m down the exit road without collision.
     """
 
@@ -48,6 +49,7 @@ class RoundaboutEnv(UrbanScenarioMixin, ConnectedLaneRoundaboutEnv):
                 "spawn_probability": 0.5,  # per second
                 "exit_distance": 10.0,  # goal: m down the exit road (after the exit curve)
                 "max_vehicles": 8,  # NPC cap, for speed
+                "ring_vehicles": 0,  # extra NPCs on the ring at reset (0: v1's scene only)
             }
         )
         return config
@@ -74,6 +76,34 @@ class RoundaboutEnv(UrbanScenarioMixin, ConnectedLaneRoundaboutEnv):
             turn=COMMANDS.index(exit_),
             junction_index=on_ring[-1] + 1,
         )
+
+    def _make_vehicles(self) -> None:
+        super()._make_vehicles()
+        self._add_ring_vehicles(int(self.config["ring_vehicles"]))
+
+    def _add_ring_vehicles(self, count: int) -> None:
+        """``count`` more NPCs at random places on the ring (>= 15 m from any vehicle, up to
+        10 tries each), heading for a random exit; no draw at all for ``count=0``."""
+        npc_type = utils.class_from_path(self.config["other_vehicles_type"])
+        edges = list(zip(self._RING, self._RING[1:] + self._RING[:1], strict=True))
+        for _ in range(count):
+            for _try in range(10):
+                a, b = edges[int(self.np_random.integers(len(edges)))]
+                lane_index = (a, b, int(self.np_random.integers(2)))
+                lane = self.road.network.get_lane(lane_index)
+                npc = npc_type.make_on_lane(
+                    self.road,
+                    lane_index,
+                    longitudinal=float(self.np_random.uniform(0.0, lane.length)),
+                    speed=14.0 + 2.0 * self.np_random.normal(),
+                )
+                if all(np.linalg.norm(v.position - npc.position) >= 15 for v in self.road.vehicles):
+                    break
+            else:
+                continue
+            npc.plan_route_to(("exr", "sxr", "nxr", "wxr")[int(self.np_random.integers(4))])
+            npc.randomize_behavior()
+            self.road.vehicles.append(npc)
 
     _RING = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
     #: NPCs arrive on the other three entries, 60 m before their entry curve (out of view)
