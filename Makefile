@@ -65,8 +65,9 @@ train-only: ## training alone on the data that exists (python -m drivelab.train)
 dagger: ## DAgger rounds with the privileged expert: offline round 0, then student rollouts (β), expert labels, retrain (python -m drivelab.dagger; SCALE=, EXPERIMENT=, ARGS=)
 	$(PY) -m drivelab.dagger scale=$(SCALE) $(if $(EXPERIMENT),experiment=$(EXPERIMENT),) $(ARGS)
 
-dagger-study: ## DAgger against offline imitation: TEX-Drive and the default model x 3 seeds, rounds 0..2, then the report (SCALE=small)
+dagger-study: ## DAgger against offline imitation: TEX-Drive and the default model x default/randomised traffic x 3 seeds, rounds 0..2, then the report (SCALE=small)
 	$(PY) -m drivelab.collect scale=$(SCALE)
+	$(PY) -m drivelab.collect scale=$(SCALE) +collect.randomize=declared data.root=data/expert-$(SCALE)-randomized
 	$(call references,dagger_study)
 	$(PY) -m drivelab.dagger --config-dir sweeps --config-name dagger_study scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/dagger_study.yaml --scale $(SCALE); exit $$status

@@ -23,3 +23,6 @@ dagger:
   seeds_per_round: 1000   # the offline (collect) or evaluation seeds (checked)
   plan_every: ${eval.plan_every}  # the student plans and the expert labels every 5 steps (2 Hz)
   max_steps: null         # cap on an episode's control steps (null: the scenario's time limit)
+  randomize: null         # randomised traffic (docs/randomize.md: declared | a fraction in (0, 1] |
+                          # {scenario: {key: [lo, hi]}}) for the student rollouts and the offline
+                          # data, then collected into <data.root>-randomized; null: default traffic

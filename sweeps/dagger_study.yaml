@@ -1,5 +1,6 @@
 # DAgger against offline imitation (docs/dagger.md): TEX-Drive and drivelab's default model,
-# 3 seeds each; every job is one DAgger run (python -m drivelab.dagger): round 0 = the offline
+# 3 seeds each, in default and in randomised traffic (dagger.randomize=declared: the offline
+# data and the rollouts, docs/randomize.md); every job is one DAgger run (python -m drivelab.dagger): round 0 = the offline
 # model, rounds 1..R = DAgger, each round's student trained from scratch on the same windows
 # budget (equal training windows by construction), its expert-labelled frames in result.json.
 #   make dagger-study SCALE=small        # = collect, references, the sweep, the report
@@ -23,10 +24,11 @@ dagger:
 
 hydra:
   sweep:
-    subdir: ${hydra:runtime.choices.experiment}/seed_${seed}
+    subdir: ${hydra:runtime.choices.experiment}/traffic_${dagger.randomize}/seed_${seed}
   sweeper:
     params:
       experiment: tex_drive,plain
+      dagger.randomize: null,declared   # default traffic | randomised (offline data and rollouts)
       seed: 0,1,2
 
 report:
@@ -39,19 +41,23 @@ report:
       out: results/dagger_study
       file: tex_drive
       label_columns: [data]
-      reference: {experiment: tex_drive}
+      reference: {experiment: tex_drive, select: {dagger.randomize: "null"}}
       rows:
-        - {experiment: tex_drive, label: "offline (round 0)", data: offline}
-        - {experiment: tex_drive, variant: round_1, label: "DAgger round 1", data: "DAgger round 1"}
-        - {experiment: tex_drive, variant: round_2, label: "DAgger round 2", data: "DAgger round 2"}
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, label: "offline", data: "offline (round 0)"}
+        - {experiment: tex_drive, select: {dagger.randomize: declared}, label: "offline + randomised traffic", data: "offline + randomised traffic"}
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, variant: round_1, label: "DAgger round 1", data: "DAgger round 1"}
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, variant: round_2, label: "DAgger round 2", data: "DAgger round 2"}
+        - {experiment: tex_drive, select: {dagger.randomize: declared}, variant: round_2, label: "DAgger + randomised traffic", data: "DAgger round 2 + randomised traffic"}
     plain:
       kind: ablation
       title: "DAgger against offline imitation, drivelab's default model (DS, SR %, Multi-Ability %; mean, std, 95% CI over seeds)"
       out: results/dagger_study
       file: plain
       label_columns: [data]
-      reference: {experiment: plain}
+      reference: {experiment: plain, select: {dagger.randomize: "null"}}
       rows:
-        - {experiment: plain, label: "offline (round 0)", data: offline}
-        - {experiment: plain, variant: round_1, label: "DAgger round 1", data: "DAgger round 1"}
-        - {experiment: plain, variant: round_2, label: "DAgger round 2", data: "DAgger round 2"}
+        - {experiment: plain, select: {dagger.randomize: "null"}, label: "offline", data: "offline (round 0)"}
+        - {experiment: plain, select: {dagger.randomize: declared}, label: "offline + randomised traffic", data: "offline + randomised traffic"}
+        - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_1, label: "DAgger round 1", data: "DAgger round 1"}
+        - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_2, label: "DAgger round 2", data: "DAgger round 2"}
+        - {experiment: plain, select: {dagger.randomize: declared}, variant: round_2, label: "DAgger + randomised traffic", data: "DAgger round 2 + randomised traffic"}

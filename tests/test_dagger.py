@@ -310,14 +310,17 @@ def test_bad_dagger_settings_exit_2_before_anything_runs(tmp_path, override, mat
     assert re.search(match, proc.stderr), proc.stderr[-2000:]
 
 
-@pytest.mark.slow  # ~4 min on 2 cores: two smoke DAgger runs of 3 rounds, then the report
+@pytest.mark.slow  # ~4 min on 2 cores: four smoke DAgger runs of 3 rounds, then the report
 def test_dagger_study_runs_and_reports_rounds_paired_with_offline(tmp_path):
     from drivelab.testing import REPO
 
     env = {"DRIVELAB_ROOT": str(tmp_path)}
     only = ["collect.scenarios=[cut_in]"]
-    proc = run_cli(["-m", "drivelab.collect", "scale=smoke", *only], cwd=tmp_path, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    for more in ([], ["+collect.randomize=declared", "data.root=data/expert-smoke-randomized"]):
+        proc = run_cli(
+            ["-m", "drivelab.collect", "scale=smoke", *only, *more], cwd=tmp_path, env=env
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
     proc = run_cli(
         [
             "-m",
@@ -339,7 +342,7 @@ def test_dagger_study_runs_and_reports_rounds_paired_with_offline(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     runs = tmp_path / "outputs" / "sweeps" / "dagger_study-smoke"
-    result = read_json(runs / "tex_drive" / "seed_0" / "result.json")
+    result = read_json(runs / "tex_drive" / "traffic_None" / "seed_0" / "result.json")
     assert set(result["variants"]) == {"round_1", "round_2"}
     assert [r["round"] for r in result["dagger"]] == [0, 1, 2]
     # every round trains from scratch on the same budget (windows_budget / batch size steps:
@@ -355,5 +358,11 @@ def test_dagger_study_runs_and_reports_rounds_paired_with_offline(tmp_path):
 
     for table in ("tex_drive", "plain"):
         df = pd.read_csv(tmp_path / "results" / "dagger_study" / f"{table}.csv")
-        assert list(df["data"]) == ["offline", "DAgger round 1", "DAgger round 2"]
+        assert list(df["data"]) == [
+            "offline (round 0)",
+            "offline + randomised traffic",
+            "DAgger round 1",
+            "DAgger round 2",
+            "DAgger round 2 + randomised traffic",
+        ]
         assert df["ds_mean"].notna().all()

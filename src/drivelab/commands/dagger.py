@@ -51,12 +51,15 @@ from drivelab.data.manifest import Manifest
 from drivelab.data.shards import read_meta, sha256_file, write_episode
 from drivelab.errors import CompositionError, DataError
 from drivelab.runs import config_hash, git_revision, read_json, run_status, write_json_atomic
+from drivelab.sim.randomize import resolve_randomize
 from drivelab.sim.record import StepRecorder
 from drivelab.sim.suite import SCENARIOS, suite_names
 
 log = logging.getLogger("drivelab.dagger")
 
 RETRAIN = ("finetune", "scratch")
+#: what ``dagger.randomize`` appends to ``data.root``: the offline data in randomised traffic
+RANDOMIZED_SUFFIX = "-randomized"
 #: the dagger node's keys (conf/dagger.yaml)
 DAGGER_KEYS = (
     "name",
@@ -71,6 +74,7 @@ DAGGER_KEYS = (
     "seeds_per_round",
     "plan_every",
     "max_steps",
+    "randomize",
 )
 #: dagger keys that do not change what a round produces (left out of its identity)
 NOT_ROUND_IDENTITY = ("name", "dir", "rounds")
@@ -162,6 +166,10 @@ def dagger_settings(cfg: DictConfig) -> dict[str, Any]:
         raise _problem("scenarios", unknown_s, f"unknown; the suite has {', '.join(SCENARIOS)}")
     node["scenarios"] = list(scenarios)
     node["betas"] = beta_schedule(node.get("beta"), rounds)
+    # randomised traffic (drivelab.sim.randomize): refused here if a scenario does not declare it
+    node["randomize"] = (
+        resolve_randomize(node.get("randomize"), node["scenarios"], "dagger.randomize") or None
+    )
     if "EpisodeSource" not in str(cfg.data.source.get("_target_", "")):
         raise CompositionError(
             f"DAgger aggregates expert datasets (data=expert: drivelab.data.episodes."
@@ -198,11 +206,18 @@ def _experiment() -> str:
 
 def base_config(cfg: DictConfig) -> DictConfig:
     """The train config of round 0: the job's config without the ``dagger`` node (so its
-    config hash is the offline pipeline run's)."""
+    config hash is the offline pipeline run's). With ``dagger.randomize``, the offline data
+    is collected in randomised traffic too (``collect.randomize``), into a dataset of its
+    own: ``<data.root>-randomized``."""
     base = OmegaConf.to_container(cfg, resolve=False)
     assert isinstance(base, dict)
-    base.pop("dagger", None)
-    return OmegaConf.create(base)
+    randomize = (base.pop("dagger", None) or {}).get("randomize")
+    out = OmegaConf.create(base)
+    if randomize is not None:
+        OmegaConf.update(out, "collect.randomize", randomize, force_add=True)
+        root = OmegaConf.select(cfg, "data.root")
+        OmegaConf.update(out, "data.root", f"{root}{RANDOMIZED_SUFFIX}")
+    return out
 
 
 def round_config(cfg: DictConfig, settings: dict[str, Any], run_dir: Path, r: int) -> DictConfig:
@@ -383,6 +398,7 @@ def collect_round(
         "horizon": int(rcfg.data.spec.horizon),
         "recorder": OmegaConf.to_container(rcfg.collect.recorder, resolve=True),
         "max_steps": settings.get("max_steps"),
+        "randomize": settings.get("randomize"),
     }
 
     def keep(job: tuple[str, int], record: dict[str, Any]) -> None:

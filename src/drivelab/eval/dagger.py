@@ -27,6 +27,7 @@ from drivelab.errors import DrivelabError
 from drivelab.eval.agent import ModelAgent
 from drivelab.eval.rollout import build_agent
 from drivelab.sim.expert import make_expert
+from drivelab.sim.randomize import randomized_config
 from drivelab.sim.record import StepRecorder, sensor_recorder
 from drivelab.sim.relabel import Labeller
 from drivelab.sim.suite import SCENARIOS, make_env
@@ -72,12 +73,14 @@ def run_dagger_episode(
     """Drive one β-mixed episode and label its plan steps (runs in a worker).
 
     ``settings``: ``ckpt`` (the student), ``controller``, ``plan_every``, ``beta``,
-    ``round``, ``horizon``, ``recorder`` (collect.recorder) and ``env_config`` (scenario ->
-    highway-env config, e.g. collect.randomize's per-episode ranges, or None)."""
+    ``round``, ``horizon``, ``recorder`` (collect.recorder), ``max_steps`` and ``randomize``
+    (resolved ``dagger.randomize`` ranges, :func:`drivelab.sim.randomize.resolve_randomize`;
+    None: the scenarios' default traffic)."""
     started = time.perf_counter()
     plan_every = int(settings["plan_every"])
     beta = float(settings["beta"])
-    config = (settings.get("env_config") or {}).get(scenario)
+    # randomised traffic (dagger.randomize): the episode's own env config, as collection's
+    config = randomized_config(scenario, settings.get("randomize"), int(seed))
     env = make_env(scenario, config=config)
     try:
         env.reset(seed=int(seed))
@@ -155,4 +158,6 @@ def run_dagger_episode(
         "sim_cpu_s": round(sim_cpu, 4),
         "wall_time_s": round(time.perf_counter() - started, 3),
     }
+    if config:
+        meta["randomized"] = config
     return arrays, meta
