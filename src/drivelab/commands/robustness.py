@@ -104,13 +104,13 @@ def _offer(directory: Path) -> str:
     )
 
 
-
 def _shown(path: Path) -> str:
     """A shift file as results record it: relative to the checkout's root for drivelab's own
     shifts (conf/robustness/dense.yaml), so a committed table names no machine's paths."""
     resolved = path.resolve()
     root = CONF_DIR.parent.resolve()
     return str(resolved.relative_to(root)) if resolved.is_relative_to(root) else str(path)
+
 
 def load_shift(name: str, directory: Path = SHIFTS_DIR) -> Shift:
     """The shift ``name`` (a file of ``directory`` by stem, or a path ending in .yaml),
