@@ -168,6 +168,18 @@ OPTIONAL_STEP_FIELDS: dict[str, tuple[str, str]] = {
     "labelled": ("[T] True at the steps the expert labelled (every plan step)", "bool"),
     "expert_driven": ("[T] True where the executed action was the expert's (β)", "bool"),
 }
+#: what a shard's ``outcome`` keeps of a scenario's ``info["drivelab"]`` at the episode's end
+#: (collection and DAgger rollouts alike)
+OUTCOME_KEYS = (
+    "success",
+    "crashed",
+    "hit_static",
+    "timed_out",
+    "route_completion",
+    "red_light",
+    "speeding_steps",
+    "off_road_steps",
+)
 #: the stored-label fields of a DAgger shard (OPTIONAL_STEP_FIELDS): present together
 LABEL_FIELDS = ("label_waypoints", "label_mask", "labelled", "expert_driven")
 #: the sensors a dataset can record (``collect.sensors``) and the model can see

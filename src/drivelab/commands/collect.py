@@ -91,7 +91,7 @@ from drivelab.data.manifest import (
 from drivelab.data.shards import sha256_file, write_episode
 from drivelab.errors import DataError, DrivelabError
 from drivelab.runs import hold_dir
-from drivelab.schema import DEFAULT_SENSORS
+from drivelab.schema import DEFAULT_SENSORS, OUTCOME_KEYS
 from drivelab.sim.noise import ActionNoise
 from drivelab.sim.randomize import randomized_config, resolve_randomize
 from drivelab.sim.record import (
@@ -262,19 +262,7 @@ def run_episode(scenario: str, seed: int, settings: dict[str, Any]) -> tuple[dic
     finally:
         env.close()
     arrays = {key: np.stack([s[key] for s in steps]) for key in steps[0]}
-    outcome = {
-        k: status.get(k)
-        for k in (
-            "success",
-            "crashed",
-            "hit_static",
-            "timed_out",
-            "route_completion",
-            "red_light",
-            "speeding_steps",
-            "off_road_steps",
-        )
-    }
+    outcome = {k: status.get(k) for k in OUTCOME_KEYS}
     meta = {
         "episode_id": episode_id(scenario, seed),
         "scenario": scenario,

@@ -26,23 +26,12 @@ import numpy as np
 from drivelab.errors import DrivelabError
 from drivelab.eval.agent import ModelAgent
 from drivelab.eval.rollout import build_agent
+from drivelab.schema import OUTCOME_KEYS
 from drivelab.sim.expert import make_expert
 from drivelab.sim.randomize import randomized_config
 from drivelab.sim.record import StepRecorder, sensor_recorder
 from drivelab.sim.relabel import Labeller
 from drivelab.sim.suite import SCENARIOS, make_env
-
-#: what an episode's outcome keeps of the scenario's ``info["drivelab"]`` (collect's keys)
-OUTCOME_KEYS = (
-    "success",
-    "crashed",
-    "hit_static",
-    "timed_out",
-    "route_completion",
-    "red_light",
-    "speeding_steps",
-    "off_road_steps",
-)
 
 
 def segment_draws(seed: int, round_index: int, segments: int, beta: float) -> np.ndarray:
