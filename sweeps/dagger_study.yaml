@@ -41,6 +41,9 @@ report:
       out: results/dagger_study
       file: tex_drive
       label_columns: [data]
+      metrics:  # what trained the row's students (result.json): at equal windows, the labels differ
+        - {column: expert_labelled_frames, path: labelled_frames}
+        - {column: train_windows, path: train_windows}
       reference: {experiment: tex_drive, select: {dagger.randomize: "null"}}
       rows:
         - {experiment: tex_drive, select: {dagger.randomize: "null"}, label: "offline", data: "offline (round 0)"}
@@ -54,6 +57,9 @@ report:
       out: results/dagger_study
       file: plain
       label_columns: [data]
+      metrics:  # what trained the row's students (result.json): at equal windows, the labels differ
+        - {column: expert_labelled_frames, path: labelled_frames}
+        - {column: train_windows, path: train_windows}
       reference: {experiment: plain, select: {dagger.randomize: "null"}}
       rows:
         - {experiment: plain, select: {dagger.randomize: "null"}, label: "offline", data: "offline (round 0)"}
@@ -61,3 +67,27 @@ report:
         - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_1, label: "DAgger round 1", data: "DAgger round 1"}
         - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_2, label: "DAgger round 2", data: "DAgger round 2"}
         - {experiment: plain, select: {dagger.randomize: declared}, variant: round_2, label: "DAgger + randomised traffic", data: "DAgger round 2 + randomised traffic"}
+    tex_drive_abilities:
+      kind: abilities
+      title: "DAgger against offline imitation, TEX-Drive: success rate per ability (%) and their mean"
+      out: results/dagger_study
+      file: tex_drive_abilities
+      label_columns: [data]
+      rows:
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, data: "offline (round 0)"}
+        - {experiment: tex_drive, select: {dagger.randomize: declared}, data: "offline + randomised traffic"}
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, variant: round_1, data: "DAgger round 1"}
+        - {experiment: tex_drive, select: {dagger.randomize: "null"}, variant: round_2, data: "DAgger round 2"}
+        - {experiment: tex_drive, select: {dagger.randomize: declared}, variant: round_2, data: "DAgger round 2 + randomised traffic"}
+    plain_abilities:
+      kind: abilities
+      title: "DAgger against offline imitation, drivelab's default model: success rate per ability (%) and their mean"
+      out: results/dagger_study
+      file: plain_abilities
+      label_columns: [data]
+      rows:
+        - {experiment: plain, select: {dagger.randomize: "null"}, data: "offline (round 0)"}
+        - {experiment: plain, select: {dagger.randomize: declared}, data: "offline + randomised traffic"}
+        - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_1, data: "DAgger round 1"}
+        - {experiment: plain, select: {dagger.randomize: "null"}, variant: round_2, data: "DAgger round 2"}
+        - {experiment: plain, select: {dagger.randomize: declared}, variant: round_2, data: "DAgger round 2 + randomised traffic"}

@@ -366,3 +366,8 @@ def test_dagger_study_runs_and_reports_rounds_paired_with_offline(tmp_path):
             "DAgger round 2 + randomised traffic",
         ]
         assert df["ds_mean"].notna().all()
+        # rounds add expert-labelled frames at equal training windows
+        frames = df["expert_labelled_frames_mean"]
+        assert frames[3] > frames[2] > frames[0] and df["train_windows_mean"].notna().all()
+        abilities = pd.read_csv(tmp_path / "results" / "dagger_study" / f"{table}_abilities.csv")
+        assert len(abilities) == 5 and abilities["emergency_brake"].notna().all()

@@ -536,12 +536,15 @@ def write_result(
     from drivelab.commands.pipeline import study_coordinates
     from drivelab.commands.report import episode_records
 
-    def evaluation(report: dict[str, Any]) -> dict[str, Any]:
+    def evaluation(report: dict[str, Any], row: dict[str, Any]) -> dict[str, Any]:
         return {
             "overall": report.get("overall", {}),
             "per_ability": report.get("per_ability", {}),
             "per_scenario": report.get("per_scenario", {}),
             "episodes": episode_records(report.get("episodes") or []),
+            # what trained the round's student (a study's `metrics:` columns)
+            "labelled_frames": row.get("labelled_frames_total"),
+            "train_windows": row.get("train_windows_total"),
         }
 
     try:
@@ -554,8 +557,8 @@ def write_result(
         "scale": str(base.get("scale_name", "")),
         "temporal": str(base.model.temporal.name),
         "planner": str(base.model.planner.name),
-        **evaluation(reports[0]),
-        "variants": {f"round_{r}": evaluation(rep) for r, rep in enumerate(reports) if r},
+        **evaluation(reports[0], rows[0]),
+        "variants": {f"round_{r}": evaluation(rep, rows[r]) for r, rep in enumerate(reports) if r},
         "dagger": rows,
         "config_hash": config_hash(base),
         "result_hash": result_hash(base),
