@@ -42,6 +42,9 @@ WITHOUT_RECORDS = {
     # a command's own output, not a study's report: python -m drivelab.robustness agent=expert
     # scale=small episodes=3 (docs/robustness.md), its robustness.json committed beside it
     "robustness/expert-small-3ep": "a drivelab.robustness run, no study jobs",
+    # python -m drivelab.dagger experiment=tex_drive scale=small dagger.rounds=3
+    # dagger.episodes_per_scenario=8 (docs/dagger.md): the run's own dagger.{csv,md,json,png}
+    "dagger/small-tex_drive-seed0": "a drivelab.dagger run, no study jobs",
     # the 3-seed TEX-Drive study (code of d47de16 and before, another machine), kept beside
     # the 5-seed rerun that superseded it where it re-ran (tex_table4/, docs/results.md §3)
     "tex_table2_3seeds/table": "made before job records; runs gone",
