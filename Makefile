@@ -19,6 +19,9 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # jobs, so more workers than cores only oversubscribe). worksteal: a worker that is done
 # takes tests queued for the other (the suite's longest tests are minutes; static
 # distributions left one core idle at the end). --durations: the slowest tests end the log.
+# Each worker, and each command it starts, runs torch on one thread (drivelab.testing), and
+# tests run a command in the worker itself (the run_here fixture) unless the test is about
+# the process: a fresh interpreter spends 5-9 s importing torch and Lightning.
 # A single test (python -m pytest path::test) runs in one process: no -n in addopts.
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); echo $$(( n < 4 ? n : 4 )))
 PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25

@@ -104,11 +104,11 @@ def _one_paragraph(proc: subprocess.CompletedProcess, error: str) -> str:
     return lines[0]
 
 
-def test_a_zero_byte_last_ckpt_stops_a_resume_with_one_paragraph(tmp_path):
+def test_a_zero_byte_last_ckpt_stops_a_resume_with_one_paragraph(tmp_path, run_here):
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "last.ckpt").write_bytes(b"")
-    proc = run_cli(
+    proc = run_here(
         ["-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
          f"hydra.run.dir={run}"],
         cwd=tmp_path,
@@ -119,9 +119,9 @@ def test_a_zero_byte_last_ckpt_stops_a_resume_with_one_paragraph(tmp_path):
     assert not (run / "metrics.json").exists()
 
 
-def test_a_checkpoint_path_that_is_a_directory_says_so(tmp_path):
+def test_a_checkpoint_path_that_is_a_directory_says_so(tmp_path, run_here):
     (tmp_path / "ckptdir").mkdir()
-    proc = run_cli(
+    proc = run_here(
         ["-m", "drivelab.evaluate", "scale=smoke", "agent=checkpoint",
          f"ckpt={tmp_path / 'ckptdir'}", f"hydra.run.dir={tmp_path / 'eval'}"],
         cwd=tmp_path,
@@ -219,20 +219,20 @@ def test_read_yaml_names_file_and_line(tmp_path):
         read_yaml(tmp_path / "list.yaml")
 
 
-def test_report_on_a_broken_study_file_is_one_paragraph(tmp_path):
+def test_report_on_a_broken_study_file_is_one_paragraph(tmp_path, run_here):
     path = tmp_path / "broken.yaml"
     path.write_text(BROKEN_YAML)
-    proc = run_cli(["-m", "drivelab.report", str(path)], cwd=tmp_path)
+    proc = run_here(["-m", "drivelab.report", str(path)], cwd=tmp_path)
     line = _one_paragraph(proc, "ConfigFileError")
     assert f"{path} is not valid YAML, line 4, column 6" in line
 
 
-def test_a_config_name_with_a_yaml_error_is_one_paragraph(tmp_path):
+def test_a_config_name_with_a_yaml_error_is_one_paragraph(tmp_path, run_here):
     (tmp_path / "cfg").mkdir()
     (tmp_path / "cfg" / "broken.yaml").write_text(
         "defaults:\n  - train\n  - _self_\nseed: [1\nfoo: bar\n"
     )
-    proc = run_cli(
+    proc = run_here(
         ["-m", "drivelab.pipeline", "--config-dir", str(tmp_path / "cfg"),
          "--config-name", "broken", f"hydra.run.dir={tmp_path / 'run'}"],
         cwd=tmp_path,
@@ -276,9 +276,9 @@ def test_a_zero_loss_weight_switches_it_off():
     assert build_losses([{"name": "waypoint_l1", "weight": 0}]).weights == [0.0]
 
 
-def test_a_negative_loss_weight_stops_training_before_it_starts(tmp_path):
+def test_a_negative_loss_weight_stops_training_before_it_starts(tmp_path, run_here):
     run = tmp_path / "run"
-    proc = run_cli(
+    proc = run_here(
         ["-m", "drivelab.train", "scale=smoke", "data=synthetic", "logger=csv",
          "model.losses=[{name:waypoint_l1,weight:-1.0}]", f"hydra.run.dir={run}"],
         cwd=tmp_path,
@@ -371,14 +371,14 @@ def _snapshot(d: Path) -> dict[str, tuple[int, int]]:
     }
 
 
-def test_a_second_train_on_a_live_run_dir_refuses_naming_the_holder(tmp_path):
+def test_a_second_train_on_a_live_run_dir_refuses_naming_the_holder(tmp_path, run_here):
     run = tmp_path / "run"
     run.mkdir()
     (run / "status.json").write_text('{"status": "running"}')  # the first run's files
     holder = _holder(run)
     try:
         before = _snapshot(run)
-        proc = run_cli(
+        proc = run_here(
             ["-m", "drivelab.train", "scale=smoke", "data=synthetic", "seed=3",
              "trainer.max_epochs=8", f"hydra.run.dir={run}"],
             cwd=tmp_path,
@@ -430,11 +430,11 @@ def test_a_requeued_slurm_job_waits_for_its_earlier_process(tmp_path, monkeypatc
         holder.wait()
 
 
-def test_a_second_collector_into_one_dataset_refuses(tmp_path):
+def test_a_second_collector_into_one_dataset_refuses(tmp_path, run_here):
     root = tmp_path / "data"
     holder = _holder(root, name="manifest")
     try:
-        proc = run_cli(
+        proc = run_here(
             ["-m", "drivelab.collect", "scale=smoke", f"data.root={root}",
              "collect.scenarios=[cut_in]", "collect.episodes_per_scenario=1",
              f"hydra.run.dir={tmp_path / 'collect'}"],

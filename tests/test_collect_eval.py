@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,13 +11,19 @@ from pathlib import Path
 
 import pytest
 
+from drivelab.testing import session_dir
+
 from conftest import read_json, run_cli
 
 SCENARIOS = "collect.scenarios=[overtake,hard_brake]"
 
 
-def collect(root: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return run_cli(
+def collect(
+    root: Path, *extra: str, timeout: float = 600, run=run_cli
+) -> subprocess.CompletedProcess:
+    """``python -m drivelab.collect`` of the module's scenarios into ``root``, by ``run``
+    (a fresh interpreter unless given ``run_here``)."""
+    return run(
         [
             "-m",
             "drivelab.collect",
@@ -41,9 +48,16 @@ def manifest(root: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
+    """A collected smoke dataset (2 episodes of each scenario), collected once per session
+    (``session_dir``: the xdist workers share it) and copied for this module's worker,
+    whose tests change it."""
+
+    def build(folder: Path) -> None:
+        proc = collect(folder, "workers=2")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+
     root = tmp_path_factory.mktemp("collect")
-    proc = collect(root, "workers=2")
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    shutil.copytree(session_dir(tmp_path_factory, "collect-eval", build), root, dirs_exist_ok=True)
     return root
 
 
@@ -58,21 +72,21 @@ def test_collection_writes_every_planned_episode_with_checksums(dataset):
         assert rec["split"] in ("train", "val")
 
 
-def test_rerun_collects_nothing_new(dataset):
+def test_rerun_collects_nothing_new(dataset, run_here):
     before = manifest(dataset)
-    proc = collect(dataset, "workers=1")
+    proc = collect(dataset, "workers=1", run=run_here)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "0 to collect" in proc.stderr + proc.stdout
     assert manifest(dataset)["episodes"] == before["episodes"]
 
 
-def test_corrupt_shard_is_named_and_collected_again(dataset):
+def test_corrupt_shard_is_named_and_collected_again(dataset, run_here):
     m = manifest(dataset)
     rec = m["episodes"]["overtake-00001"]
     shard = dataset / "data" / "expert-smoke" / rec["shard"]
     data = shard.read_bytes()
     shard.write_bytes(data[: len(data) // 3])
-    proc = collect(dataset, "workers=1")
+    proc = collect(dataset, "workers=1", run=run_here)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = proc.stderr + proc.stdout
     assert "1 to collect" in out
@@ -83,11 +97,9 @@ def test_corrupt_shard_is_named_and_collected_again(dataset):
     verify_shard(shard, new["sha256"], size=new["size"], length=new["length"])
 
 
-def test_killed_collection_resumes_without_duplicates(dataset, tmp_path):
+def test_killed_collection_resumes_without_duplicates(dataset, tmp_path, run_here):
     """The module's dataset (2 episodes per scenario) grown to 3 per scenario by a collection
     SIGKILLed after its first new episode; the same command again adds only the rest."""
-    import shutil
-
     root = tmp_path / "root"
     shutil.copytree(dataset / "data", root / "data")
     before = set(manifest(root)["episodes"])
@@ -118,7 +130,7 @@ def test_killed_collection_resumes_without_duplicates(dataset, tmp_path):
     proc.wait()
     done_before = set(manifest(root)["episodes"])
     assert before < done_before and len(done_before) < 6
-    again = run_cli(args[1:], cwd=root, timeout=600)
+    again = run_here(args[1:], cwd=root)  # the resume in this process
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"{6 - len(done_before)} to collect" in again.stderr + again.stdout
     after = manifest(root)["episodes"]
@@ -129,7 +141,7 @@ def test_killed_collection_resumes_without_duplicates(dataset, tmp_path):
     assert len(shards) == 6  # no duplicate, no orphan temp file counted as a shard
 
 
-def test_train_on_collected_data_then_evaluate_the_checkpoint(dataset, tmp_path):
+def test_train_on_collected_data_then_evaluate_the_checkpoint(dataset, tmp_path, run_here):
     run_dir = tmp_path / "train"
     proc = run_cli(
         [
@@ -146,7 +158,7 @@ def test_train_on_collected_data_then_evaluate_the_checkpoint(dataset, tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     metrics = read_json(run_dir / "metrics.json")
     assert "expert data" in metrics["data"] and metrics["val/ade"] > 0
-    ev = run_cli(
+    ev = run_here(
         [
             "-m",
             "drivelab.evaluate",

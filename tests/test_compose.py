@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ from drivelab.data.datamodule import DrivingDataModule
 from drivelab.data.synthetic import SyntheticSource
 from drivelab.errors import CompositionError, DataError, DrivelabError, UnknownPluginError
 from drivelab.model import DrivingModel, LossSet, build_losses, build_model
+from drivelab.testing import train
 
 W = 16  # every width in these tiny models
 SPEC = DataSpec(image_channels=3, image_size=(32, 32), ego_dim=5, goal_dim=5, horizon=4, history=2)
@@ -411,25 +411,9 @@ def test_errors_are_drivelab_errors():
 # --------------------------------------------------------------------------- CLI
 
 
-def _train(tmp_path: Path, *overrides: str) -> tuple[subprocess.CompletedProcess, Path]:
+def _train(tmp_path: Path, run, *overrides: str) -> tuple[subprocess.CompletedProcess, Path]:
     run_dir = tmp_path / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "drivelab.train",
-            "scale=smoke",
-            "data=synthetic",
-            "logger=csv",
-            *overrides,
-            f"hydra.run.dir={run_dir}",
-        ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    return proc, run_dir
+    return train(run_dir, *overrides, cwd=tmp_path, run=run), run_dir
 
 
 def _first_line(text: str) -> str:
@@ -452,8 +436,8 @@ def _first_line(text: str) -> str:
     ],
     ids=["unknown-plugin", "width-mismatch"],
 )
-def test_cli_config_error(tmp_path, override, error, needle):
-    proc, run_dir = _train(tmp_path, override, "model.width=32")
+def test_cli_config_error(tmp_path, override, error, needle, run_here):
+    proc, run_dir = _train(tmp_path, run_here, override, "model.width=32")
     assert proc.returncode == 2, proc.stderr[-3000:]
     first = _first_line(proc.stderr)
     assert first.startswith(f"drivelab: {error}"), proc.stderr[-3000:]

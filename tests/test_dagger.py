@@ -222,8 +222,8 @@ def test_extra_roots_aggregate_and_are_checked(student, tmp_path):
         EpisodeSource(root, spec, extra_roots=[root])
 
 
-def _dagger(root: Path, *extra: str, timeout: float = 900):
-    return run_cli(
+def _dagger(root: Path, *extra: str, timeout: float = 900, run=run_cli):
+    return run(
         [
             "-m",
             "drivelab.dagger",
@@ -301,8 +301,8 @@ def test_dagger_resumes_redoes_only_what_is_missing_and_refuses_another_config(d
         ("dagger.first_seed=100000", "overlap eval"),
     ],
 )
-def test_bad_dagger_settings_exit_2_before_anything_runs(tmp_path, override, match):
-    proc = _dagger(tmp_path, override, timeout=120)
+def test_bad_dagger_settings_exit_2_before_anything_runs(tmp_path, override, match, run_here):
+    proc = _dagger(tmp_path, override, timeout=120, run=run_here)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert not (tmp_path / "data").exists() and not (tmp_path / "outputs" / "dagger").exists()
     import re

@@ -6,7 +6,7 @@ import pytest
 
 from drivelab.errors import DrivelabError
 
-from conftest import read_json, run_cli
+from conftest import read_json
 
 SEED = 100_000
 #: the cut-in starts 60 m ahead and only slows to the ego's speed: constant velocity, which
@@ -309,8 +309,8 @@ EVAL = [
 ]
 
 
-def test_cli_records_the_overrides_in_eval_json(tmp_path):
-    proc = run_cli(
+def test_cli_records_the_overrides_in_eval_json(tmp_path, run_here):
+    proc = run_here(
         [
             *EVAL,
             "eval.env_overrides.cut_in.cut_gap=[60.0,60.0]",
@@ -327,8 +327,8 @@ def test_cli_records_the_overrides_in_eval_json(tmp_path):
     assert report["overall"]["success_rate"] == 1.0  # the easy cut-in, not the default one
 
 
-def test_cli_rejects_an_unknown_key_with_status_2(tmp_path):
-    proc = run_cli(
+def test_cli_rejects_an_unknown_key_with_status_2(tmp_path, run_here):
+    proc = run_here(
         [
             *EVAL,
             "eval.env_overrides.cut_in.cut_gapp=[2.0,6.0]",

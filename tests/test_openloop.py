@@ -250,7 +250,7 @@ def test_openloop_cli_writes_the_documented_json(tmp_path):
     assert "Avg. L2" in proc.stderr
 
 
-def test_openloop_errors_say_what_to_do(tmp_path):
+def test_openloop_errors_say_what_to_do(tmp_path, run_here):
     from drivelab.commands.openloop import build_module, val_windows
     from drivelab.config import compose
 
@@ -278,7 +278,7 @@ def test_openloop_errors_say_what_to_do(tmp_path):
     with pytest.raises(DataError, match="no val windows"):
         val_windows(cfg, asdict(module.spec))
     # through the CLI: one paragraph, exit status 2
-    proc = run_cli(
+    proc = run_here(
         [
             "-m",
             "drivelab.openloop",

@@ -21,7 +21,7 @@ from drivelab.sim.randomize import (
 from drivelab.sim.spec import ScenarioSpec
 from drivelab.sim.suite import SCENARIOS, default_config, make_env, suite_names
 
-from conftest import REPO, run_cli
+from conftest import REPO
 
 # --------------------------------------------------------------------------- declarations
 
@@ -238,8 +238,8 @@ def test_low_expert_success_is_reported(caplog):
     print_summary({**summary, **report})  # the table renders the randomised columns
 
 
-def test_cli_refuses_an_undeclared_key_with_exit_2(tmp_path):
-    proc = run_cli(
+def test_cli_refuses_an_undeclared_key_with_exit_2(tmp_path, run_here):
+    proc = run_here(
         [
             "-m",
             "drivelab.collect",

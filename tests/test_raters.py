@@ -14,7 +14,7 @@ import pytest
 
 from drivelab.errors import DataError
 
-from conftest import read_json, run_cli
+from conftest import read_json
 
 #: overtake seeds 1 and 2 are val at smoke's val_fraction (0.34), seed 0 is train
 OVERRIDES = [
@@ -221,9 +221,9 @@ def test_openloop_without_references_reports_null_and_can_build_them(dataset, tm
     assert again["overall"] == out["overall"]
 
 
-def test_openloop_cli_reports_the_trust_region_score(dataset, tmp_path):
+def test_openloop_cli_reports_the_trust_region_score(dataset, tmp_path, run_here):
     root = data_root(dataset)
-    proc = run_cli(
+    proc = run_here(
         [
             "-m",
             "drivelab.openloop",

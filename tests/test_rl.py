@@ -18,7 +18,7 @@ from drivelab.rl.envs import DrivingEnv
 from drivelab.rl.observation import StateBuilder
 from drivelab.schema import NEIGHBOUR_SCALE, TRACK_IN, TRACK_STEPS
 from drivelab.sim.suite import make_env
-from drivelab.testing import cli_runner
+from drivelab.testing import cli_runner, run_cli
 
 SMOKE = ("scale=smoke", "logger=csv", "env.scenarios=[overtake]", "workers=1")
 KINEMATICS = {"name": "kinematics", "neighbours": 4, "predictions": False, "hidden": 0}
@@ -153,12 +153,13 @@ def test_cli_errors_before_training(tmp_path, monkeypatch, capfd, override, mess
 # --------------------------------------------------------------------------- end to end
 
 
-def rl(run_dir: Path, *args: str, **kw) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "drivelab.rl", *SMOKE, f"hydra.run.dir={run_dir}", *args]
-    return subprocess.run(cmd, cwd=run_dir.parent, capture_output=True, text=True, **kw)
+def rl(run_dir: Path, *args: str, run=run_cli) -> subprocess.CompletedProcess:
+    """``python -m drivelab.rl`` at smoke in ``run_dir``, by ``run`` (a fresh interpreter
+    unless given ``run_here``)."""
+    return run(["-m", "drivelab.rl", *SMOKE, f"hydra.run.dir={run_dir}", *args], run_dir.parent)
 
 
-def test_smoke_run_trains_checkpoints_and_drives_through_the_evaluator(tmp_path):
+def test_smoke_run_trains_checkpoints_and_drives_through_the_evaluator(tmp_path, run_here):
     run_dir = tmp_path / "run"
     proc = rl(run_dir, "eval.episodes_per_scenario=1")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -189,11 +190,11 @@ def test_smoke_run_trains_checkpoints_and_drives_through_the_evaluator(tmp_path)
     assert again["overall"]["avg_reward"] == pytest.approx(report["overall"]["avg_reward"])
 
     # a finished run started again is skipped, not retrained
-    proc = rl(run_dir, "eval.episodes_per_scenario=1")
+    proc = rl(run_dir, "eval.episodes_per_scenario=1", run=run_here)
     assert proc.returncode == 0 and "skipping" in proc.stdout + proc.stderr
 
 
-def test_sigkilled_run_resumes_with_its_replay(tmp_path):
+def test_sigkilled_run_resumes_with_its_replay(tmp_path, run_here):
     run_dir = tmp_path / "run"
     args = ("rl.env_steps=720", "evaluate=false", "rl.steps_per_epoch=30")
     cmd = [sys.executable, "-m", "drivelab.rl", *SMOKE, f"hydra.run.dir={run_dir}", *args]
@@ -216,7 +217,7 @@ def test_sigkilled_run_resumes_with_its_replay(tmp_path):
     stored = torch.load(replay, weights_only=True)["size"]
     assert 0 < killed_at < 720 and stored == killed_at
     assert not (run_dir / "metrics.json").exists()
-    proc = rl(run_dir, *args)
+    proc = rl(run_dir, *args, run=run_here)  # the resume in this process
     assert proc.returncode == 0, proc.stderr[-3000:]
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["resumed"] and metrics["env_steps"] == 720

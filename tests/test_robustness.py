@@ -261,7 +261,7 @@ def test_smoke_run_writes_the_tables_with_paired_gaps(smoke_run):
     assert "Traceback" not in proc.stderr
 
 
-def test_a_second_run_skips_finished_evaluations_and_redoes_a_corrupt_one(smoke_run):
+def test_a_second_run_skips_finished_evaluations_and_redoes_a_corrupt_one(smoke_run, run_here):
     root, _ = smoke_run
     out = root / "run"
     corrupt = out / "constant_velocity" / "dense" / "eval.json"
@@ -273,7 +273,7 @@ def test_a_second_run_skips_finished_evaluations_and_redoes_a_corrupt_one(smoke_
     assert len(kept) == 6
     for cached in (root / "data" / "references").glob("*.json"):  # the expert drives again
         cached.unlink()
-    proc = run_cli(
+    proc = run_here(
         [*SMOKE, f"paths.root_dir={root}", f"hydra.run.dir={root}/run"], cwd=root, timeout=300
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -369,14 +369,14 @@ def test_a_missing_or_invalid_checkpoint_is_a_drivelab_error(tmp_path):
         (["agent=checkpoint", "ckpt=NONE"], "does not exist"),
     ],
 )
-def test_the_command_exits_2_before_any_episode(tmp_path, args, expected):
+def test_the_command_exits_2_before_any_episode(tmp_path, args, expected, run_here):
     shift = tmp_path / "typo.yaml"
     shift.write_text("env_overrides:\n  cut_in:\n    cut_gapp: [1.0, 2.0]\n")
     args = [
         f"shifts=[dense,{shift}]" if a == "SHIFT_FILE" else a.replace("NONE", str(tmp_path / "x"))
         for a in args
     ]
-    proc = run_cli(
+    proc = run_here(
         [*SMOKE, *args, f"paths.root_dir={tmp_path}", f"hydra.run.dir={tmp_path}/run"],
         cwd=tmp_path,
         timeout=120,

@@ -78,7 +78,7 @@ def test_another_seed_gives_other_numbers(smoke_run, tmp_path):
     assert a["val/loss"] != b["val/loss"] and a["config_hash"] != b["config_hash"]
 
 
-def test_truncated_checkpoint_is_named_and_nothing_is_lost(smoke_run, tmp_path):
+def test_truncated_checkpoint_is_named_and_nothing_is_lost(smoke_run, tmp_path, run_here):
     run_dir = tmp_path / "run"
     shutil.copytree(smoke_run, run_dir)
     last = run_dir / "checkpoints" / "last.ckpt"
@@ -86,7 +86,7 @@ def test_truncated_checkpoint_is_named_and_nothing_is_lost(smoke_run, tmp_path):
     last.write_bytes(data[: len(data) // 2])
     with pytest.raises(DataError, match="truncated, corrupt"):
         load_checkpoint(last)
-    proc = train(run_dir)
+    proc = train(run_dir, run=run_here)
     assert proc.returncode == 2
     assert "last.ckpt" in proc.stderr and "truncated" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -105,10 +105,10 @@ def test_rerun_in_a_finished_run_dir_resumes_and_keeps_the_numbers(smoke_run, tm
         assert a[key] == pytest.approx(b[key], rel=1e-6), key
 
 
-def test_other_config_in_the_same_run_dir_is_refused(smoke_run, tmp_path):
+def test_other_config_in_the_same_run_dir_is_refused(smoke_run, tmp_path, run_here):
     run_dir = tmp_path / "run"
     shutil.copytree(smoke_run, run_dir)
-    proc = train(run_dir, "model.optimizer.lr=0.01")
+    proc = train(run_dir, "model.optimizer.lr=0.01", run=run_here)
     assert proc.returncode == 2
     assert "different config" in proc.stderr and "resume=false" in proc.stderr
     assert read_json(run_dir / "metrics.json") == read_json(smoke_run / "metrics.json")
@@ -118,7 +118,7 @@ def test_other_config_in_the_same_run_dir_is_refused(smoke_run, tmp_path):
 SHORT_EPOCHS = ("data.source.train_windows=32", "data.source.val_windows=16")
 
 
-def test_killed_run_resumes_from_last_checkpoint(tmp_path):
+def test_killed_run_resumes_from_last_checkpoint(tmp_path, run_here):
     run_dir = tmp_path / "run"
     args = [
         sys.executable,
@@ -147,7 +147,8 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     assert not (run_dir / "metrics.json").exists()
     assert read_json(run_dir / "status.json")["status"] == "running"
     killed_at = torch.load(last, weights_only=True)["epoch"]
-    done = train(run_dir, "trainer.max_epochs=40", "torch_threads=1", *SHORT_EPOCHS)
+    # the kill is a real process's; the resume runs here (no interpreter start to pay for)
+    done = train(run_dir, "trainer.max_epochs=40", "torch_threads=1", *SHORT_EPOCHS, run=run_here)
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = read_json(run_dir / "metrics.json")
     assert metrics["resumed"] and metrics["epochs"] == 40 and killed_at < 40

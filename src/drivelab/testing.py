@@ -18,6 +18,7 @@ marked ``installs`` (a real pip install into the environment the workers share) 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import logging
 import os
@@ -48,9 +49,20 @@ def offline() -> None:
 
 def pytest_configure(config: Any) -> None:
     """pytest hook: the session runs offline (drivelab's and the plugins' tests alike); the
-    ``installs`` marker."""
+    ``installs`` marker; in a pytest-xdist worker, :func:`one_thread_per_worker`."""
     offline()
     config.addinivalue_line("markers", f"{INSTALLS}: {_INSTALLS_DOC}")
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        one_thread_per_worker()
+
+
+def one_thread_per_worker() -> None:
+    """One torch (OpenMP) thread in this pytest-xdist worker and in the commands it starts:
+    the tiers run one worker per core, so a worker's second thread only spins against the
+    other workers (OpenMP's busy-wait). A test that sets its own thread count still does."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "torch" in sys.modules:  # imported already: its pool is sized, resize it
+        sys.modules["torch"].set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 #: the marker of a test that pip-installs into this environment (and uninstalls after)
@@ -104,9 +116,14 @@ def run_report(sweep: Path, runs: Path, root: Path) -> subprocess.CompletedProce
 
 
 def train(
-    run_dir: Path, *overrides: str, cwd: Path | None = None, timeout: float = 300
+    run_dir: Path,
+    *overrides: str,
+    cwd: Path | None = None,
+    timeout: float = 300,
+    run: Callable[..., subprocess.CompletedProcess] | None = None,
 ) -> subprocess.CompletedProcess:
-    """``python -m drivelab.train scale=smoke data=synthetic logger=csv hydra.run.dir=...``."""
+    """``python -m drivelab.train scale=smoke data=synthetic logger=csv hydra.run.dir=...``,
+    by ``run`` (:func:`run_cli`, a fresh interpreter, unless given: ``run_here``)."""
     args = [
         "-m",
         "drivelab.train",
@@ -116,7 +133,7 @@ def train(
         f"hydra.run.dir={run_dir}",
         *overrides,
     ]
-    return run_cli(args, cwd=cwd or run_dir.parent, timeout=timeout)
+    return (run or run_cli)(args, cwd=cwd or run_dir.parent, timeout=timeout)
 
 
 def read_json(path: Path) -> dict:
@@ -176,31 +193,84 @@ def smoke_run(tmp_path_factory: Any) -> Path:
 
 
 @contextlib.contextmanager
+def _in_process(monkeypatch: Any) -> Iterator[None]:
+    """What a command run in this process needs around it: wandb offline, no inherited
+    ``DRIVELAB_ROOT``, and the root logger's handlers (Hydra replaces them) restored after."""
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.delenv("DRIVELAB_ROOT", raising=False)
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    try:
+        yield
+    finally:
+        root.handlers[:] = handlers
+        root.setLevel(level)
+
+
+def _exit_status(main: Callable[[], Any]) -> int:
+    """``main()``'s exit status as ``sys.exit(main())`` would give it."""
+    try:
+        code = main()
+    except SystemExit as exc:
+        code = exc.code
+    if code is None:
+        return 0
+    return code if isinstance(code, int) else 1
+
+
+@contextlib.contextmanager
 def cli_runner(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., tuple[int, str]]]:
     """A drivelab command's ``main()`` run in this process, for tests of the command line
     that need no fresh interpreter: ``run(main, *args)`` -> (exit status, stdout + stderr).
     ``monkeypatch`` and ``capfd`` are pytest's fixtures; wandb is offline, and the root
     logger's handlers (Hydra replaces them) are restored after."""
-    monkeypatch.setenv("WANDB_MODE", "offline")
-    monkeypatch.delenv("DRIVELAB_ROOT", raising=False)
-    root = logging.getLogger()
-    handlers, level = root.handlers[:], root.level
 
     def run(main: Callable[[], None], *args: str) -> tuple[int, str]:
         monkeypatch.setattr(sys, "argv", ["drivelab", *args])
-        try:
-            main()
-            code = 0
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        code = _exit_status(main)
         out, err = capfd.readouterr()
         return code, out + err
 
-    try:
+    with _in_process(monkeypatch):
         yield run
-    finally:
-        root.handlers[:] = handlers
-        root.setLevel(level)
+
+
+@pytest.fixture
+def run_here(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., subprocess.CompletedProcess]]:
+    """:func:`run_cli` without the fresh interpreter: ``run_here(["-m", module, *args], cwd,
+    env=...)`` calls ``module.main()`` in this process, from ``cwd``, with ``sys.argv`` and
+    the environment set, and returns the same ``CompletedProcess`` (exit status, stdout,
+    stderr), torch's thread count restored after. For a refusal (exit 2), a rerun that skips
+    what is done, or a short evaluation: a fresh interpreter spends 5-9 s importing torch
+    and Lightning first, this worker has them already. Keep :func:`run_cli` where the test
+    is about the process itself (a kill, a lock held by another process, a first run's
+    numbers). ``timeout`` is accepted and not enforced here (pytest-timeout's is)."""
+
+    def run(
+        args: list[str], cwd: Path, timeout: float | None = None, env: dict[str, str] | None = None
+    ) -> subprocess.CompletedProcess:
+        if len(args) < 2 or args[0] != "-m":
+            raise ValueError(f"run_here runs `-m <module> ...` commands, not {args[:2]}")
+        module = importlib.import_module(args[1])
+        if not hasattr(module, "main"):  # a package: python -m runs its __main__
+            module = importlib.import_module(f"{args[1]}.__main__")
+        for key, value in {**OFFLINE, **(env or {})}.items():
+            monkeypatch.setenv(key, value)
+        monkeypatch.chdir(cwd)
+        monkeypatch.setattr(sys, "argv", [args[1], *args[2:]])
+        capfd.readouterr()  # what the test printed before is not the command's
+        import torch  # imported by every command already
+
+        threads = torch.get_num_threads()  # a command may set its own (torch_threads)
+        try:
+            code = _exit_status(module.main)
+        finally:
+            torch.set_num_threads(threads)
+        out, err = capfd.readouterr()
+        return subprocess.CompletedProcess([sys.executable, *args], code, out, err)
+
+    with _in_process(monkeypatch):
+        yield run
 
 
 def episode_summary(**kw: Any) -> dict[str, Any]:

@@ -59,7 +59,7 @@ def test_predictions_come_from_the_predictor_and_absent_rows_are_zero():
     assert not torch.allclose(ctx, ctx2)
 
 
-def test_stf_sac_trains_with_forecasts_and_its_checkpoint_carries_the_predictor(tmp_path):
+def test_stf_sac_trains_with_forecasts_and_its_checkpoint_carries_the_predictor(tmp_path, run_here):
     ckpt = predictor_ckpt(tmp_path / "predictor" / "predictor.ckpt")
     run = tmp_path / "run"
     args = [
@@ -78,7 +78,7 @@ def test_stf_sac_trains_with_forecasts_and_its_checkpoint_carries_the_predictor(
     assert replay["data/obs/predictions"].abs().sum() > 0
     # the policy drives without the predictor's own file: its weights ride in the checkpoint
     ckpt.unlink()
-    ev = run_cli(
+    ev = run_here(
         [
             "-m", "drivelab.evaluate", "scale=smoke", "agent=checkpoint",
             f"ckpt={run / 'checkpoints' / 'last.ckpt'}", "eval.scenarios=[stf_highway]",

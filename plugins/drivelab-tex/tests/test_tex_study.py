@@ -37,8 +37,10 @@ def root(tmp_path_factory) -> Path:
     return root
 
 
-def sweep(root: Path, rows: str, *extra: str):
-    return run_cli(
+def sweep(root: Path, rows: str, *extra: str, run=run_cli):
+    """The tex_table4 multirun of ``rows`` at seed 0 in ``root``, by ``run`` (a fresh
+    interpreter on the study's launcher unless given ``run_here``)."""
+    return run(
         [
             "-m",
             "drivelab.pipeline",
@@ -89,13 +91,16 @@ def test_table4_jobs_write_results_and_the_report_reads_them(root):
     assert len(figs) == 4  # 2 rows x the cut_in and intersection episodes of the list
 
 
-def test_finished_jobs_are_skipped_and_a_failed_job_is_reported(root):
+def test_finished_jobs_are_skipped_and_a_failed_job_is_reported(root, run_here):
+    # in this process, on Hydra's basic launcher: the skip and the failure are the job's own
+    # (drivelab.commands.pipeline), the launcher only carries them; the other test runs it
     before = {p: p.stat().st_mtime for p in (root / "outputs").rglob("result.json")}
-    proc = sweep(root, "tex_table4/ktp_emoe")  # done above: skipped, result untouched
+    basic = "hydra/launcher=basic"
+    proc = sweep(root, "tex_table4/ktp_emoe", basic, run=run_here)  # done above: skipped
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "already holds result.json" in proc.stdout + proc.stderr
     assert {p: p.stat().st_mtime for p in before} == before
-    bad = sweep(root, "tex_table4/none_moe", "model.planner.top_k=9")  # K3 > N: fails
+    bad = sweep(root, "tex_table4/none_moe", "model.planner.top_k=9", basic, run=run_here)
     assert bad.returncode != 0
     runs = root / "outputs" / "sweeps" / "tex_table4-smoke"
     report = run_report(REPO / "sweeps/tex_table4.yaml", runs, root)
