@@ -21,7 +21,10 @@ PLUGINS := $(wildcard plugins/*/pyproject.toml)
 # distributions left one core idle at the end). --durations: the slowest tests end the log.
 # Each worker, and each command it starts, runs torch on one thread (drivelab.testing), and
 # tests run a command in the worker itself (the run_here fixture) unless the test is about
-# the process: a fresh interpreter spends 5-9 s importing torch and Lightning.
+# the process: a fresh interpreter spends 5-9 s importing torch and Lightning. `make test`
+# sets DRIVELAB_CPUS=1: the commands its tests start default to one evaluation or
+# collection worker and one joblib job (no extra interpreters; the workers are the
+# parallelism); the tests of parallel paths ask for 2 themselves.
 # A single test (python -m pytest path::test) runs in one process: no -n in addopts.
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); echo $$(( n < 4 ? n : 4 )))
 PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
@@ -42,7 +45,7 @@ setup: ## create .venv: torch (TORCH=...), drivelab and every plugins/* in edita
 	$(PY) -m drivelab.plugins
 
 test: ## the default test suite (fast; no `slow` tests)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	DRIVELAB_CPUS=$${DRIVELAB_CPUS:-1} $(PY) -m pytest $(PYTEST_ARGS)
 
 test-slow: ## only the slow tests (pip-installs a throw-away plugin, full sweeps)
 	$(PY) -m pytest $(PYTEST_ARGS) -m slow

@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from drivelab import registry
 from drivelab.config import CONF_DIR, SWEEPS_DIR, compose, cpu_count
 from drivelab.contracts import DataSpec
+from drivelab.errors import CompositionError
 from drivelab.model import DrivingModel, LossSet, build_model
 
 from fakedist import fake_site  # noqa: F401
@@ -372,6 +373,23 @@ def _compose_sweep(*overrides: str) -> DictConfig:
         config_dir=SWEEPS_DIR,
         return_hydra_config=True,
     )
+
+
+def test_drivelab_cpus_caps_the_default_jobs_and_workers(monkeypatch):
+    """$DRIVELAB_CPUS caps what the defaults count (never raises it past the cores here);
+    anything but a whole number >= 1 is refused naming the variable."""
+    monkeypatch.delenv("DRIVELAB_CPUS", raising=False)
+    cores = cpu_count()
+    monkeypatch.setenv("DRIVELAB_CPUS", "1")
+    assert cpu_count() == 1
+    cfg = _compose_sweep("scale=smoke")
+    assert cfg.hydra.launcher.n_jobs == 1 and cfg.workers == 1
+    monkeypatch.setenv("DRIVELAB_CPUS", str(cores + 7))
+    assert cpu_count() == cores
+    for bad in ("0", "two", "-1", "1.5"):
+        monkeypatch.setenv("DRIVELAB_CPUS", bad)
+        with pytest.raises(CompositionError, match=f"DRIVELAB_CPUS={bad!r}"):
+            cpu_count()
 
 
 def test_sweep_example_composes():

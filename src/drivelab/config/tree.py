@@ -96,12 +96,24 @@ def compose(
         )
 
 
+#: an environment variable that caps the cores drivelab's defaults count (a shared machine;
+#: ``make test`` sets 1: its pytest-xdist workers are the parallelism)
+CPUS_ENV = "DRIVELAB_CPUS"
+
+
 def cpu_count() -> int:
-    """Cores this process may use (affinity-aware), the default number of parallel jobs."""
+    """Cores this process may use (affinity-aware), at most ``$DRIVELAB_CPUS`` where set: the
+    default number of parallel jobs (``workers``, the joblib launcher's ``n_jobs``)."""
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not on Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    cap = os.environ.get(CPUS_ENV, "").strip()
+    if not cap:
+        return cores
+    if not cap.isdigit() or int(cap) < 1:
+        raise CompositionError(f"{CPUS_ENV}={cap!r}: a whole number of cores >= 1, or unset.")
+    return min(cores, int(cap))
 
 
 def steps_for(windows: int | None, batch_size: int, parts: int = 1) -> int:
