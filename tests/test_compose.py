@@ -8,8 +8,6 @@ Models are built directly from plain dicts with :func:`drivelab.model.build_mode
 from __future__ import annotations
 
 import json
-import subprocess
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -411,11 +409,6 @@ def test_errors_are_drivelab_errors():
 # --------------------------------------------------------------------------- CLI
 
 
-def _train(tmp_path: Path, run, *overrides: str) -> tuple[subprocess.CompletedProcess, Path]:
-    run_dir = tmp_path / "run"
-    return train(run_dir, *overrides, cwd=tmp_path, run=run), run_dir
-
-
 def _first_line(text: str) -> str:
     return next((line for line in text.splitlines() if line.strip()), "")
 
@@ -437,7 +430,8 @@ def _first_line(text: str) -> str:
     ids=["unknown-plugin", "width-mismatch"],
 )
 def test_cli_config_error(tmp_path, override, error, needle, run_here):
-    proc, run_dir = _train(tmp_path, run_here, override, "model.width=32")
+    run_dir = tmp_path / "run"
+    proc = train(run_dir, override, "model.width=32", cwd=tmp_path, run=run_here)
     assert proc.returncode == 2, proc.stderr[-3000:]
     first = _first_line(proc.stderr)
     assert first.startswith(f"drivelab: {error}"), proc.stderr[-3000:]

@@ -87,10 +87,13 @@ def test_dense_puts_more_vehicles_on_the_road_at_the_same_seeds():
 
 
 def test_fast_npcs_and_short_gaps_change_the_scene_at_the_same_seed():
+    """At the same seeds, the shifted cut_in starts its cutter faster and closer than the
+    default suite's, inside the shift file's ranges; the shifted hard_brake leader is closer."""
     from drivelab.commands.robustness import load_shift
+    from drivelab.sim.suite import default_config
 
-    def cut_in(cfg):
-        env = _scene("cut_in", cfg)
+    def cut_in(cfg, seed):
+        env = _scene("cut_in", cfg, seed)
         u = env.unwrapped
         try:
             return (
@@ -100,8 +103,8 @@ def test_fast_npcs_and_short_gaps_change_the_scene_at_the_same_seed():
         finally:
             env.close()
 
-    def leader_gap(cfg):
-        env = _scene("hard_brake", cfg)
+    def leader_gap(cfg, seed):
+        env = _scene("hard_brake", cfg, seed)
         u = env.unwrapped
         try:
             return u.lane_s(u.leader) - u.lane_s(u.vehicle)
@@ -110,16 +113,18 @@ def test_fast_npcs_and_short_gaps_change_the_scene_at_the_same_seed():
 
     fast = load_shift("fast_npcs").env_overrides
     short = load_shift("short_gaps").env_overrides
-    gap, gain = cut_in(None)
-    fast_gap, fast_gain = cut_in(fast["cut_in"])
-    short_gap, _ = cut_in(short["cut_in"])
-    assert 1.0 <= gain <= 3.0 + 1e-6 and 3.0 - 1e-6 <= fast_gain <= 6.0 + 1e-6
-    assert fast_gain > gain
-    assert 2.0 - 1e-6 <= short_gap <= 7.0 + 1e-6 < gap + 1e-6  # a shorter cut-in gap
-    assert leader_gap(short["hard_brake"]) < leader_gap(None)
-
-
-# --------------------------------------------------------------------------- the paired gaps
+    gain_lo, gain_hi = fast["cut_in"]["cut_speed_gain"]
+    gap_lo, gap_hi = short["cut_in"]["cut_gap"]
+    # the fast range starts where the default one ends: a draw of it is a faster cutter
+    assert gain_lo >= default_config("cut_in")["cut_speed_gain"][1]
+    eps = 1e-6
+    for seed in range(SEED, SEED + 3):
+        gap, gain = cut_in(None, seed)
+        _, fast_gain = cut_in(fast["cut_in"], seed)
+        short_gap, _ = cut_in(short["cut_in"], seed)
+        assert gain_lo - eps <= fast_gain <= gain_hi + eps and fast_gain > gain, seed
+        assert gap_lo - eps <= short_gap <= gap_hi + eps and short_gap < gap, seed
+        assert leader_gap(short["hard_brake"], seed) < leader_gap(None, seed), seed
 
 
 def _episode(scenario: str, ability: str, seed: int, rc: float, success: bool, crashed: bool):

@@ -194,17 +194,22 @@ def smoke_run(tmp_path_factory: Any) -> Path:
 
 @contextlib.contextmanager
 def _in_process(monkeypatch: Any) -> Iterator[None]:
-    """What a command run in this process needs around it: wandb offline, no inherited
-    ``DRIVELAB_ROOT``, and the root logger's handlers (Hydra replaces them) restored after."""
-    monkeypatch.setenv("WANDB_MODE", "offline")
+    """What a command run in this process needs around it: :data:`OFFLINE`, no inherited
+    ``DRIVELAB_ROOT``; restored after: the root logger's handlers (Hydra replaces them) and
+    torch's thread count (a command may set its own, ``torch_threads``)."""
+    import torch  # imported by every command already
+
+    for key, value in OFFLINE.items():
+        monkeypatch.setenv(key, value)
     monkeypatch.delenv("DRIVELAB_ROOT", raising=False)
     root = logging.getLogger()
-    handlers, level = root.handlers[:], root.level
+    handlers, level, threads = root.handlers[:], root.level, torch.get_num_threads()
     try:
         yield
     finally:
         root.handlers[:] = handlers
         root.setLevel(level)
+        torch.set_num_threads(threads)
 
 
 def _exit_status(main: Callable[[], Any]) -> int:
@@ -222,8 +227,7 @@ def _exit_status(main: Callable[[], Any]) -> int:
 def cli_runner(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., tuple[int, str]]]:
     """A drivelab command's ``main()`` run in this process, for tests of the command line
     that need no fresh interpreter: ``run(main, *args)`` -> (exit status, stdout + stderr).
-    ``monkeypatch`` and ``capfd`` are pytest's fixtures; wandb is offline, and the root
-    logger's handlers (Hydra replaces them) are restored after."""
+    ``monkeypatch`` and ``capfd`` are pytest's fixtures; around it: :func:`_in_process`."""
 
     def run(main: Callable[[], None], *args: str) -> tuple[int, str]:
         monkeypatch.setattr(sys, "argv", ["drivelab", *args])
@@ -240,7 +244,7 @@ def run_here(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., subprocess.
     """:func:`run_cli` without the fresh interpreter: ``run_here(["-m", module, *args], cwd,
     env=...)`` calls ``module.main()`` in this process, from ``cwd``, with ``sys.argv`` and
     the environment set, and returns the same ``CompletedProcess`` (exit status, stdout,
-    stderr), torch's thread count restored after. For a refusal (exit 2), a rerun that skips
+    stderr); around it: :func:`_in_process`. For a refusal (exit 2), a rerun that skips
     what is done, or a short evaluation: a fresh interpreter spends 5-9 s importing torch
     and Lightning first, this worker has them already. Keep :func:`run_cli` where the test
     is about the process itself (a kill, a lock held by another process, a first run's
@@ -254,18 +258,12 @@ def run_here(monkeypatch: Any, capfd: Any) -> Iterator[Callable[..., subprocess.
         module = importlib.import_module(args[1])
         if not hasattr(module, "main"):  # a package: python -m runs its __main__
             module = importlib.import_module(f"{args[1]}.__main__")
-        for key, value in {**OFFLINE, **(env or {})}.items():
+        for key, value in (env or {}).items():
             monkeypatch.setenv(key, value)
         monkeypatch.chdir(cwd)
         monkeypatch.setattr(sys, "argv", [args[1], *args[2:]])
         capfd.readouterr()  # what the test printed before is not the command's
-        import torch  # imported by every command already
-
-        threads = torch.get_num_threads()  # a command may set its own (torch_threads)
-        try:
-            code = _exit_status(module.main)
-        finally:
-            torch.set_num_threads(threads)
+        code = _exit_status(module.main)
         out, err = capfd.readouterr()
         return subprocess.CompletedProcess([sys.executable, *args], code, out, err)
 
