@@ -235,8 +235,8 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_steps|think2drive_students SCALE=...)
-	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_steps|think2drive_students SCALE=...; ARGS='--runs NEW --with-records docs/results' adds new seeds to the committed tables)
+	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE) $(ARGS)
 
 claims: ## the claims ledger: every paper's claimed orderings against the committed tables -> docs/claims.md, docs/claims.csv
 	$(PY) -m drivelab.claims

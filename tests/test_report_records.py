@@ -432,3 +432,54 @@ def test_from_records_without_any_record_says_so(tmp_path):
     study = _synthetic_study(tmp_path)
     with pytest.raises(DrivelabError, match="No job record of any table"):
         report(study, "smoke", root=tmp_path, from_records=tmp_path / "nothing")
+
+
+def test_later_seeds_extend_a_recorded_table(tmp_path):
+    """--with-records: the committed record plus a run folder of new seeds makes the table
+    that all the runs together make; the merged record says what was added, regenerates
+    byte for byte, and a job already recorded is refused."""
+    import shutil
+
+    from drivelab.errors import DrivelabError
+
+    study = _synthetic_study(tmp_path)
+    runs = tmp_path / "outputs/sweeps/syn-smoke"
+    whole = report(study, "smoke", root=tmp_path, out=tmp_path / "whole")
+    new = tmp_path / "later"
+    for exp in ("full", "base"):
+        for seed in (4, 5):
+            (new / f"syn/{exp}").mkdir(parents=True, exist_ok=True)
+            shutil.move(runs / f"syn/{exp}/seed_{seed}", new / f"syn/{exp}/seed_{seed}")
+    first = report(study, "smoke", root=tmp_path, out=tmp_path / "first")
+    assert first["main"].read_text() != whole["main"].read_text()  # seeds 4, 5 missing
+    merged = report(
+        study,
+        "smoke",
+        runs=new,
+        root=tmp_path,
+        out=tmp_path / "merged",
+        with_records=tmp_path / "first",
+    )
+    for table in ("main", "setup", "abilities", "spec", "k2"):
+        assert merged[table].read_text() == whole[table].read_text(), table
+    for companion in ("main_contrasts", "main_references"):
+        assert merged[companion].read_text() == whole[companion].read_text()
+    md = merged["main"].with_suffix(".md").read_text()
+    assert f"Then 4 jobs added from `{new.as_posix()}` (`--with-records`)." in md
+    assert md.replace(f"Then 4 jobs added from `{new.as_posix()}` (`--with-records`).\n\n", "") == (
+        whole["main"].with_suffix(".md").read_text()
+    )
+    rec = json.loads(merged["main_jobs"].read_text())
+    assert rec["added"] == [{"runs": new.as_posix(), "jobs": 4}]
+    assert len(rec["jobs"]) == 12 and [j["job"] for j in rec["jobs"]] == sorted(
+        j["job"] for j in rec["jobs"]
+    )
+    assert "added" not in json.loads(merged["k2_jobs"].read_text())  # it read none of them
+    report(study, "smoke", root=tmp_path, from_records=tmp_path / "merged", out=tmp_path / "again")
+    assert _files(tmp_path / "again") == _files(tmp_path / "merged")
+    with pytest.raises(DrivelabError, match=r"4 job\(s\) under .* already in the record"):
+        report(study, "smoke", runs=new, root=tmp_path, with_records=tmp_path / "merged")
+    with pytest.raises(DrivelabError, match="records scale=smoke"):
+        report(study, "small", runs=new, root=tmp_path, with_records=tmp_path / "first")
+    with pytest.raises(DrivelabError, match="pass one of the two"):
+        report(study, "smoke", root=tmp_path, from_records=DOCS, with_records=DOCS)

@@ -79,6 +79,13 @@ ones), the tables are written where ``--out`` says (default: their ``out``), e.g
 ``python -m drivelab.report sweeps/tex_table4.yaml --from-records docs/results --out /tmp/t``;
 the scale in titles and commands is the record's (``--scale`` is not read); tables without
 a record are skipped with a note, and the routing figures need the runs.
+
+More seeds or rows later. ``--runs NEW --with-records DIR`` makes each table from its
+committed record under ``DIR`` plus the jobs of ``NEW`` (a run folder of the same study with
+only new jobs, e.g. ``python -m drivelab.pipeline ... 'seed=5,6,7'`` into a fresh
+``hydra.sweep.dir``), so a study grows by the seeds a claim needs without re-running what is
+recorded. A job folder in both is refused (a seed counted twice); the merged record lists
+what was added (``"added"``) and the Markdown says so under its "Made by" line.
 """
 
 from __future__ import annotations
@@ -167,13 +174,14 @@ def _write_table(
     csv = folder / f"{tspec.get('file', 'table')}.csv"
     df.to_csv(csv, index=False, float_format="%.4f")
     written = {name: csv}
+    added = source.get("added") or []
     title = f"{tspec.get('title', name)} (scale={scale})"
     with_refs = refs if tspec["kind"] in ("ablation", "curve") and refs else None
     digits = int(tspec.get("digits", 2 if tspec["kind"] == "specialization" else 1))
     ref_pairs = reference_pairs(results, tspec, with_refs) if with_refs else None
     shown = scoped_refs(with_refs, tspec) if with_refs else None
     csv.with_suffix(".md").write_text(
-        to_markdown(df, title, notes, command, shown, digits, ref_pairs)
+        to_markdown(df, title, notes, command, shown, digits, ref_pairs, added)
     )
     if ref_pairs:
         extra = csv.with_name(f"{csv.stem}_references.csv")
@@ -187,7 +195,7 @@ def _write_table(
         pd.DataFrame(df.attrs["contrasts"]).to_csv(extra, index=False, float_format="%.4f")
         written[f"{name}_contrasts"] = extra
     written[f"{name}_jobs"] = records.write_records(
-        csv, sweep, name, tspec, scale, results, with_refs, notes
+        csv, sweep, name, tspec, scale, results, with_refs, notes, added
     )
     return df, written
 
@@ -199,10 +207,17 @@ def report(
     out: Path | None = None,
     root: Path = Path("."),
     from_records: Path | None = None,
+    with_records: Path | None = None,
 ) -> dict[str, Path]:
     """Build every table and figure ``study``'s ``report:`` section lists; return the paths.
     With ``from_records`` (a folder like ``docs/results``), from the tables' job records
-    instead of the runs (module docstring)."""
+    instead of the runs; with ``with_records``, from those records plus the runs' new jobs
+    (module docstring)."""
+    if from_records is not None and with_records is not None:
+        raise DrivelabError(
+            "--from-records makes the tables from the records alone and --with-records adds "
+            "runs to them: pass one of the two."
+        )
     expect_file(study, "Study file", "pass a sweep file from sweeps/.", ConfigFileError)
     node = read_yaml(study, "Study file").get("report")
     spec = OmegaConf.to_container(node, resolve=False) if node is not None else {}
@@ -227,6 +242,13 @@ def report(
     for name, tspec in spec.get("tables", {}).items():
         if from_records is None:
             source = study_source
+            if with_records is not None:
+                csv_name = f"{tspec.get('file', 'table')}.csv"
+                found = records.find_records(_folder(tspec["out"], with_records, root) / csv_name)
+                if found is not None:
+                    label = runs.as_posix()
+                    recorded = records.read_records(found)
+                    source = records.merge(recorded, study_source, label, found, tspec)
         else:
             found = records.find_records(
                 _folder(tspec["out"], from_records, root) / f"{tspec.get('file', 'table')}.csv"
@@ -304,10 +326,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="DIR",
         help="make the tables from their job records under DIR (e.g. docs/results), not the runs",
     )
+    parser.add_argument(
+        "--with-records",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the job records under DIR plus the new jobs of --runs (more seeds or rows)",
+    )
     args = parser.parse_args(argv)
     try:
         written = report(
-            args.study, args.scale, args.runs, args.out, from_records=args.from_records
+            args.study,
+            args.scale,
+            args.runs,
+            args.out,
+            from_records=args.from_records,
+            with_records=args.with_records,
         )
     except DrivelabError as exc:
         report_and_exit(exc)

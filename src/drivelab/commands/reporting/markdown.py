@@ -284,8 +284,11 @@ def to_markdown(
     refs: dict[str, dict[str, Any]] | None = None,
     digits: int = 1,
     ref_pairs: dict[str, dict[str, Any]] | None = None,
+    added: Sequence[dict[str, Any]] = (),
 ) -> str:
     lines = [f"# {title}", "", f"Made by `{command}`.", ""]
+    for a in added:  # later runs merged into the record (python -m drivelab.report --with-records)
+        lines += [f"Then {a['jobs']} jobs added from `{a['runs']}` (`--with-records`).", ""]
     view = md_columns(df, digits)
     if any(c.endswith("_ci_low") for c in df.columns):
         legend = LEGEND

@@ -21,6 +21,9 @@ folder)::
       }, ...]
     }
 
+A table extended with later runs (``--with-records``, :func:`merge`) also has ``"added"``:
+one ``{"runs": <folder>, "jobs": <count>}`` per merge, in order.
+
 Floats are rounded to 10 significant digits, keys sorted, one job a line. The table is a
 function of its record and its spec: :func:`read_records` gives back the results, the
 reference rows, the notes and the scale, and the report's builders make the same table
@@ -224,9 +227,10 @@ def write_records(
     results: list[dict[str, Any]],
     refs: dict[str, dict[str, Any]] | None,
     notes: list[str],
+    added: list[dict[str, Any]] | None = None,
 ) -> Path:
     """Write the record of the table at ``csv`` (module docstring); returns its path."""
-    head = {
+    head: dict[str, Any] = {
         "format": FORMAT,
         "kind": spec["kind"],
         "notes": list(notes),
@@ -235,6 +239,8 @@ def write_records(
         "sweep": sweep,
         "table": table,
     }
+    if added:
+        head["added"] = list(added)
     text = render(head, (job_record(r, spec) for r in used_jobs(results, spec)))
     plain = records_path(csv)
     packed = plain.with_name(plain.name + ".gz")
@@ -275,3 +281,35 @@ def read_records(path: Path) -> dict[str, Any]:
         for j in rec["jobs"]
     ]
     return {**{k: v for k, v in rec.items() if k != "jobs"}, "results": results}
+
+
+def merge(
+    record: dict[str, Any], runs: dict[str, Any], label: str, path: Path, spec: dict
+) -> dict[str, Any]:
+    """A committed ``record`` (:func:`read_records`, from ``path``) extended with the jobs of
+    later ``runs`` (``results``, ``references``, ``notes``, ``scale`` from the runs folder
+    ``label``): more seeds or rows of the same study. A job folder in both is refused: a
+    recorded job is a draw already counted, and a rerun of it would count that seed twice."""
+    if runs["scale"] != record["scale"]:
+        raise DrivelabError(
+            f"{path} records scale={record['scale']}, and the runs are scale={runs['scale']}: "
+            f"pass --scale {record['scale']}, or runs of that scale."
+        )
+    have = {r.get("_job") for r in record["results"]}
+    both = sorted(str(r["_job"]) for r in runs["results"] if r.get("_job") in have)
+    if both:
+        raise DrivelabError(
+            f"{len(both)} job(s) under {label} are already in the record {path} "
+            f"({', '.join(both[:4])}{', ...' if len(both) > 4 else ''}): pass --runs a folder "
+            "of new jobs only (other seeds or rows), or report without --with-records."
+        )
+    new = list(runs["results"])
+    count = len(used_jobs(new, spec))
+    added = [{"runs": label, "jobs": count}] if count else []  # "0 added" says nothing
+    return {
+        **record,
+        "results": sorted([*record["results"], *new], key=lambda r: str(r.get("_job"))),
+        "references": runs["references"] or record["references"],
+        "notes": [*record["notes"], *runs["notes"]],
+        "added": [*record.get("added", []), *added],
+    }
