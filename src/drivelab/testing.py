@@ -87,18 +87,148 @@ def pytest_runtest_protocol(item: Any, nextitem: Any) -> Iterator[None]:
         yield
 
 
+#: set (to anything but 0) to run every :func:`run_cli` command in a fresh interpreter
+FRESH_ENV = "DRIVELAB_TEST_FRESH"
+
+#: what a warm interpreter imports before it forks a command: what takes most of a
+#: command's 5-9 s start-up here (torch with torch._dynamo, torchmetrics with scipy.signal,
+#: Hydra, pandas, highway-env). Not Lightning, nor drivelab: Lightning gives its logger its
+#: own handler or lets it propagate to Hydra's, by whether logging is set up when it is
+#: first imported, which differs between the commands (drivelab.train imports it late).
+WARM_PRELOAD = (
+    "torch",
+    "torch._dynamo",
+    "torchmetrics",
+    "scipy.signal",
+    "hydra",
+    "omegaconf",
+    "pandas",
+    "gymnasium",
+    "highway_env",
+)
+
+#: environment variables an interpreter reads only at its start: a command that changes one
+#: gets a fresh interpreter
+_STARTUP_ENV = ("PYTHON", "OMP_", "MKL_", "LD_", "KMP_")
+
+
 def run_cli(
-    args: list[str], cwd: Path, timeout: float = 300, env: dict[str, str] | None = None
+    args: list[str],
+    cwd: Path,
+    timeout: float = 300,
+    env: dict[str, str] | None = None,
+    fresh: bool = False,
 ) -> subprocess.CompletedProcess:
-    """``python <args>`` in a fresh interpreter (fresh metadata), output captured."""
-    return subprocess.run(
-        [sys.executable, *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, **OFFLINE, **(env or {})},
+    """``python <args>``, output captured, as its own process. ``python -m <module> ...``
+    is forked from a warm interpreter (:func:`_warm`: imported once per test process, then
+    each command in a child process of its own, from the import state of a fresh
+    interpreter): the same exit status, stdout and stderr, without the start-up.
+    ``fresh=True`` (or :data:`FRESH_ENV`), other argument forms, and an ``env`` that changes
+    what an interpreter reads at its start (``PYTHONPATH``, thread counts) start a fresh
+    interpreter: a plugin installed meanwhile (new paths, new metadata) needs one."""
+    full = {**os.environ, **OFFLINE, **(env or {})}
+    changed = {k for k in full if full.get(k) != os.environ.get(k)} | (set(os.environ) - set(full))
+    warm = (
+        not fresh
+        and os.environ.get(FRESH_ENV, "0") in ("", "0")
+        and len(args) >= 2
+        and args[0] == "-m"
+        and not any(k.startswith(_STARTUP_ENV) for k in changed)
     )
+    if warm:
+        return _run_warm(args, Path(cwd), timeout, full)
+    return subprocess.run(
+        [sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=full
+    )
+
+
+_WARM: Any = None
+
+
+def _warm() -> Any:
+    """The multiprocessing ``forkserver`` context of this test process: its server is a
+    fresh interpreter that imports :data:`WARM_PRELOAD` once, then forks one child per
+    command. The children start from that import state, not from the test's."""
+    global _WARM
+    if _WARM is None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(WARM_PRELOAD))
+        _WARM = ctx
+    return _WARM
+
+
+def _run_warm(
+    args: list[str], cwd: Path, timeout: float, env: dict[str, str]
+) -> subprocess.CompletedProcess:
+    """``python -m <module> <rest>`` in a child of the warm interpreter (:func:`run_cli`)."""
+    with tempfile.TemporaryDirectory(prefix="drivelab-cli-") as tmp:
+        out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
+        child = _warm().Process(
+            target=_forked_command, args=(args[1], args[2:], str(cwd), env, str(out), str(err))
+        )
+        child.start()
+        child.join(timeout)
+        if child.is_alive():
+            child.kill()
+            child.join()
+            raise subprocess.TimeoutExpired([sys.executable, *args], timeout)
+        return subprocess.CompletedProcess(
+            [sys.executable, *args],
+            int(child.exitcode),
+            out.read_text(errors="replace") if out.is_file() else "",
+            err.read_text(errors="replace") if err.is_file() else "",
+        )
+
+
+def _forked_command(
+    module: str, argv: list[str], cwd: str, env: dict[str, str], out: str, err: str
+) -> None:
+    """In the forked child: what ``python -m module argv`` does, from ``cwd`` with ``env``,
+    stdout and stderr into the files ``out`` and ``err``; the exit status is the command's
+    (SystemExit's code, 1 for an uncaught exception, as the interpreter gives)."""
+    import atexit
+    import multiprocessing
+    import runpy
+    import threading
+    import traceback
+
+    # the platform's default start method, as in a fresh interpreter: a forkserver child
+    # inherits "forkserver", and each pool the command starts would import all over again
+    multiprocessing.set_start_method(None, force=True)
+    os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(env)
+    for fd, path in ((1, out), (2, err)):
+        handle = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(handle, fd)
+        os.close(handle)
+    sys.stdout = open(1, "w", closefd=False, encoding="utf-8", errors="backslashreplace")
+    sys.stderr = open(2, "w", closefd=False, encoding="utf-8", errors="backslashreplace")
+    sys.argv = [module, *argv]
+    sys.path.insert(0, cwd)  # -m puts the working directory first
+    sys.modules.pop(module, None)  # run as __main__, as -m does (and without runpy's warning)
+    code: Any = 0
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    except SystemExit as exc:
+        code = exc.code
+    except BaseException:  # noqa: BLE001 -- the interpreter's own handling of an uncaught one
+        traceback.print_exc()
+        code = 1
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    try:  # what the interpreter does at exit: wait for its threads, then the atexit handlers
+        threading._shutdown()  # type: ignore[attr-defined]
+        atexit._run_exitfuncs()
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 def cli_ok(root: Path, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:

@@ -63,9 +63,17 @@ def sweep(root: Path, rows: str, *extra: str, run=run_cli):
     )
 
 
-def test_table4_jobs_write_results_and_the_report_reads_them(root):
+@pytest.fixture(scope="module")
+def swept(root: Path) -> Path:
+    """``root`` after the multirun of TP + MoE and KTP + E-MoE: a fixture, not the first
+    test's side effect, so that the second test holds wherever pytest-xdist runs it."""
     proc = sweep(root, "tex_table4/tp_moe,tex_table4/ktp_emoe")
     assert proc.returncode == 0, proc.stderr[-4000:]
+    return root
+
+
+def test_table4_jobs_write_results_and_the_report_reads_them(swept):
+    root = swept
     runs = root / "outputs" / "sweeps" / "tex_table4-smoke"
     results = sorted(runs.rglob("result.json"))
     assert len(results) == 2
@@ -91,9 +99,10 @@ def test_table4_jobs_write_results_and_the_report_reads_them(root):
     assert len(figs) == 4  # 2 rows x the cut_in and intersection episodes of the list
 
 
-def test_finished_jobs_are_skipped_and_a_failed_job_is_reported(root, run_here):
+def test_finished_jobs_are_skipped_and_a_failed_job_is_reported(swept, run_here):
     # in this process, on Hydra's basic launcher: the skip and the failure are the job's own
-    # (drivelab.commands.pipeline), the launcher only carries them; the other test runs it
+    # (drivelab.commands.pipeline), the launcher only carries them; the fixture runs it
+    root = swept
     before = {p: p.stat().st_mtime for p in (root / "outputs").rglob("result.json")}
     basic = "hydra/launcher=basic"
     proc = sweep(root, "tex_table4/ktp_emoe", basic, run=run_here)  # done above: skipped
