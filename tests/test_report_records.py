@@ -481,5 +481,17 @@ def test_later_seeds_extend_a_recorded_table(tmp_path):
         report(study, "smoke", runs=new, root=tmp_path, with_records=tmp_path / "merged")
     with pytest.raises(DrivelabError, match="records scale=smoke"):
         report(study, "small", runs=new, root=tmp_path, with_records=tmp_path / "first")
+    (tmp_path / "first/syn_setup/table_jobs.json").unlink()  # a table without a record
+    partial = report(
+        study,
+        "smoke",
+        runs=new,
+        root=tmp_path,
+        out=tmp_path / "part",
+        with_records=tmp_path / "first",
+    )
+    assert "setup" not in partial and partial["main"].read_text() == whole["main"].read_text()
+    with pytest.raises(DrivelabError, match="No job record of any table"):
+        report(study, "smoke", runs=new, root=tmp_path, with_records=tmp_path / "nothing")
     with pytest.raises(DrivelabError, match="pass one of the two"):
         report(study, "smoke", root=tmp_path, from_records=DOCS, with_records=DOCS)

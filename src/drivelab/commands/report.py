@@ -85,7 +85,8 @@ committed record under ``DIR`` plus the jobs of ``NEW`` (a run folder of the sam
 only new jobs, e.g. ``python -m drivelab.pipeline ... 'seed=5,6,7'`` into a fresh
 ``hydra.sweep.dir``), so a study grows by the seeds a claim needs without re-running what is
 recorded. A job folder in both is refused (a seed counted twice); the merged record lists
-what was added (``"added"``) and the Markdown says so under its "Made by" line.
+what was added (``"added"``) and the Markdown says so under its "Made by" line. Tables
+without a record under ``DIR`` are not made, nor are the routing figures (a note says so).
 """
 
 from __future__ import annotations
@@ -245,10 +246,11 @@ def report(
             if with_records is not None:
                 csv_name = f"{tspec.get('file', 'table')}.csv"
                 found = records.find_records(_folder(tspec["out"], with_records, root) / csv_name)
-                if found is not None:
-                    label = runs.as_posix()
-                    recorded = records.read_records(found)
-                    source = records.merge(recorded, study_source, label, found, tspec)
+                if found is None:  # from the new runs alone it would pass for the study's
+                    skipped.append(f"table {name}: no job record under {with_records}; not made")
+                    continue
+                recorded = records.read_records(found)
+                source = records.merge(recorded, study_source, runs.as_posix(), found, tspec)
         else:
             found = records.find_records(
                 _folder(tspec["out"], from_records, root) / f"{tspec.get('file', 'table')}.csv"
@@ -264,9 +266,10 @@ def report(
         )
         tables[name] = df
         written.update(files)
-    if from_records is not None and not tables:
+    recorded = from_records if from_records is not None else with_records
+    if recorded is not None and not tables:
         raise DrivelabError(
-            f"No job record of any table of {study} under {from_records} "
+            f"No job record of any table of {study} under {recorded} "
             f"(<folder>/<file>_jobs.json): run the study's report from its runs first."
         )
     if "figure" in spec:
@@ -280,7 +283,9 @@ def report(
         else:
             skipped.append("figure: not every curve's table was made; not drawn")
     if "routing_figures" in spec:
-        if from_records is None:
+        if with_records is not None:
+            skipped.append("routing_figures: drawn from a study's runs, not added runs; not drawn")
+        elif from_records is None:
             # local (import cost): matplotlib's pyplot, as in plot_curves
             from drivelab.eval.figures import routing_figures
 

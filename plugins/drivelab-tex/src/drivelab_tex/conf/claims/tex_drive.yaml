@@ -4,8 +4,11 @@
 # (file under docs/results/; a table row's ds_diff is reference - row, hence sign).
 # cost: one more training seed of a contrast trains and evaluates both rows
 # (cpu_hours_per_job: a job's train + eval wall time at small, one core each: the 3-seed
-# study's 61 min 50 s for 21 jobs on 2 cores, docs/results.md §3). Rows on tex_table4/ are
-# the 5-seed rerun (the code of 2026-12-24); rows on tex_table4_3seeds/ the 3-seed study before it.
+# study's 61 min 50 s for 21 jobs on 2 cores, docs/results.md §3). Every row reads
+# tex_table4/: the 5-seed rerun (the code of 2026-12-24, seeds 0-4 of five rows), extended
+# on 2026-12-25 (code of 43f64d7) by no history + MoE / E-MoE at seeds 0-4 and more seeds of
+# the other rows (`--with-records`, docs/results.md §3.1). The 3-seed study before it
+# (tex_table4_3seeds/, another code revision) is not pooled with it.
 paper: TEX-Drive
 claims:
   - id: tex.t4.tp_vs_none
@@ -34,21 +37,21 @@ claims:
     source: Table 4
     metric: ds
     paper: {a: 55.15, b: 53.77}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "MoE − single (no history)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "MoE − single (no history)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/none_moe}, b: {experiment: tex_table4/none_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.emoe_vs_single
     claim: E-MoE beats a single decoder (no history)
     source: Table 4
     metric: ds
     paper: {a: 61.72, b: 53.77}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "E-MoE − single (no history)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "E-MoE − single (no history)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/none_emoe}, b: {experiment: tex_table4/none_single}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.emoe_vs_moe
     claim: E-MoE beats a conventional MoE (no history)
     source: Table 4
     metric: ds
     paper: {a: 61.72, b: 55.15}
-    evidence: {file: tex_table4_3seeds/table_contrasts.csv, row: {contrast: "E-MoE − MoE (no history)"}, scale: small, machines: 1}
+    evidence: {file: tex_table4/table_contrasts.csv, row: {contrast: "E-MoE − MoE (no history)"}, scale: small, machines: 1, record: tex_table4/table.csv, jobs: {a: {experiment: tex_table4/none_emoe}, b: {experiment: tex_table4/none_moe}}}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.032}
   - id: tex.t4.moe_vs_single_tp
     claim: a MoE planner beats a single decoder (TP history)
