@@ -138,7 +138,15 @@ def test_ledger_verdicts_holm_and_costs(tmp_path: Path, results: Path):
         [
             _claim("win", "clear win"),
             _claim("loss", "clear loss"),
-            _claim("flipped", "clear win", a=1.0, b=2.0),  # the paper says b > a
+            {  # the same contrast, its seeds from two code revisions
+                **_claim("flipped", "clear win", a=1.0, b=2.0),  # the paper says b > a
+                "evidence": {
+                    "file": "study/c.csv",
+                    "row": {"contrast": "clear win"},
+                    "machines": 1,
+                    "revisions": 2,
+                },
+            },
             _claim("noise", "noise"),
             _claim("few", "three seeds"),
             _claim("border", "borderline"),  # p just under 0.05 alone, not after Holm
@@ -161,6 +169,11 @@ def test_ledger_verdicts_holm_and_costs(tmp_path: Path, results: Path):
     assert rows["border"]["verdict"] == "undecided"
     assert rows["never"]["verdict"] == "not run"
     assert rows["win"]["machines"] == 2 and rows["win"]["n_seeds"] == 6
+    assert rows["win"]["revisions"] == 1 and rows["never"]["revisions"] == ""
+    assert rows["flipped"]["revisions"] == 2
+    claims.write(list(rows.values()), tmp_path / "l.md", tmp_path / "l.csv")
+    md = (tmp_path / "l.md").read_text()
+    assert "| 1 (2 revisions) | **refuted** |" in md and "| 2 | **reproduced** |" in md
     # power at 0.05 / 7 for the paper's effect of 1 DS, at the measured per-seed spread
     noise = rows["noise"]
     assert noise["seeds_needed"] == stats.seeds_for_power(1.0, noise["sd"], alpha=0.05 / 7)
@@ -185,6 +198,11 @@ def test_ledger_refuses_bad_claims(tmp_path: Path, results: Path):
     no_why = _write_claims(tmp_path / "c.yaml", [{**_claim("a", "noise"), "evidence": None}])
     with pytest.raises(ConfigError, match="needs `why:`"):
         claims.ledger([no_why], results)
+    for value in (0, "two", 1.5):
+        ev = {"file": "study/c.csv", "row": {"contrast": "noise"}, "revisions": value}
+        bad_n = _write_claims(tmp_path / "d.yaml", [{**_claim("a", "noise"), "evidence": ev}])
+        with pytest.raises(ConfigError, match="evidence.revisions.*at least 1"):
+            claims.ledger([bad_n], results)
 
 
 def test_unpaired_evidence_is_welch(tmp_path: Path):

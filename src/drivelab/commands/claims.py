@@ -27,7 +27,8 @@ Per claim (``claims/*.yaml`` keys in brackets):
   undecided and never-run rows are ranked by that cost (decisions per CPU hour);
   ``seeds_needed_measured`` is the same at drivelab's own estimate (what deciding the row
   here would take, either way);
-- ``evidence.machines`` and the seeds each verdict rests on;
+- ``evidence.machines`` and ``evidence.revisions`` (code revisions the seeds ran on, default
+  1) and the seeds each verdict rests on;
 - where the table's job record (``evidence.record``, the report's ``<file>_jobs.json``) and the
   two sides' jobs (``evidence.jobs: {a: <selection>, b: <selection>}``) are given: which noise
   dominates the per-seed spread, ``s^2 = sigma_T^2 + sigma_E^2 / m`` with ``sigma_E^2`` the
@@ -82,6 +83,7 @@ COLUMNS = [
     "p_holm",
     "n_seeds",
     "machines",
+    "revisions",
     "scale",
     "evidence",
     "verdict",
@@ -222,6 +224,13 @@ def _validate(spec: dict[str, Any], path: Path) -> None:
         raise ConfigError(f"Claim {spec['id']} in {path}: `paper:` needs `a:` and `b:`.")
     if spec.get("evidence") is None and not spec.get("why"):
         raise ConfigError(f"Claim {spec['id']} in {path}: a claim never run needs `why:`.")
+    for key in ("machines", "revisions"):
+        n = (spec.get("evidence") or {}).get(key, 1)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ConfigError(
+                f"Claim {spec['id']} in {path}: `evidence.{key}: {n!r}` must be a whole "
+                "number of at least 1 (how many the seeds ran on)."
+            )
 
 
 def ledger(files: Sequence[Path], results: Path = RESULTS) -> list[dict[str, Any]]:
@@ -249,6 +258,7 @@ def ledger(files: Sequence[Path], results: Path = RESULTS) -> list[dict[str, Any
                 "paper_effect": pa - pb,
                 "scale": (ev or {}).get("scale", ""),
                 "machines": (ev or {}).get("machines", ""),
+                "revisions": (ev or {}).get("revisions", 1 if ev else ""),
                 "evidence": (ev or {}).get("file", ""),
                 "why": spec.get("why", ""),
                 "_cost": spec.get("cost") or {},
@@ -414,9 +424,12 @@ def write(rows: list[dict[str, Any]], out_md: Path, out_csv: Path) -> None:
                         f" ({r['noise']} noise dominates; with 4x the episodes"
                         f" {r['seeds_needed_4x_episodes']} seeds)"
                     )
+            runs_on = f"{r['machines']}"
+            if isinstance(r["revisions"], int) and r["revisions"] > 1:
+                runs_on += f" ({r['revisions']} revisions)"
             lines.append(
                 f"| {r['claim']} ({r['id']}) | {r['source']} | {_fmt(r['paper_effect'])} | {est}"
-                f" | {p} | {r['n_seeds'] or ''} | {r['machines']} | **{r['verdict']}** | {todo} |"
+                f" | {p} | {r['n_seeds'] or ''} | {runs_on} | **{r['verdict']}** | {todo} |"
             )
         lines.append("")
     ranked = sorted((r for r in rows if r.get("rank")), key=lambda r: r["rank"])
