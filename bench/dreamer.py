@@ -131,29 +131,97 @@ def _median(xs: list[float]) -> float:
     return float(statistics.median(xs))
 
 
+def _n(module: torch.nn.Module | None) -> int:
+    return sum(p.numel() for p in module.parameters()) if module is not None else 0
+
+
+def drivelab_params(parts) -> dict[str, int]:
+    """drivelab's parameter counts under sheeprl's part names (``params`` of
+    bench.dreamer_sheeprl): the decoder is the BEV and vector heads together."""
+    enc, planner = parts[0], parts[1]
+    heads = planner.heads
+    out = {
+        "encoder": _n(enc),
+        "rssm": _n(planner.rssm),
+        "decoder": _n(heads.bev) + _n(getattr(heads, "vector", None)),
+        "reward": _n(heads.reward),
+        "continue": _n(heads.cont),
+    }
+    out["world_model"] = sum(out.values())
+    out.update(actor=_n(planner.actor), critic=_n(planner.critic))
+    return out
+
+
+def drivelab_recipe(planner) -> dict[str, Any]:
+    """drivelab's training recipe under sheeprl's names (``recipe`` of bench.dreamer_sheeprl)."""
+    pred, dyn, rep = planner.beta
+    return {
+        "gamma": planner.gamma,
+        "lmbda": planner.lam,
+        "unimix": planner.unimix,
+        "kl_dynamic": dyn,
+        "kl_representation": rep,
+        "kl_free_nats": planner.free_bits,
+        "reward_and_decoder_scale": pred,
+        "world_model_lr": planner.lrs["model"],
+        "world_model_eps": planner.eps["model"],
+        "world_model_clip_gradients": planner.clips["model"],
+        "actor_lr": planner.lrs["actor"],
+        "critic_lr": planner.lrs["critic"],
+        "actor_critic_eps": planner.eps["actor"],
+        "actor_clip_gradients": planner.clips["actor"],
+        "critic_clip_gradients": planner.clips["critic"],
+        "fused_adam": True,
+        "ent_coef": planner.entropy,
+        "slow_critic_tau": planner.slow_rate,
+        "horizon": planner.imagination_horizon,
+    }
+
+
+#: both sides' float32 matmul precision (sheeprl sets its config's for its run; pinned here)
+MATMUL_PRECISION = "highest"
+
+
+def _ratio_interval(ours: list[list[float]], theirs: list[list[float]]) -> dict[str, Any]:
+    """Per round, sheeprl's median s/step over drivelab's (drivelab's steps/s over sheeprl's),
+    and the Student-t 95% interval of their mean over the rounds (NaN with one round)."""
+    from drivelab.stats import mean_ci
+
+    per_round = [_median(t) / _median(o) for o, t in zip(ours, theirs, strict=True)]
+    mean, std, low, high = mean_ci(per_round)
+    return {"ratio_rounds": per_round, "ratio_mean": mean, "ratio_ci": [low, high]}
+
+
 def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[str, Any]:
     """sheeprl XS and drivelab at XS's sizes, alternating ``rounds`` rounds of ``steps``."""
     from bench.dreamer_sheeprl import sheeprl_grad_steps_per_s
 
     torch.set_num_threads(1)
+    torch.set_float32_matmul_precision(MATMUL_PRECISION)
     parts = build(XS, channels, 64, 0, 16, 64)
     drivelab_steps(parts, 1)  # warm-up
     ours: dict[str, list[float]] = {"step": [], "world_model": [], "actor_critic": []}
     theirs: list[float] = []
+    rounds_ours: list[list[float]] = []
+    rounds_theirs: list[list[float]] = []
     peer: dict[str, Any] = {}
     for r in range(rounds):
-        for k, v in drivelab_steps(parts, steps).items():
+        timed = drivelab_steps(parts, steps)
+        for k, v in timed.items():
             ours[k] += v
+        rounds_ours.append(timed["step"])
         if sheeprl:
             peer = sheeprl_grad_steps_per_s(
                 {"bev": (channels, 64, 64), "vector": (10,)},
                 30,
                 size="XS",
                 steps=steps,
-                warmup=1 if r == 0 else 1,
+                warmup=1,
                 threads=1,
+                overrides=[f"float32_matmul_precision={MATMUL_PRECISION}"],
             )
             theirs += list(peer["step_s"])
+            rounds_theirs.append(list(peer["step_s"]))
         print(
             f"round {r + 1}/{rounds}: drivelab {_median(ours['step']):.2f} s/step"
             + (f", sheeprl {_median(theirs):.2f} s/step" if theirs else ""),
@@ -169,17 +237,32 @@ def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[
             "seq": 64,
             "horizon": 15,
         },
+        "matmul_precision": MATMUL_PRECISION,
+        "drivelab_params": drivelab_params(parts),
+        "drivelab_recipe": drivelab_recipe(parts[1]),
         "drivelab_s_per_step": _median(ours["step"]),
         "drivelab_world_model_s": _median(ours["world_model"]),
         "drivelab_actor_critic_s": _median(ours["actor_critic"]),
         "drivelab_steps": ours["step"],
     }
     if theirs:
+        if peer["params"] != result["drivelab_params"]:
+            from drivelab.errors import DrivelabError
+
+            raise DrivelabError(
+                f"bench.dreamer: the two sides' parameter counts differ (drivelab "
+                f"{result['drivelab_params']}, sheeprl {peer['params']}): their times would "
+                "not compare. Build drivelab's side at sheeprl's sizes (XS)."
+            )
         result.update(
             sheeprl_version=peer.get("version"),
+            sheeprl_sizes=peer["sizes"],
+            sheeprl_params=peer["params"],
+            sheeprl_recipe=peer["recipe"],
             sheeprl_s_per_step=_median(theirs),
             sheeprl_steps=theirs,
             ratio=_median(theirs) / _median(ours["step"]),
+            **_ratio_interval(rounds_ours, rounds_theirs),
         )
     return result
 

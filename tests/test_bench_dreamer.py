@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from bench.dreamer import build, drivelab_steps
+from bench.dreamer import _ratio_interval, build, drivelab_params, drivelab_recipe, drivelab_steps
 
 TINY = dict(deter=16, stoch=4, classes=4, hidden=16, units=16, layers=1, multiplier=4)
 
@@ -28,10 +28,34 @@ def test_timed_steps_train_every_part():
     assert any(not torch.equal(a, b) for a, b in zip(enc.parameters(), enc_before, strict=True))
 
 
+def test_parameter_counts_use_sheeprls_part_names_and_add_up():
+    parts = build(TINY, channels=6, bev=16, previous=2, batch=2, seq=6)
+    params = drivelab_params(parts)
+    assert set(params) == {
+        "encoder", "rssm", "decoder", "reward", "continue", "world_model", "actor", "critic",
+    }  # fmt: skip
+    enc, planner = parts[0], parts[1]
+    world = sum(p.numel() for m in (enc, planner.rssm, planner.heads) for p in m.parameters())
+    assert params["world_model"] == world
+    assert params["actor"] == sum(p.numel() for p in planner.actor.parameters())
+    recipe = drivelab_recipe(planner)
+    assert recipe["horizon"] == planner.imagination_horizon and recipe["fused_adam"]
+
+
+def test_the_ratio_interval_is_over_rounds():
+    out = _ratio_interval([[1.0, 1.0], [2.0, 2.0], [1.0, 1.0]], [[2.0], [2.0], [3.0]])
+    assert out["ratio_rounds"] == [2.0, 1.0, 3.0] and out["ratio_mean"] == 2.0
+    low, high = out["ratio_ci"]
+    assert low < 2.0 < high and high - 2.0 == pytest.approx(2.0 - low)
+
+
 @pytest.mark.slow
 def test_side_by_side_with_sheeprl_reports_a_ratio():
     pytest.importorskip("sheeprl")
     from bench.dreamer import side_by_side
 
-    out = side_by_side(steps=1, rounds=1, channels=6, sheeprl=True)
-    assert out["ratio"] > 0 and len(out["sheeprl_steps"]) == 1 and len(out["drivelab_steps"]) == 1
+    out = side_by_side(steps=1, rounds=2, channels=6, sheeprl=True)
+    assert out["ratio"] > 0 and len(out["sheeprl_steps"]) == 2 and len(out["drivelab_steps"]) == 2
+    assert out["sheeprl_params"] == out["drivelab_params"]  # XS on both sides, checked
+    assert len(out["ratio_rounds"]) == 2 and out["matmul_precision"] == "highest"
+    assert out["sheeprl_sizes"]["horizon"] == out["drivelab_recipe"]["horizon"] == 15
