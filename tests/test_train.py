@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import shutil
 import signal
@@ -63,7 +64,9 @@ def test_checkpoint_loads_weights_only_and_rebuilds_the_model(smoke_run):
 
 def test_same_command_twice_gives_the_same_numbers(smoke_run, tmp_path):
     again = tmp_path / "again"
-    proc = train(again)
+    # a fresh interpreter (another hash seed than the warm one smoke_run came from): numbers
+    # that hung on set or dict order would differ here
+    proc = train(again, run=functools.partial(run_cli, fresh=True))
     assert proc.returncode == 0, proc.stderr[-3000:]
     a, b = read_json(smoke_run / "metrics.json"), read_json(again / "metrics.json")
     for key in (*VAL_KEYS, "config_hash", "seed"):
