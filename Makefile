@@ -32,7 +32,7 @@ PYTEST_ARGS ?= -n $(TEST_WORKERS) --dist worksteal --durations=25
 # (docs/scaling.md; EXTRAS=dev for the dev tools alone)
 EXTRAS ?= dev,slurm,ray,tune,bench
 
-.PHONY: help setup test test-slow test-all lint format train train-only dagger dagger-study rl collect evaluate robustness openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
+.PHONY: help setup test test-slow test-all lint format train train-only dagger dagger-study rl collect evaluate robustness openloop raters plugins sweep ablation routing sweep-k2k3 sweep-batching sweep-noise oxav-vocab oxav-table2 oxav-table3 oxav-table4 oxav-past-states stf-predictor sac-study byol-seed0 dreamer dreamer-study dreamer-steps dreamer-students dreamer-bricks byol-ablation report claims bench gpu-wheels clean clean-logs
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-15s %s\n", $$1, $$2}'
@@ -116,6 +116,11 @@ ablation: ## TEX-Drive Table 4 (+ Tables 2, 3, Fig. 4): 7 rows x 3 seeds, then t
 	$(call references,tex_table4)
 	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name tex_table4 scale=$(SCALE) $(ARGS); \
 	  status=$$?; $(PY) -m drivelab.report sweeps/tex_table4.yaml --scale $(SCALE); exit $$status
+
+byol-seed0: ## BYOL-Drive's seed-0 failure: Base and +BeV x training seed x data seed (8 jobs), report -> results/byol_seed0 (SCALE=small)
+	$(PY) -m drivelab.collect scale=$(SCALE) experiment=byol_drive
+	$(PY) -m drivelab.pipeline --config-dir sweeps --config-name byol_seed0 scale=$(SCALE) $(ARGS); \
+	  status=$$?; $(PY) -m drivelab.report sweeps/byol_seed0.yaml --scale $(SCALE); exit $$status
 
 BYOL_RUNS = outputs/sweeps/byol_table4-$(SCALE)
 # the study's per-scale windows budget: sweeps/budget/byol_table4/ (ARGS=windows_budget=... wins)
@@ -235,7 +240,7 @@ dreamer-bricks: ## Think2Drive Fig. 3: one Dreamer run per brick removed -> resu
 	$(PY) -m drivelab.rl --config-dir sweeps --config-name think2drive_bricks scale=$(SCALE) hydra.launcher.n_jobs=1 $(ARGS); \
 	  status=$$?; $(PY) -m drivelab_dreamer.figures bricks --runs outputs/sweeps/think2drive_bricks-$(SCALE) --out results/think2drive/bricks.png; exit $$status
 
-report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_steps|think2drive_students SCALE=...; ARGS='--runs NEW --with-records docs/results' adds new seeds to the committed tables)
+report: ## re-run a study's report step only (STUDY=tex_table4|tex_k2k3|tex_batching|tex_noise|oxav_table2|oxav_table3|oxav_table4|oxav_past_states|byol_table4|stf_predictor|stf_sac|think2drive|think2drive_steps|think2drive_students|byol_seed0 SCALE=...; ARGS='--runs NEW --with-records docs/results' adds new seeds to the committed tables)
 	$(PY) -m drivelab.report sweeps/$(STUDY).yaml --scale $(SCALE) $(ARGS)
 
 claims: ## the claims ledger: every paper's claimed orderings against the committed tables -> docs/claims.md, docs/claims.csv
