@@ -452,14 +452,15 @@ def test_later_seeds_extend_a_recorded_table(tmp_path):
             shutil.move(runs / f"syn/{exp}/seed_{seed}", new / f"syn/{exp}/seed_{seed}")
     first = report(study, "smoke", root=tmp_path, out=tmp_path / "first")
     assert first["main"].read_text() != whole["main"].read_text()  # seeds 4, 5 missing
-    merged = report(
-        study,
-        "smoke",
-        runs=new,
-        root=tmp_path,
-        out=tmp_path / "merged",
-        with_records=tmp_path / "first",
-    )
+
+    def extend(out: str, records: str = "first", scale: str = "smoke") -> dict:
+        """The report of the new seeds with the records under ``records``, into ``out``."""
+        return report(
+            study, scale, runs=new, root=tmp_path, out=tmp_path / out,
+            with_records=tmp_path / records,
+        )  # fmt: skip
+
+    merged = extend("merged")
     for table in ("main", "setup", "abilities", "spec", "k2"):
         assert merged[table].read_text() == whole[table].read_text(), table
     for companion in ("main_contrasts", "main_references"):
@@ -478,20 +479,13 @@ def test_later_seeds_extend_a_recorded_table(tmp_path):
     report(study, "smoke", root=tmp_path, from_records=tmp_path / "merged", out=tmp_path / "again")
     assert _files(tmp_path / "again") == _files(tmp_path / "merged")
     with pytest.raises(DrivelabError, match=r"4 job\(s\) under .* already in the record"):
-        report(study, "smoke", runs=new, root=tmp_path, with_records=tmp_path / "merged")
+        extend("twice", records="merged")
     with pytest.raises(DrivelabError, match="records scale=smoke"):
-        report(study, "small", runs=new, root=tmp_path, with_records=tmp_path / "first")
+        extend("small", scale="small")
     (tmp_path / "first/syn_setup/table_jobs.json").unlink()  # a table without a record
-    partial = report(
-        study,
-        "smoke",
-        runs=new,
-        root=tmp_path,
-        out=tmp_path / "part",
-        with_records=tmp_path / "first",
-    )
+    partial = extend("part")
     assert "setup" not in partial and partial["main"].read_text() == whole["main"].read_text()
     with pytest.raises(DrivelabError, match="No job record of any table"):
-        report(study, "smoke", runs=new, root=tmp_path, with_records=tmp_path / "nothing")
+        extend("none", records="nothing")
     with pytest.raises(DrivelabError, match="pass one of the two"):
         report(study, "smoke", root=tmp_path, from_records=DOCS, with_records=DOCS)
