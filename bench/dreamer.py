@@ -131,24 +131,23 @@ def _median(xs: list[float]) -> float:
     return float(statistics.median(xs))
 
 
-def _n(module: torch.nn.Module | None) -> int:
-    return sum(p.numel() for p in module.parameters()) if module is not None else 0
-
-
 def drivelab_params(parts) -> dict[str, int]:
     """drivelab's parameter counts under sheeprl's part names (``params`` of
     bench.dreamer_sheeprl): the decoder is the BEV and vector heads together."""
+    from bench.dreamer_sheeprl import _n_params as n  # the count sheeprl's side uses
+
     enc, planner = parts[0], parts[1]
     heads = planner.heads
+    vector = getattr(heads, "vector", None)
     out = {
-        "encoder": _n(enc),
-        "rssm": _n(planner.rssm),
-        "decoder": _n(heads.bev) + _n(getattr(heads, "vector", None)),
-        "reward": _n(heads.reward),
-        "continue": _n(heads.cont),
+        "encoder": n(enc),
+        "rssm": n(planner.rssm),
+        "decoder": n(heads.bev) + (n(vector) if vector is not None else 0),
+        "reward": n(heads.reward),
+        "continue": n(heads.cont),
     }
     out["world_model"] = sum(out.values())
-    out.update(actor=_n(planner.actor), critic=_n(planner.critic))
+    out.update(actor=n(planner.actor), critic=n(planner.critic))
     return out
 
 
@@ -201,9 +200,8 @@ def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[
     parts = build(XS, channels, 64, 0, 16, 64)
     drivelab_steps(parts, 1)  # warm-up
     ours: dict[str, list[float]] = {"step": [], "world_model": [], "actor_critic": []}
-    theirs: list[float] = []
     rounds_ours: list[list[float]] = []
-    rounds_theirs: list[list[float]] = []
+    rounds_theirs: list[list[float]] = []  # sheeprl's steps, round by round
     peer: dict[str, Any] = {}
     for r in range(rounds):
         timed = drivelab_steps(parts, steps)
@@ -220,13 +218,13 @@ def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[
                 threads=1,
                 overrides=[f"float32_matmul_precision={MATMUL_PRECISION}"],
             )
-            theirs += list(peer["step_s"])
             rounds_theirs.append(list(peer["step_s"]))
         print(
-            f"round {r + 1}/{rounds}: drivelab {_median(ours['step']):.2f} s/step"
-            + (f", sheeprl {_median(theirs):.2f} s/step" if theirs else ""),
+            f"round {r + 1}/{rounds}: drivelab {_median(timed['step']):.2f} s/step"
+            + (f", sheeprl {_median(rounds_theirs[-1]):.2f} s/step" if rounds_theirs else ""),
             flush=True,
         )
+    theirs = [t for steps_of in rounds_theirs for t in steps_of]
     result: dict[str, Any] = {
         "sizes": {
             **XS,

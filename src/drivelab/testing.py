@@ -127,7 +127,7 @@ def run_cli(
     what an interpreter reads at its start (``PYTHONPATH``, thread counts) start a fresh
     interpreter: a plugin installed meanwhile (new paths, new metadata) needs one."""
     full = {**os.environ, **OFFLINE, **(env or {})}
-    changed = {k for k in full if full.get(k) != os.environ.get(k)} | (set(os.environ) - set(full))
+    changed = {k for k, v in full.items() if v != os.environ.get(k)}  # full holds os.environ
     warm = (
         not fresh
         and os.environ.get(FRESH_ENV, "0") in ("", "0")
@@ -209,18 +209,14 @@ def _forked_command(
     sys.argv = [module, *argv]
     sys.path.insert(0, cwd)  # -m puts the working directory first
     sys.modules.pop(module, None)  # run as __main__, as -m does (and without runpy's warning)
-    code: Any = 0
-    try:
+
+    def command() -> None:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
-    except SystemExit as exc:
-        code = exc.code
+
+    try:
+        code = _exit_status(command)
     except BaseException:  # noqa: BLE001 -- the interpreter's own handling of an uncaught one
         traceback.print_exc()
-        code = 1
-    if code is None:
-        code = 0
-    elif not isinstance(code, int):
-        print(code, file=sys.stderr)
         code = 1
     try:  # what the interpreter does at exit: wait for its threads, then the atexit handlers
         threading._shutdown()  # type: ignore[attr-defined]
@@ -343,14 +339,18 @@ def _in_process(monkeypatch: Any) -> Iterator[None]:
 
 
 def _exit_status(main: Callable[[], Any]) -> int:
-    """``main()``'s exit status as ``sys.exit(main())`` would give it."""
+    """``main()``'s exit status as ``sys.exit(main())`` would give it (a code that is not a
+    number is printed to stderr and exits 1, as the interpreter does)."""
     try:
         code = main()
     except SystemExit as exc:
         code = exc.code
     if code is None:
         return 0
-    return code if isinstance(code, int) else 1
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
 
 
 @contextlib.contextmanager

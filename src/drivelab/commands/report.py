@@ -159,6 +159,13 @@ def _folder(name: str, out: Path | None, root: Path) -> Path:
     return out / Path(name).name if out is not None else root / name
 
 
+def _record_of(tspec: dict, folder: Path, root: Path) -> Path | None:
+    """The job record of table ``tspec`` under ``folder`` (like docs/results), None without."""
+    return records.find_records(
+        _folder(tspec["out"], folder, root) / f"{tspec.get('file', 'table')}.csv"
+    )
+
+
 def _write_table(
     name: str,
     tspec: dict,
@@ -244,17 +251,14 @@ def report(
         if from_records is None:
             source = study_source
             if with_records is not None:
-                csv_name = f"{tspec.get('file', 'table')}.csv"
-                found = records.find_records(_folder(tspec["out"], with_records, root) / csv_name)
+                found = _record_of(tspec, with_records, root)
                 if found is None:  # from the new runs alone it would pass for the study's
                     skipped.append(f"table {name}: no job record under {with_records}; not made")
                     continue
                 recorded = records.read_records(found)
                 source = records.merge(recorded, study_source, runs.as_posix(), found, tspec)
         else:
-            found = records.find_records(
-                _folder(tspec["out"], from_records, root) / f"{tspec.get('file', 'table')}.csv"
-            )
+            found = _record_of(tspec, from_records, root)
             if found is None:
                 skipped.append(f"table {name}: no job record under {from_records}; not made")
                 continue
