@@ -25,6 +25,8 @@ from typing import Any
 
 import torch
 
+from bench import MATMUL_PRECISION  # sheeprl sets its config's for its run: pinned
+
 #: sheeprl XS's sizes (bench.dreamer_sheeprl.sizes_of on dreamer_v3_XS)
 XS = dict(deter=256, stoch=32, classes=32, hidden=256, units=256, layers=1, multiplier=24)
 #: conf/rl_scale/{small,paper}.yaml's ``dreamer:`` sizes
@@ -175,10 +177,6 @@ def drivelab_recipe(planner) -> dict[str, Any]:
         "slow_critic_tau": planner.slow_rate,
         "horizon": planner.imagination_horizon,
     }
-
-
-#: both sides' float32 matmul precision (sheeprl sets its config's for its run; pinned here)
-MATMUL_PRECISION = "highest"
 
 
 def _ratio_interval(ours: list[list[float]], theirs: list[list[float]]) -> dict[str, Any]:

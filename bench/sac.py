@@ -28,11 +28,16 @@ Needs the bench extra (``pip install -e ".[bench]"``: stable-baselines3). Both s
 - the same budget (``--steps`` env transitions) and seeds.
 
 drivelab trains through its entry point, ``python -m drivelab.rl ... evaluate=false`` (a
-subprocess; ``logger=csv``), with its default 2 asynchronous env workers (the envs step
-while the updates run: drivelab.training.reinforcement). SB3 runs its default single env
-(``sb3``: DummyVecEnv, as SB3 wraps a plain env) and, with ``--sides drivelab sb3 sb3_subproc2``
-(not by default: the run takes half as long again), SubprocVecEnv with 2 workers and 2
-gradient steps per vector step (still one update per transition).
+subprocess; ``logger=csv``), with its default 2 asynchronous env workers (``drivelab``: the
+envs step while the updates run, drivelab.training.reinforcement) and with one env in its own
+process (``drivelab_1env``: ``rl.num_envs=1 rl.asynchronous=false``). SB3 runs its default
+single env (``sb3``: DummyVecEnv, as SB3 wraps a plain env) and SubprocVecEnv with 2 workers
+and 2 gradient steps per vector step (``sb3_subproc2``: still one update per transition).
+The like-for-like pairs (:data:`PAIRS`) are ``drivelab`` / ``sb3_subproc2`` (2 cores) and
+``drivelab_1env`` / ``sb3`` (1 core); each ratio comes with Student-t intervals over the runs
+and over the rounds of turns (:func:`like_for_like`). Before training, :func:`update_cost`
+times one update of each side and one env transition, the costs that bound those ratios, and
+:func:`parameter_counts` checks that the networks are the same size.
 
 The sides train round-robin, in turns of ``--slice`` seconds, the others paused meanwhile
 (drivelab's process group is stopped with SIGSTOP and continued; SB3's ``learn`` runs in
@@ -75,13 +80,30 @@ import gymnasium as gym
 import highway_env  # noqa: F401 - registers highway-env's ids (highway-fast-v0) with gymnasium
 import numpy as np
 
+from bench import MATMUL_PRECISION
 from drivelab.eval.agent import StatePolicyAgent
 from drivelab.schema import SIM_HZ
 from drivelab.sim.base import BASE_CONFIG
 from drivelab.sim.suite import SCENARIOS
 
 REPO = Path(__file__).resolve().parent.parent
-SIDES = ("drivelab", "sb3", "sb3_subproc2")
+#: drivelab's sides -> their overrides of ``python -m drivelab.rl`` beyond the bench's:
+#: 2 asynchronous env workers (its default), and 1 env stepped in its own process
+DRIVELAB_SIDES: dict[str, tuple[str, ...]] = {
+    "drivelab": (),
+    "drivelab_1env": ("rl.num_envs=1", "rl.asynchronous=false"),
+}
+#: SB3's sides -> envs (1: DummyVecEnv, SB3's default; 2: SubprocVecEnv, 2 gradient steps
+#: per vector step)
+SB3_SIDES: dict[str, int] = {"sb3": 1, "sb3_subproc2": 2}
+SIDES = (*DRIVELAB_SIDES, *SB3_SIDES)
+#: the like-for-like pairs (drivelab side, SB3 side): the same cores, one update per transition
+PAIRS: dict[str, tuple[str, str]] = {
+    "2 cores": ("drivelab", "sb3_subproc2"),
+    "1 core": ("drivelab_1env", "sb3"),
+}
+#: the issue's goal for each like-for-like ratio of env steps/s in the learning phase
+GOAL_RATIO = 1.25
 #: what both sides train with (module docstring); ``lr`` is every optimiser's Adam rate
 HYPER: dict[str, Any] = {
     "hidden": [256, 256],
@@ -272,8 +294,12 @@ def step_clock(path: str):
     """A Lightning callback for drivelab's run (``+callbacks.bench_clock._target_``):
     ``(perf_counter, env_steps)`` at the start of the step loop and after every vector step,
     written to ``path`` as JSON at the end of training. Built here so that importing this
-    module (the evaluator's workers do) does not import Lightning."""
+    module (the evaluator's workers do) does not import Lightning. Building it pins the
+    run's float32 matmul precision to :data:`bench.MATMUL_PRECISION`, as SB3's side is."""
+    import torch
     from lightning.pytorch.callbacks import Callback
+
+    torch.set_float32_matmul_precision(MATMUL_PRECISION)
 
     class StepClock(Callback):
         def __init__(self):
@@ -336,6 +362,22 @@ def rates(
     return out
 
 
+def turn_rates(
+    ticks: Sequence[Sequence[float]], turns: Pauses, learning_starts: int
+) -> list[float]:
+    """Env steps per second inside each ``(start, end)`` turn, over its learning-phase ticks
+    (first to last tick of the turn at or past ``learning_starts``); NaN for a turn with
+    fewer than two (the random phase, a turn that only started the process)."""
+    out = []
+    for t0, t1 in turns:
+        inside = [(t, s) for t, s in ticks if t0 <= t <= t1 and s >= learning_starts]
+        if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+            out.append(float("nan"))
+        else:
+            out.append((inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0]))
+    return out
+
+
 def drivelab_overrides(
     env: dict[str, Any], steps: int, seed: int, h: Mapping[str, Any] = HYPER
 ) -> list[str]:
@@ -364,21 +406,34 @@ def drivelab_overrides(
     ]
 
 
-class DrivelabRun:
-    """``python -m drivelab.rl`` (training only) in ``run_dir``, in a process group of its
-    own that :meth:`run_for` lets run for a slice of time and then stops (SIGSTOP: it and its
-    env workers use no CPU while another side runs)."""
+class Side:
+    """One side's training run (``side``: a key of :data:`DRIVELAB_SIDES` or
+    :data:`SB3_SIDES`), ``steps`` env transitions of seed ``seed`` in ``run_dir``, trained in
+    turns by :meth:`run_for` until ``done``; :meth:`ticks` is its step clock."""
 
     def __init__(
-        self, env: dict[str, Any], steps: int, seed: int, run_dir: Path, h: Mapping[str, Any]
+        self, side: str, env: dict[str, Any], steps: int, seed: int, run_dir: Path, h: Mapping
     ):
+        self.side, self.env, self.steps = side, env, steps
         self.seed, self.run_dir, self.h = seed, run_dir, h
+        self.done = False
+
+
+class DrivelabRun(Side):
+    """``python -m drivelab.rl`` (training only, with the side's overrides) in ``run_dir``, in
+    a process group of its own that :meth:`run_for` lets run for a slice of time and then
+    stops (SIGSTOP: it and its env workers use no CPU while another side runs)."""
+
+    def __init__(self, *args: Any):
+        super().__init__(*args)
+        run_dir, h = self.run_dir, self.h
         self.clock = run_dir / "clock.json"
         self.cmd = [
             sys.executable,
             "-m",
             "drivelab.rl",
-            *drivelab_overrides(env, steps, seed, h),
+            *drivelab_overrides(self.env, self.steps, self.seed, h),
+            *DRIVELAB_SIDES[self.side],
             "evaluate=false",
             "resume=false",
             "logger=csv",
@@ -387,7 +442,6 @@ class DrivelabRun:
             f"+callbacks.bench_clock.path={self.clock}",
         ]
         self.proc: subprocess.Popen | None = None
-        self.done = False
 
     def run_for(self, seconds: float) -> None:
         import signal
@@ -420,6 +474,9 @@ class DrivelabRun:
             os.killpg(self.proc.pid, signal.SIGTERM)
             self.proc.wait(timeout=30)
 
+    def ticks(self) -> list[tuple[float, int]]:
+        return [tuple(t) for t in json.loads(self.clock.read_text())]
+
     def result(self, pauses: Pauses) -> dict[str, Any]:
         metrics = json.loads((self.run_dir / "metrics.json").read_text())
         return {
@@ -427,64 +484,102 @@ class DrivelabRun:
             "env_steps": int(metrics["env_steps"]),
             "updates": int(metrics["updates"]),
             "episodes": int(metrics["episodes"]),
-            **rates(json.loads(self.clock.read_text()), self.h["learning_starts"], pauses),
+            **rates(self.ticks(), self.h["learning_starts"], pauses),
             "ckpt": str(self.run_dir / "checkpoints" / "last.ckpt"),
             "command": "python -m drivelab.rl " + " ".join(self.cmd[3:]),
         }
 
 
+def sb3_kwargs(seed: int, n_envs: int = 1, h: Mapping[str, Any] = HYPER) -> dict[str, Any]:
+    """SB3's ``SAC(...)`` arguments for ``h`` (``n_envs`` gradient steps per vector step:
+    one update per transition): the recipe the bench's JSON stores."""
+    return {
+        "policy": "MlpPolicy",
+        "learning_rate": h["lr"],
+        "buffer_size": h["buffer_size"],
+        "learning_starts": h["learning_starts"],
+        "batch_size": h["batch_size"],
+        "tau": h["tau"],
+        "gamma": h["gamma"],
+        "train_freq": 1,
+        "gradient_steps": h["updates_per_transition"] * n_envs,
+        "ent_coef": f"auto_{math.exp(h['init_log_alpha'])}",
+        "target_entropy": h["target_entropy"],
+        "policy_kwargs": {"net_arch": list(h["hidden"])},
+        "seed": seed,
+        "device": "cpu",
+    }
+
+
 def sb3_sac(venv: Any, seed: int, n_envs: int = 1, h: Mapping[str, Any] = HYPER) -> Any:
-    """SB3's SAC with ``h`` on ``venv`` (``n_envs`` gradient steps per vector step: one
-    update per transition)."""
+    """SB3's SAC with ``h`` on ``venv`` (:func:`sb3_kwargs`)."""
     from stable_baselines3 import SAC
 
-    return SAC(
-        "MlpPolicy",
-        venv,
-        learning_rate=h["lr"],
-        buffer_size=h["buffer_size"],
-        learning_starts=h["learning_starts"],
-        batch_size=h["batch_size"],
-        tau=h["tau"],
-        gamma=h["gamma"],
-        train_freq=1,
-        gradient_steps=h["updates_per_transition"] * n_envs,
-        ent_coef=f"auto_{math.exp(h['init_log_alpha'])}",
-        target_entropy=h["target_entropy"],
-        policy_kwargs={"net_arch": list(h["hidden"])},
-        seed=seed,
-        device="cpu",
+    kwargs = sb3_kwargs(seed, n_envs, h)
+    return SAC(kwargs.pop("policy"), venv, **kwargs)
+
+
+#: the networks' parts, drivelab's SACPlanner attribute -> SB3's SAC attribute
+PARTS = {
+    "actor": "policy.actor",
+    "critics": "policy.critic",
+    "target_critics": "policy.critic_target",
+    "log_alpha": "log_ent_coef",
+}
+
+
+def parameter_counts(env: Mapping[str, Any], h: Mapping[str, Any] = HYPER) -> dict[str, Any]:
+    """Both sides' parameter counts per part (:data:`PARTS`), drivelab's from the module
+    ``python -m drivelab.rl`` builds with the bench's overrides, SB3's from its SAC on the
+    env it trains on; ``equal``: whether every part matches (it cannot where SB3 reads a
+    stock env's own observation, whose width is not drivelab's state's)."""
+    import operator
+
+    import torch
+
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+
+    def count(x: Any) -> int:
+        if isinstance(x, torch.Tensor):
+            return int(x.numel())
+        return sum(int(q.numel()) for q in x.parameters())
+
+    planner = build_module(compose(drivelab_overrides(env, 400, 0, h), config_name="rl")).planner
+    stock = env.get("sb3_env")
+    venv = (
+        make_stock_env(stock, int(env["action_repeat"]))
+        if stock
+        else make_flat_env(env["scenarios"], int(env["action_repeat"]), int(env["neighbours"]))
     )
+    model = sb3_sac(venv, seed=0, h=h)
+    ours = {k: count(getattr(planner, k)) for k in PARTS}
+    theirs = {k: count(operator.attrgetter(a)(model)) for k, a in PARTS.items()}
+    venv.close()
+    return {"drivelab": ours, "sb3": theirs, "equal": ours == theirs}
 
 
-class SB3Run:
-    """SB3's SAC (:data:`HYPER`) on ``n_envs`` flattened DrivingEnvs, or stock envs where
-    ``env["sb3_env"]`` names one (:func:`make_stock_env`) (1: DummyVecEnv, as SB3
-    wraps a plain env; more: SubprocVecEnv with ``n_envs`` gradient steps per vector step),
-    trained in chunks of steps that take about one slice each (``learn`` continued with
-    ``reset_num_timesteps=False``: the same run as one ``learn`` call)."""
+class SB3Run(Side):
+    """SB3's SAC (:data:`HYPER`) on the side's ``n_envs`` (:data:`SB3_SIDES`) flattened
+    DrivingEnvs, or stock envs where ``env["sb3_env"]`` names one (:func:`make_stock_env`)
+    (1: DummyVecEnv, as SB3 wraps a plain env; more: SubprocVecEnv with ``n_envs`` gradient
+    steps per vector step), trained in chunks of steps that take about one slice each
+    (``learn`` continued with ``reset_num_timesteps=False``: the same run as one ``learn``
+    call)."""
 
-    def __init__(
-        self,
-        env: dict[str, Any],
-        steps: int,
-        seed: int,
-        run_dir: Path,
-        h: Mapping[str, Any],
-        n_envs: int = 1,
-    ):
-        self.env, self.steps, self.seed, self.run_dir = env, steps, seed, run_dir
-        self.h, self.n_envs = h, n_envs
+    def __init__(self, *args: Any):
+        super().__init__(*args)
+        self.n_envs = SB3_SIDES[self.side]
         self.model: Any = None
         self.clock: Any = None
         self.rate = 0.0
-        self.done = False
 
     def run_for(self, seconds: float) -> None:
         import torch
         from stable_baselines3.common.vec_env import SubprocVecEnv
 
         torch.set_num_threads(self.h["torch_threads"])
+        torch.set_float32_matmul_precision(MATMUL_PRECISION)
         if self.model is None:
             stock = self.env.get("sb3_env")
             if stock:  # the stock highway-env env the scenario wraps (module docstring)
@@ -506,12 +601,19 @@ class SB3Run:
                 )
             self.model = sb3_sac(venv, self.seed, self.n_envs, self.h)
             self.clock = _sb3_clock()
-        # steps for about `seconds` at the last chunk's rate (100 to start)
+        # steps for about `seconds` at the last chunk's rate (100 to start); a chunk stops at
+        # learning_starts, and the first one after it is 100 steps again: the random phase's
+        # rate says nothing of the learning phase's (sized from it, a turn ran 4x too long)
+        done = self.model.num_timesteps
         chunk = max(100, int(self.rate * seconds)) if self.rate else 100
-        chunk = min(chunk, self.steps - self.model.num_timesteps)
-        t0, s0 = time.perf_counter(), self.model.num_timesteps
+        starts = int(self.h["learning_starts"])
+        if done < starts:
+            chunk = min(chunk, starts - done)
+        chunk = min(chunk, self.steps - done)
+        t0 = time.perf_counter()
         self.model.learn(chunk, callback=self.clock, reset_num_timesteps=False)
-        self.rate = (self.model.num_timesteps - s0) / (time.perf_counter() - t0)
+        new = self.model.num_timesteps
+        self.rate = 0.0 if done < starts <= new else (new - done) / (time.perf_counter() - t0)
         if self.model.num_timesteps >= self.steps:
             self.model.save(self.run_dir / "sb3_sac.zip")
             self.model.get_env().close()
@@ -520,6 +622,9 @@ class SB3Run:
     def kill(self) -> None:
         if self.model is not None and not self.done:
             self.model.get_env().close()
+
+    def ticks(self) -> list[tuple[float, int]]:
+        return list(self.clock.ticks)
 
     def result(self, pauses: Pauses) -> dict[str, Any]:
         m = self.model
@@ -549,30 +654,178 @@ def train_round_robin(
     for side in sides:
         run_dir = root / f"{side}-seed{seed}"
         run_dir.mkdir(parents=True, exist_ok=True)
-        if side == "drivelab":
-            runs[side] = DrivelabRun(env, steps, seed, run_dir, h)
-        else:
-            n = 2 if side == "sb3_subproc2" else 1
-            runs[side] = SB3Run(env, steps, seed, run_dir, h, n_envs=n)
+        kind = DrivelabRun if side in DRIVELAB_SIDES else SB3Run
+        runs[side] = kind(side, env, steps, seed, run_dir, h)
     pauses: dict[str, list[tuple[float, float]]] = {s: [] for s in sides}
-    turns = dict.fromkeys(sides, 0)
+    turns: dict[str, list[tuple[float, float]]] = {s: [] for s in sides}
     try:
         while not all(r.done for r in runs.values()):
             for side, run in runs.items():
                 if run.done:
                     continue
-                print(f"\n== {side}, seed {seed}: turn {turns[side] + 1}", flush=True)
+                print(f"\n== {side}, seed {seed}: turn {len(turns[side]) + 1}", flush=True)
                 t0 = time.perf_counter()
                 run.run_for(slice_s)
                 t1 = time.perf_counter()
-                turns[side] += 1
+                turns[side].append((t0, t1))
                 for other in sides:
                     if other != side:
                         pauses[other].append((t0, t1))
     finally:
         for run in runs.values():
             run.kill()
-    return {side: {**run.result(pauses[side]), "turns": turns[side]} for side, run in runs.items()}
+    return {
+        side: {
+            **run.result(pauses[side]),
+            "turns": len(turns[side]),
+            "turn_s": [round(t1 - t0, 2) for t0, t1 in turns[side]],
+            "turn_steps_per_s": turn_rates(run.ticks(), turns[side], h["learning_starts"]),
+        }
+        for side, run in runs.items()
+    }
+
+
+def like_for_like(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, Any]:
+    """Per :data:`PAIRS` pair whose sides both ran: drivelab's learning-phase env steps/s over
+    SB3's, per run (training seed) and per round (turn r of each side: adjacent in time, so
+    under the same load), each with the Student-t 95% interval of its mean (NaN with one)."""
+    from drivelab.stats import mean_ci
+
+    out: dict[str, Any] = {}
+    for name, (a, b) in PAIRS.items():
+        if a not in runs or b not in runs:
+            continue
+        theirs = {r["seed"]: r for r in runs[b]}
+        per_run, per_round = [], []
+        for r in runs[a]:
+            other = theirs[r["seed"]]
+            per_run.append(r["learning_steps_per_s"] / other["learning_steps_per_s"])
+            rounds = zip(r["turn_steps_per_s"], other["turn_steps_per_s"], strict=False)
+            per_round += [x / y for x, y in rounds if math.isfinite(x) and math.isfinite(y)]
+        (run_mean, _, run_low, run_high), (round_mean, _, round_low, round_high) = (
+            mean_ci(per_run),
+            mean_ci(per_round),
+        )
+        out[name] = {
+            "sides": [a, b],
+            "per_run": per_run,
+            "runs_mean": run_mean,
+            "runs_ci": [run_low, run_high],
+            "per_round": per_round,
+            "rounds_mean": round_mean,
+            "rounds_ci": [round_low, round_high],
+            "goal": GOAL_RATIO,
+        }
+    return out
+
+
+# ---------------------------------------------------------------------- the per-step costs
+def update_cost(
+    env: Mapping[str, Any],
+    h: Mapping[str, Any] = HYPER,
+    rounds: int = 5,
+    updates: int = 40,
+    env_steps: int = 200,
+) -> dict[str, Any]:
+    """What the speeds are made of, in one process and alternated round by round, so both
+    sides share the machine's load: one gradient update of each side (its replay sample of
+    ``batch_size`` included: drivelab's ``SACPlanner.update`` on its ``ReplayBuffer``, SB3's
+    ``SAC.train(gradient_steps=1)`` on its own), ``updates`` per round and side, and one env
+    transition (the DrivingEnv's ``action_repeat`` simulator steps and its state, with a random
+    action). Medians per round in ms; ``sb3_over_drivelab``: SB3's update time over drivelab's
+    per round, with the Student-t 95% interval over the rounds.
+
+    With an update ``U`` and a transition ``E`` (both sides step the same env), one update
+    per transition bounds each like-for-like ratio (:data:`PAIRS`): on 1 core both run
+    ``E + U`` per transition, so the ratio is at most ``(E + U_sb3) / (E + U_drivelab)``; on 2
+    cores SB3's SubprocVecEnv steps its 2 envs at once and then makes 2 updates
+    (``E / 2 + U_sb3`` per transition), drivelab's asynchronous workers step while it
+    updates (at best ``max(U_drivelab, E / 2)``)."""
+    import numpy as np
+    import torch
+    from stable_baselines3.common.logger import Logger
+
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+    from drivelab.rl.buffer import ReplayBuffer
+    from drivelab.stats import mean_ci
+
+    torch.set_num_threads(int(h["torch_threads"]))
+    torch.set_float32_matmul_precision(MATMUL_PRECISION)
+    torch.manual_seed(0)
+    batch, fill = int(h["batch_size"]), 4 * int(h["batch_size"])
+    module = build_module(compose(drivelab_overrides(env, 400, 0, h), config_name="rl"))
+    planner = module.planner
+    optimizers = dict(zip(planner.optimizer_groups(), module.configure_optimizers(), strict=True))
+    replay = ReplayBuffer(int(h["buffer_size"]), batch)
+
+    def states() -> dict[str, torch.Tensor]:
+        return {k: torch.randn(fill, *module.shapes[k]) for k in module.stored_fields}
+
+    actions = torch.rand(fill, 2) * 2 - 1
+    replay.add(states(), actions, torch.randn(fill), states(), torch.zeros(fill, dtype=torch.bool))
+
+    def ours() -> None:
+        planner.update(replay.sample(), module.features, optimizers, lambda loss: loss.backward())
+
+    venv = make_flat_env(env["scenarios"], int(env["action_repeat"]), int(env["neighbours"]))
+    model = sb3_sac(venv, seed=0, h=h)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    width = venv.observation_space.shape[0]
+    rng = np.random.default_rng(0)
+    for _ in range(fill):
+        model.replay_buffer.add(
+            rng.standard_normal((1, width), dtype=np.float32),
+            rng.standard_normal((1, width), dtype=np.float32),
+            rng.uniform(-1, 1, (1, 2)).astype(np.float32),
+            rng.standard_normal(1).astype(np.float32),
+            np.zeros(1, dtype=np.float32),
+            [{}],
+        )
+
+    def theirs() -> None:
+        model.train(gradient_steps=1, batch_size=batch)
+
+    def transition() -> None:
+        _, _, terminated, truncated, _ = venv.step(venv.action_space.sample())
+        if terminated or truncated:
+            venv.reset()
+
+    venv.reset(seed=0)
+    venv.action_space.seed(0)
+
+    def median_ms(fn: Any, n: int) -> float:
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return 1e3 * statistics.median(times)
+
+    ours(), theirs(), transition()  # warm-up
+    per_round: dict[str, list[float]] = {"drivelab": [], "sb3": [], "transition": []}
+    for r in range(rounds):
+        order = [("drivelab", ours), ("sb3", theirs)]
+        for side, fn in order if r % 2 == 0 else order[::-1]:
+            per_round[side].append(median_ms(fn, updates))
+        per_round["transition"].append(median_ms(transition, env_steps // rounds))
+    venv.close()
+    ratios = [t / o for o, t in zip(per_round["drivelab"], per_round["sb3"], strict=True)]
+    mean, _, low, high = mean_ci(ratios)
+    e = statistics.median(per_round["transition"])
+    u_ours, u_sb3 = statistics.median(per_round["drivelab"]), statistics.median(per_round["sb3"])
+    return {
+        "rounds": rounds,
+        "updates_per_round": updates,
+        "update_ms": {"drivelab": u_ours, "sb3": u_sb3},
+        "transition_ms": e,
+        "per_round_ms": per_round,
+        "sb3_over_drivelab": {"per_round": ratios, "mean": mean, "ci": [low, high]},
+        "bounds": {
+            "1 core": (e + u_sb3) / (e + u_ours),
+            "2 cores": (e / 2 + u_sb3) / max(u_ours, e / 2),
+        },
+    }
 
 
 # ---------------------------------------------------------------------- evaluation
@@ -594,7 +847,7 @@ def evaluate_side(
     from drivelab.commands.report import episode_records
     from drivelab.commands.rl import eval_settings
 
-    if side == "drivelab":
+    if side in DRIVELAB_SIDES:
         settings, kind = eval_settings(cfg, run["ckpt"]), "checkpoint"
     else:
         settings = {
@@ -811,7 +1064,16 @@ def print_table(res: dict[str, Any]) -> None:
     for name, r in res["ratios"].items():
         console.print(
             f"{name}: env steps/s {r['env_steps_per_s']:.2f}x, learning phase "
-            f"{r['learning_steps_per_s']:.2f}x (goal >= 1.0)"
+            f"{r['learning_steps_per_s']:.2f}x"
+        )
+    for name, r in res["like_for_like"].items():
+        a, b = r["sides"]
+        console.print(
+            f"like for like, {name} ({a}/{b}), learning phase: {r['runs_mean']:.2f}x "
+            f"[{r['runs_ci'][0]:.2f}, {r['runs_ci'][1]:.2f}] over {len(r['per_run'])} runs, "
+            f"{r['rounds_mean']:.2f}x [{r['rounds_ci'][0]:.2f}, {r['rounds_ci'][1]:.2f}] over "
+            f"{len(r['per_round'])} rounds (goal >= {r['goal']})",
+            markup=False,  # "[nan, nan]" is not a style tag
         )
     for name, p in res.get("paired", {}).items():
         c, t = p["crashed"], p["crash_table"]
@@ -819,8 +1081,19 @@ def print_table(res: dict[str, Any]) -> None:
         console.print(
             f"{name} crash (paired, {c['n_pairs']} episodes): {c['mean']:+.3f} "
             f"[{c['ci_low']:+.3f}, {c['ci_high']:+.3f}] 95% CI; episodes crashed by both / "
-            f"only {a} / only {b}: {t['both']} / {t['only_a']} / {t['only_b']}"
+            f"only {a} / only {b}: {t['both']} / {t['only_a']} / {t['only_b']}",
+            markup=False,
         )
+
+
+def print_costs(c: Mapping[str, Any]) -> None:
+    u, r = c["update_ms"], c["sb3_over_drivelab"]
+    print(
+        f"one update: drivelab {u['drivelab']:.2f} ms, SB3 {u['sb3']:.2f} ms (SB3 / drivelab "
+        f"{r['mean']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] over {c['rounds']} rounds); one "
+        f"transition {c['transition_ms']:.2f} ms; so the like-for-like ratios are at most "
+        + ", ".join(f"{k} {v:.2f}x" for k, v in c["bounds"].items())
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -843,8 +1116,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "--sides",
         nargs="+",
         choices=SIDES,
-        default=["drivelab", "sb3"],
-        help="sb3_subproc2: +25%% time",
+        default=list(SIDES),
+        help="default: all four, the two like-for-like pairs (PAIRS)",
     )
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per scenario")
     parser.add_argument("--first-seed", type=int, default=100_000, help="first evaluation seed")
@@ -853,6 +1126,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "--slice", type=float, default=30.0, help="seconds per turn of the round-robin training"
     )
     parser.add_argument("--learning-starts", type=int, default=HYPER["learning_starts"])
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=HYPER["torch_threads"],
+        help="torch threads of both sides' updates (the same on both: like for like)",
+    )
+    parser.add_argument(
+        "--costs-only",
+        action="store_true",
+        help="only the per-update and per-transition costs and the ratios they bound",
+    )
     parser.add_argument("--no-eval", action="store_true", help="speed only")
     parser.add_argument("--quick", action="store_true", help="400 steps, 1 episode (a smoke run)")
     parser.add_argument("--out", type=Path, default=Path("bench/sac.json"))
@@ -863,14 +1147,29 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     except ImportError:
         raise SystemExit('bench.sac needs stable-baselines3: pip install -e ".[bench]"') from None
     steps, episodes, workers = args.steps, args.episodes, args.workers
-    hyper = {**HYPER, "learning_starts": int(args.learning_starts)}
+    hyper = {
+        **HYPER,
+        "learning_starts": int(args.learning_starts),
+        "torch_threads": int(args.threads),
+    }
     if args.quick:
         # past one batch (256): drivelab's first update waits for a full batch, SB3's not
         steps, episodes, workers = 400, 1, 1
         hyper["learning_starts"] = min(hyper["learning_starts"], 300)
-    if "drivelab" not in args.sides or len(args.sides) < 2:
-        raise SystemExit("--sides: drivelab and at least one SB3 side")
+    ours = [s for s in args.sides if s in DRIVELAB_SIDES]
+    theirs = [s for s in args.sides if s in SB3_SIDES]
+    if not ours or not theirs or len(set(args.sides)) != len(args.sides):
+        raise SystemExit(
+            f"--sides {' '.join(args.sides)}: name each side once, at least one of drivelab's "
+            f"({', '.join(DRIVELAB_SIDES)}) and one of SB3's ({', '.join(SB3_SIDES)})"
+        )
     env = env_config(args.env, args.scenarios, args.sb3_env)
+    params = parameter_counts(env, hyper)
+    if not env.get("sb3_env") and not params["equal"]:
+        raise SystemExit(
+            f"bench.sac: the two sides' parameter counts differ (drivelab {params['drivelab']}, "
+            f"SB3 {params['sb3']}): their speeds would not compare the same networks"
+        )
     root = args.run_dir or Path(tempfile.mkdtemp(prefix="drivelab-bench-sac-"))
     given = list(sys.argv[1:] if argv is None else argv)
     if "--run-dir" in given:  # where the runs went is not part of the setting
@@ -886,12 +1185,25 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "hyper": hyper,
             "sb3_ent_coef": f"auto_{math.exp(hyper['init_log_alpha'])}",
             "sides": list(args.sides),
+            "drivelab_sides": {s: list(DRIVELAB_SIDES[s]) for s in ours},
+            "sb3_kwargs": {s: sb3_kwargs(0, SB3_SIDES[s], hyper) for s in theirs},
+            "parameters": params,
+            "matmul_precision": MATMUL_PRECISION,
+            "slice_s": args.slice,
             "episodes_per_scenario": episodes,
             "first_seed": args.first_seed,
             "eval_workers": workers,
         },
         "machine": machine(),
     }
+    res["costs"] = (
+        update_cost(env, hyper, rounds=2, updates=3, env_steps=10)
+        if args.quick
+        else update_cost(env, hyper)
+    )
+    print_costs(res["costs"])
+    if args.costs_only:
+        return write(res, args.out, root)
     runs: dict[str, list[dict[str, Any]]] = {s: [] for s in args.sides}
     for seed in args.seeds:
         trained = train_round_robin(args.sides, env, steps, seed, root, hyper, args.slice)
@@ -904,31 +1216,34 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             for run in side_runs:
                 out_dir = root / f"{side}-seed{run['seed']}" / "eval"
                 cfg = OmegaConf.load(
-                    root / f"drivelab-seed{run['seed']}" / ".hydra" / "config.yaml"
+                    root / f"{ours[0]}-seed{run['seed']}" / ".hydra" / "config.yaml"
                 )
                 run["eval"] = evaluate_side(
                     side, run, cfg, env, episodes, args.first_seed, workers, out_dir
                 )
     res["runs"] = runs
     res["sides"] = {side: summarise(r) for side, r in runs.items()}
-    d = res["sides"]["drivelab"]
+    sides = res["sides"]
     res["ratios"] = {
-        f"drivelab/{side}": {k: d[k] / res["sides"][side][k] for k in SPEEDS}
-        for side in args.sides
-        if side != "drivelab"
+        f"{a}/{b}": {k: sides[a][k] / sides[b][k] for k in SPEEDS} for a in ours for b in theirs
     }
+    res["like_for_like"] = like_for_like(runs)
     if not args.no_eval:
-        res["paired"] = {
-            f"drivelab-{side}": compare(runs["drivelab"], runs[side])
-            for side in args.sides
-            if side != "drivelab"
-        }
-    res["goal"] = {"env_steps_per_s_ratio": 1.0, "crash_rate": "no worse than SB3's"}
+        res["paired"] = {f"{a}-{b}": compare(runs[a], runs[b]) for a in ours for b in theirs}
+    res["goal"] = {
+        "like_for_like_learning_steps_per_s_ratio": GOAL_RATIO,
+        "crash_rate": "no worse than SB3's",
+    }
     print_table(res)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    return write(res, args.out, root)
+
+
+def write(res: dict[str, Any], out: Path, root: Path) -> dict[str, Any]:
+    """The bench's JSON (NaN as null, the run root's paths relative), with the end's load."""
+    out.parent.mkdir(parents=True, exist_ok=True)
     res["machine"]["load_average_end"] = list(os.getloadavg())
-    args.out.write_text(json.dumps(_finite(_relative(res, root)), indent=2) + "\n")
-    print(f"\nwritten to {args.out} (runs in {root})")
+    out.write_text(json.dumps(_finite(_relative(res, root)), indent=2) + "\n")
+    print(f"\nwritten to {out} (runs in {root})")
     return res
 
 

@@ -84,14 +84,63 @@ def test_both_sides_get_the_bench_hyper_parameters_and_the_same_networks(rl_cfg)
     assert model.lr_schedule(1.0) == h["lr"] and model.target_entropy == h["target_entropy"]
     assert float(model.log_ent_coef.exp()) == pytest.approx(math.exp(h["init_log_alpha"]))
 
-    def count(m):
-        return sum(q.numel() for q in m.parameters())
-
-    # same widths: the actor (mean and log-std heads: one 4-wide layer in drivelab) and twins
-    assert count(model.policy.actor) == count(p.actor)
-    assert count(model.policy.critic) == count(p.critics)
-    assert count(model.policy.critic_target) == count(p.target_critics)
     env.close()
+    # same widths: the actor (mean and log-std heads: one 4-wide layer in drivelab), the twins,
+    # their targets and the temperature; what the bench's JSON stores and main() asserts
+    counts = sac.parameter_counts(_env())
+    assert counts["equal"] and counts["drivelab"] == counts["sb3"]
+    assert set(counts["drivelab"]) == set(sac.PARTS) and counts["drivelab"]["log_alpha"] == 1
+    hidden = h["hidden"][0] * h["hidden"][1] + h["hidden"][1]  # the 256 -> 256 layer
+    assert counts["drivelab"]["critics"] > 2 * hidden
+
+
+def test_the_turns_rates_are_their_learning_phase_ticks_and_pairs_pair_rounds():
+    ticks = [(0.0, 0), (1.0, 100), (2.0, 200), (3.0, 250), (10.0, 260), (12.0, 360)]
+    turns = [(0.0, 2.0), (2.0, 3.5), (9.5, 12.5), (20.0, 21.0)]
+    r = sac.turn_rates(ticks, turns, learning_starts=200)
+    assert math.isnan(r[0])  # one tick of it is in the learning phase
+    assert r[1] == pytest.approx(50.0) and r[2] == pytest.approx(50.0)
+    assert math.isnan(r[3])  # no tick at all
+
+    def run(seed, overall, rounds):
+        return {"seed": seed, "learning_steps_per_s": overall, "turn_steps_per_s": rounds}
+
+    runs = {
+        "drivelab": [run(0, 60.0, [float("nan"), 60.0, 66.0]), run(1, 66.0, [60.0, 72.0])],
+        "sb3_subproc2": [run(1, 55.0, [50.0, 60.0, 61.0]), run(0, 50.0, [40.0, 50.0, 55.0])],
+        "sb3": [run(0, 40.0, [40.0])],
+    }
+    out = sac.like_for_like(runs)
+    assert set(out) == {"2 cores"}  # drivelab_1env did not run: no "1 core" pair
+    pair = out["2 cores"]
+    assert pair["sides"] == ["drivelab", "sb3_subproc2"]
+    assert pair["per_run"] == pytest.approx([1.2, 1.2])  # paired by training seed
+    # turn r against turn r, NaN turns left out, the longer run's extra turn unpaired
+    assert pair["per_round"] == pytest.approx([1.2, 1.2, 1.2, 1.2])
+    assert pair["rounds_ci"] == pytest.approx([1.2, 1.2]) and pair["goal"] == sac.GOAL_RATIO
+
+
+def test_sb3_turns_stop_at_learning_starts_and_measure_the_learning_phase_afresh(tmp_path):
+    pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
+    h = {**sac.HYPER, "learning_starts": 150, "batch_size": 32, "hidden": [16, 16]}
+    run = sac.SB3Run("sb3", _env(), 420, 0, tmp_path, h)
+    done = []
+    while not run.done:
+        run.run_for(60.0)  # a rate-sized chunk would run to the end at once
+        done.append(run.model.num_timesteps)
+    # 100 to measure, then the rest of the random phase only, 100 to measure the learning
+    # phase's rate, then the remainder (60 s at that rate is more than is left)
+    assert done == [100, 150, 250, 420]
+    assert run.model._n_updates == 420 - 150
+    (tmp_path / "sb3_sac.zip").unlink()
+
+
+def test_the_sides_are_named_once_with_one_of_each(tmp_path):
+    pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
+    for sides in (["sb3", "sb3_subproc2"], ["drivelab", "drivelab_1env"], ["drivelab", "drivelab"]):
+        with pytest.raises(SystemExit, match="name each side once"):
+            sac.main(["--sides", *sides, "--out", str(tmp_path / "x.json")])
+    assert not (tmp_path / "x.json").exists()
 
 
 class _Recording:
@@ -273,6 +322,7 @@ def test_quick_run_trains_and_evaluates_both_on_the_same_episodes(tmp_path: Path
             *SCENARIOS,
             "--sides",
             "drivelab",
+            "drivelab_1env",
             "sb3",
             "--slice",
             "3",
@@ -287,7 +337,7 @@ def test_quick_run_trains_and_evaluates_both_on_the_same_episodes(tmp_path: Path
     assert res["config"]["env"]["scenarios"] == SCENARIOS
     assert res["config"]["hyper"]["learning_starts"] == 300 and res["config"]["steps"] == 400
     plan = sorted((s, 100_000) for s in SCENARIOS)
-    for side in ("drivelab", "sb3"):
+    for side in ("drivelab", "drivelab_1env", "sb3"):
         (run,) = res["runs"][side]
         assert run["env_steps"] == 400
         assert run["turns"] >= 2, side  # paused and resumed at least once
@@ -310,6 +360,20 @@ def test_quick_run_trains_and_evaluates_both_on_the_same_episodes(tmp_path: Path
     c = res["paired"]["drivelab-sb3"]["crashed"]
     assert c["n_pairs"] == len(plan)
     assert c["mean"] == pytest.approx(s["drivelab"]["crash_rate"] - s["sb3"]["crash_rate"])
+    # what was compared, stored: the networks (equal), the recipe, the precision, the costs
+    cfg = res["config"]
+    assert cfg["parameters"]["equal"] and cfg["matmul_precision"] == "highest"
+    assert cfg["sb3_kwargs"]["sb3"]["gradient_steps"] == 1
+    costs = res["costs"]
+    e, u = costs["transition_ms"], costs["update_ms"]
+    assert costs["bounds"]["1 core"] == pytest.approx((e + u["sb3"]) / (e + u["drivelab"]))
+    assert set(res["like_for_like"]) == {"1 core"}  # drivelab_1env against sb3
+    assert res["like_for_like"]["1 core"]["per_run"] == [
+        pytest.approx(
+            res["runs"]["drivelab_1env"][0]["learning_steps_per_s"]
+            / res["runs"]["sb3"][0]["learning_steps_per_s"]
+        )
+    ]
 
 
 @pytest.mark.slow
@@ -317,6 +381,7 @@ def test_quick_run_on_highway_fast_trains_sb3_on_the_stock_env(tmp_path: Path):
     pytest.importorskip("stable_baselines3", reason='the bench extra: pip install -e ".[bench]"')
     out = tmp_path / "sac.json"
     args = ["--quick", "--env", "highway_fast", "--slice", "3", "--out", str(out)]
+    args += ["--sides", "drivelab", "sb3"]
     sac.main([*args, "--run-dir", str(tmp_path / "runs")])
     res = json.loads(out.read_text())
     assert res["config"]["env"]["sb3_env"] == "highway-fast-v0"
