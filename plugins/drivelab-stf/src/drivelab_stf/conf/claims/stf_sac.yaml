@@ -25,14 +25,14 @@ claims:
     source: Table 1
     metric: ade_highway
     paper: {a: 0.33, b: 1.68}
-    evidence: {file: stf_predictor/prediction_contrasts.csv, row: {contrast: STF − Transformer}, scale: small, machines: 1}
+    evidence: {file: stf_predictor/prediction_contrasts.csv, row: {contrast: STF − Transformer}, scale: small, machines: 1, revisions: 2}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.056}
   - id: stf.pred.stf_vs_transformer_intersection
     claim: STF predicts with a lower ADE than Transformer (intersection)
     source: Table 1
     metric: ade_intersection
     paper: {a: 0.42, b: 2.73}
-    evidence: {file: stf_predictor/prediction_contrasts.csv, row: {contrast: STF − Transformer}, scale: small, machines: 1}
+    evidence: {file: stf_predictor/prediction_contrasts.csv, row: {contrast: STF − Transformer}, scale: small, machines: 1, revisions: 2}
     cost: {jobs_per_seed: 2, cpu_hours_per_job: 0.056}
   - id: stf.pred.stf_vs_egcn_highway
     claim: STF predicts with a lower ADE than EGCN (highway)
