@@ -378,6 +378,15 @@ def turn_rates(
     return out
 
 
+def drivelab_module(env: Mapping[str, Any], h: Mapping[str, Any] = HYPER) -> Any:
+    """The ReinforcementModule ``python -m drivelab.rl`` builds with the bench's overrides
+    (untrained), for the parameter counts and the update costs."""
+    from drivelab.commands.rl import build_module
+    from drivelab.config import compose
+
+    return build_module(compose(drivelab_overrides(env, 400, 0, h), config_name="rl"))
+
+
 def drivelab_overrides(
     env: dict[str, Any], steps: int, seed: int, h: Mapping[str, Any] = HYPER
 ) -> list[str]:
@@ -417,6 +426,26 @@ class Side:
         self.side, self.env, self.steps = side, env, steps
         self.seed, self.run_dir, self.h = seed, run_dir, h
         self.done = False
+
+    def ticks(self) -> list[tuple[float, int]]:
+        raise NotImplementedError
+
+    def summary(self) -> dict[str, Any]:
+        """The side's own fields of :meth:`result` (its counts and where its model is)."""
+        raise NotImplementedError
+
+    def result(self, pauses: Pauses, turns: Pauses) -> dict[str, Any]:
+        """The run's counts and speeds: over the loop and the learning phase with ``pauses``
+        (the other sides' turns) left out (:func:`rates`), and per turn (:func:`turn_rates`)."""
+        ticks, starts = self.ticks(), self.h["learning_starts"]
+        return {
+            "seed": self.seed,
+            **self.summary(),
+            **rates(ticks, starts, pauses),
+            "turns": len(turns),
+            "turn_s": [round(t1 - t0, 2) for t0, t1 in turns],
+            "turn_steps_per_s": turn_rates(ticks, turns, starts),
+        }
 
 
 class DrivelabRun(Side):
@@ -477,14 +506,12 @@ class DrivelabRun(Side):
     def ticks(self) -> list[tuple[float, int]]:
         return [tuple(t) for t in json.loads(self.clock.read_text())]
 
-    def result(self, pauses: Pauses) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
         metrics = json.loads((self.run_dir / "metrics.json").read_text())
         return {
-            "seed": self.seed,
             "env_steps": int(metrics["env_steps"]),
             "updates": int(metrics["updates"]),
             "episodes": int(metrics["episodes"]),
-            **rates(self.ticks(), self.h["learning_starts"], pauses),
             "ckpt": str(self.run_dir / "checkpoints" / "last.ckpt"),
             "command": "python -m drivelab.rl " + " ".join(self.cmd[3:]),
         }
@@ -537,15 +564,12 @@ def parameter_counts(env: Mapping[str, Any], h: Mapping[str, Any] = HYPER) -> di
 
     import torch
 
-    from drivelab.commands.rl import build_module
-    from drivelab.config import compose
-
     def count(x: Any) -> int:
         if isinstance(x, torch.Tensor):
             return int(x.numel())
         return sum(int(q.numel()) for q in x.parameters())
 
-    planner = build_module(compose(drivelab_overrides(env, 400, 0, h), config_name="rl")).planner
+    planner = drivelab_module(env, h).planner
     stock = env.get("sb3_env")
     venv = (
         make_stock_env(stock, int(env["action_repeat"]))
@@ -579,8 +603,8 @@ class SB3Run(Side):
         from stable_baselines3.common.vec_env import SubprocVecEnv
 
         torch.set_num_threads(self.h["torch_threads"])
-        torch.set_float32_matmul_precision(MATMUL_PRECISION)
         if self.model is None:
+            torch.set_float32_matmul_precision(MATMUL_PRECISION)
             stock = self.env.get("sb3_env")
             if stock:  # the stock highway-env env the scenario wraps (module docstring)
                 make: Any = partial(make_stock_env, stock, int(self.env["action_repeat"]))
@@ -626,15 +650,13 @@ class SB3Run(Side):
     def ticks(self) -> list[tuple[float, int]]:
         return list(self.clock.ticks)
 
-    def result(self, pauses: Pauses) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
         m = self.model
         return {
-            "seed": self.seed,
             "n_envs": self.n_envs,
             "env_steps": int(m.num_timesteps),
             "updates": int(m._n_updates),
             "episodes": int(m._episode_num),
-            **rates(self.clock.ticks, self.h["learning_starts"], pauses),
             "sb3_model": str(self.run_dir / "sb3_sac.zip"),
         }
 
@@ -674,15 +696,7 @@ def train_round_robin(
     finally:
         for run in runs.values():
             run.kill()
-    return {
-        side: {
-            **run.result(pauses[side]),
-            "turns": len(turns[side]),
-            "turn_s": [round(t1 - t0, 2) for t0, t1 in turns[side]],
-            "turn_steps_per_s": turn_rates(run.ticks(), turns[side], h["learning_starts"]),
-        }
-        for side, run in runs.items()
-    }
+    return {side: run.result(pauses[side], turns[side]) for side, run in runs.items()}
 
 
 def like_for_like(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, Any]:
@@ -702,18 +716,15 @@ def like_for_like(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, 
             per_run.append(r["learning_steps_per_s"] / other["learning_steps_per_s"])
             rounds = zip(r["turn_steps_per_s"], other["turn_steps_per_s"], strict=False)
             per_round += [x / y for x, y in rounds if math.isfinite(x) and math.isfinite(y)]
-        (run_mean, _, run_low, run_high), (round_mean, _, round_low, round_high) = (
-            mean_ci(per_run),
-            mean_ci(per_round),
-        )
+        by_run, by_round = mean_ci(per_run), mean_ci(per_round)  # (mean, std, low, high)
         out[name] = {
             "sides": [a, b],
             "per_run": per_run,
-            "runs_mean": run_mean,
-            "runs_ci": [run_low, run_high],
+            "runs_mean": by_run[0],
+            "runs_ci": list(by_run[2:]),
             "per_round": per_round,
-            "rounds_mean": round_mean,
-            "rounds_ci": [round_low, round_high],
+            "rounds_mean": by_round[0],
+            "rounds_ci": list(by_round[2:]),
             "goal": GOAL_RATIO,
         }
     return out
@@ -745,8 +756,6 @@ def update_cost(
     import torch
     from stable_baselines3.common.logger import Logger
 
-    from drivelab.commands.rl import build_module
-    from drivelab.config import compose
     from drivelab.rl.buffer import ReplayBuffer
     from drivelab.stats import mean_ci
 
@@ -754,7 +763,7 @@ def update_cost(
     torch.set_float32_matmul_precision(MATMUL_PRECISION)
     torch.manual_seed(0)
     batch, fill = int(h["batch_size"]), 4 * int(h["batch_size"])
-    module = build_module(compose(drivelab_overrides(env, 400, 0, h), config_name="rl"))
+    module = drivelab_module(env, h)
     planner = module.planner
     optimizers = dict(zip(planner.optimizer_groups(), module.configure_optimizers(), strict=True))
     replay = ReplayBuffer(int(h["buffer_size"]), batch)
