@@ -251,7 +251,7 @@ gpu-wheels: ## wheels for bench/gpu_check.sh (a GPU image with torch + Lightning
 	$(PY) -m pip wheel -q --no-deps -w .gpu-wheels -r .gpu-wheels.txt
 	du -sh .gpu-wheels
 
-bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl
+bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medians and agent cost per planner family, Lightning vs plain PyTorch step, collection/eval throughput, TEX-Drive speed, DiffusionLTF, camera render time, BYOL-Drive step and closed-loop cost, Dreamer beside sheeprl (eager and compiled), huge pages on and off
 	$(PY) -m bench
 	$(PY) -m bench.lightning_overhead
 	$(PY) -m bench.closed_loop
@@ -259,7 +259,8 @@ bench: ## benchmarks in bench/ (numbers: docs/performance.md): model + data medi
 	$(PY) -m bench.oxav
 	$(PY) -m bench.camera
 	$(PY) -m bench.byol
-	$(PY) -m bench.dreamer --out bench/dreamer.json
+	$(PY) -m bench.dreamer --sheeprl-compiled --out bench/dreamer.json
+	$(PY) -m bench.hugepages
 
 clean-logs: ## remove outputs/ (Hydra run and sweep folders, checkpoints, wandb)
 	rm -rf outputs multirun

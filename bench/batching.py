@@ -21,13 +21,14 @@ default collection noise's perturbed steps, so frames per window is representati
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import resource
 import statistics
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,35 @@ DEFAULT_PATHS: dict[str, list[str]] = {
     "chunks": ["data.batching=chunks", "data.batch_size=64"],
     "chunks_256": ["data.batching=chunks", "data.batch_size=256"],
 }
+
+
+#: window and chunk paths with drivelab's allocator settings and with torch's and glibc's
+#: defaults (drivelab.hugepages), alternated in one run: ``python -m bench.tex --only
+#: batching --hugepages``
+HUGEPAGE_PATHS: dict[str, list[str]] = {
+    "windows": DEFAULT_PATHS["windows"],
+    "windows_4k": DEFAULT_PATHS["windows"],
+    "chunks": DEFAULT_PATHS["chunks"],
+    "chunks_4k": DEFAULT_PATHS["chunks"],
+}
+HUGEPAGE_ENVS: dict[str, dict[str, str]] = {
+    name: {"THP_MEM_ALLOC_ENABLE": "0"} for name in HUGEPAGE_PATHS if name.endswith("_4k")
+}
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    """``values`` in os.environ inside the block (what a process started there inherits)."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _rss_mb() -> float:
@@ -255,11 +285,13 @@ def bench_batching(
     paths: dict[str, list[str]] | None = None,
     seed: int = 0,
     generated_episodes: int = 8,
+    envs: dict[str, dict[str, str]] | None = None,
 ) -> dict[str, Any]:
     """Time each path's training step, alternating the paths' workers step by step.
 
     ``generated_episodes``: episodes per scenario of the TEST dataset written when ``data``
-    (default ``data/expert-small``) holds no dataset."""
+    (default ``data/expert-small``) holds no dataset. ``envs``: environment variables of a
+    path's worker process (e.g. ``THP_MEM_ALLOC_ENABLE=0``, :data:`HUGEPAGE_PATHS`)."""
     paths = dict(paths or DEFAULT_PATHS)
     tmp = None
     root = Path(data) if data is not None else Path("data/expert-small")
@@ -280,7 +312,8 @@ def bench_batching(
         for name, overrides in paths.items():
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, [*base, *overrides], seed), daemon=True)
-            proc.start()
+            with _environment((envs or {}).get(name, {})):  # the spawned worker inherits it
+                proc.start()
             workers[name] = (parent, proc)
         for name, (conn, _) in workers.items():
             msg = conn.recv()

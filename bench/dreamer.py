@@ -189,9 +189,30 @@ def _ratio_interval(ours: list[list[float]], theirs: list[list[float]]) -> dict[
     return {"ratio_rounds": per_round, "ratio_mean": mean, "ratio_ci": [low, high]}
 
 
-def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[str, Any]:
-    """sheeprl XS and drivelab at XS's sizes, alternating ``rounds`` rounds of ``steps``."""
+#: sheeprl's own fast path, a row of its own: its losses compiled with torch.compile
+#: (``algo.compile``, sheeprl's default mode; the first call compiles, minutes on a CPU)
+SHEEPRL_COMPILED = ("algo.compile.enabled=True",)
+
+
+def side_by_side(
+    steps: int, rounds: int, channels: int, sheeprl: bool, compiled: bool = False
+) -> dict[str, Any]:
+    """sheeprl XS and drivelab at XS's sizes, alternating ``rounds`` rounds of ``steps``;
+    ``compiled``: sheeprl with its losses compiled too (:data:`SHEEPRL_COMPILED`), a third
+    side in every round (its compile, in the first round's untimed warm-up step, is
+    reported apart as ``sheeprl_compiled_first_wall_s``)."""
     from bench.dreamer_sheeprl import sheeprl_grad_steps_per_s
+
+    def peer_steps(extra: tuple[str, ...] = ()) -> dict[str, Any]:
+        return sheeprl_grad_steps_per_s(
+            {"bev": (channels, 64, 64), "vector": (10,)},
+            30,
+            size="XS",
+            steps=steps,
+            warmup=1,
+            threads=1,
+            overrides=[f"float32_matmul_precision={MATMUL_PRECISION}", *extra],
+        )
 
     torch.set_num_threads(1)
     torch.set_float32_matmul_precision(MATMUL_PRECISION)
@@ -200,26 +221,27 @@ def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[
     ours: dict[str, list[float]] = {"step": [], "world_model": [], "actor_critic": []}
     rounds_ours: list[list[float]] = []
     rounds_theirs: list[list[float]] = []  # sheeprl's steps, round by round
+    rounds_compiled: list[list[float]] = []  # sheeprl's compiled steps, round by round
     peer: dict[str, Any] = {}
+    first_compiled_wall = None
     for r in range(rounds):
         timed = drivelab_steps(parts, steps)
         for k, v in timed.items():
             ours[k] += v
         rounds_ours.append(timed["step"])
         if sheeprl:
-            peer = sheeprl_grad_steps_per_s(
-                {"bev": (channels, 64, 64), "vector": (10,)},
-                30,
-                size="XS",
-                steps=steps,
-                warmup=1,
-                threads=1,
-                overrides=[f"float32_matmul_precision={MATMUL_PRECISION}"],
-            )
+            peer = peer_steps()
             rounds_theirs.append(list(peer["step_s"]))
+        if sheeprl and compiled:
+            t0 = time.perf_counter()
+            fast = peer_steps(SHEEPRL_COMPILED)
+            if first_compiled_wall is None:
+                first_compiled_wall = time.perf_counter() - t0
+            rounds_compiled.append(list(fast["step_s"]))
         print(
             f"round {r + 1}/{rounds}: drivelab {_median(timed['step']):.2f} s/step"
-            + (f", sheeprl {_median(rounds_theirs[-1]):.2f} s/step" if rounds_theirs else ""),
+            + (f", sheeprl {_median(rounds_theirs[-1]):.2f} s/step" if rounds_theirs else "")
+            + (f", compiled {_median(rounds_compiled[-1]):.2f} s/step" if rounds_compiled else ""),
             flush=True,
         )
     theirs = [t for steps_of in rounds_theirs for t in steps_of]
@@ -259,6 +281,17 @@ def side_by_side(steps: int, rounds: int, channels: int, sheeprl: bool) -> dict[
             sheeprl_steps=theirs,
             ratio=_median(theirs) / _median(ours["step"]),
             **_ratio_interval(rounds_ours, rounds_theirs),
+        )
+    if rounds_compiled:
+        fast_steps = [t for steps_of in rounds_compiled for t in steps_of]
+        interval = _ratio_interval(rounds_ours, rounds_compiled)
+        result.update(
+            sheeprl_compiled_overrides=list(SHEEPRL_COMPILED),
+            sheeprl_compiled_first_wall_s=first_compiled_wall,
+            sheeprl_compiled_s_per_step=_median(fast_steps),
+            sheeprl_compiled_steps=fast_steps,
+            ratio_compiled=_median(fast_steps) / _median(ours["step"]),
+            **{f"{k}_compiled": v for k, v in interval.items()},
         )
     return result
 
@@ -325,12 +358,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--channels", type=int, default=12, help="BEV channels (static 4 + 2 x T)")
     ap.add_argument("--no-sheeprl", action="store_true")
+    ap.add_argument(
+        "--sheeprl-compiled",
+        action="store_true",
+        help="also sheeprl with algo.compile.enabled=True (its first step compiles: minutes)",
+    )
     ap.add_argument("--no-scales", action="store_true")
     ap.add_argument("--no-planning", action="store_true")
     ap.add_argument("--out", default=None, help="write the result JSON here")
     args = ap.parse_args(argv)
     result: dict[str, Any] = {
-        "xs": side_by_side(args.steps, args.rounds, args.channels, not args.no_sheeprl)
+        "xs": side_by_side(
+            args.steps, args.rounds, args.channels, not args.no_sheeprl, args.sheeprl_compiled
+        )
     }
     if not args.no_scales:
         result["scales"] = scales(args.steps)

@@ -667,8 +667,11 @@ def run(
     rows: Sequence[str],
     batch: int,
     data: Path | None = None,
+    hugepages: bool = False,
 ) -> dict[str, Any]:
-    """The chosen sections with 1 torch thread (the caller's thread count restored)."""
+    """The chosen sections with 1 torch thread (the caller's thread count restored);
+    ``hugepages``: the batching section's paths with and without drivelab's allocator
+    settings (:data:`bench.batching.HUGEPAGE_PATHS`)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     started = time.perf_counter()
@@ -685,7 +688,7 @@ def run(
         if "rows" in sections:
             results["rows"] = bench_rows(repeats, heavy_repeats, warmup, rows, batch)
         if "batching" in sections:
-            from bench.batching import bench_batching
+            from bench.batching import HUGEPAGE_ENVS, HUGEPAGE_PATHS, bench_batching
 
             quick = heavy_repeats < 3
             results["batching"] = bench_batching(
@@ -693,6 +696,8 @@ def run(
                 warmup=1 if quick else 2,
                 data=data,
                 generated_episodes=2 if quick else 8,
+                paths=HUGEPAGE_PATHS if hugepages else None,
+                envs=HUGEPAGE_ENVS if hugepages else None,
             )
     finally:
         torch.set_num_threads(threads)
@@ -742,6 +747,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         default=32,
         help="the large batch (windows per training step, scale small: 32)",
     )
+    parser.add_argument(
+        "--hugepages",
+        action="store_true",
+        help="batching: each path also with THP_MEM_ALLOC_ENABLE=0 (torch's and glibc's "
+        "allocator defaults; drivelab.hugepages), alternated in the same run",
+    )
     parser.add_argument("--out", type=Path, default=Path("bench/tex.json"))
     args = parser.parse_args(argv)
     if args.batch < 1:
@@ -752,7 +763,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         repeats, heavy, warmup = args.repeats, max(3, args.repeats // 5), 2
     if repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
-    results = run(args.only, repeats, heavy, warmup, args.rows, args.batch, args.data)
+    results = run(
+        args.only, repeats, heavy, warmup, args.rows, args.batch, args.data, args.hugepages
+    )
     print_tables(results)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n")

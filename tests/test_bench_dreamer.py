@@ -59,3 +59,36 @@ def test_side_by_side_with_sheeprl_reports_a_ratio():
     assert out["sheeprl_params"] == out["drivelab_params"]  # XS on both sides, checked
     assert len(out["ratio_rounds"]) == 2 and out["matmul_precision"] == "highest"
     assert out["sheeprl_sizes"]["horizon"] == out["drivelab_recipe"]["horizon"] == 15
+
+
+def test_the_compiled_sheeprl_row_is_a_third_side_of_every_round(monkeypatch):
+    """--sheeprl-compiled: sheeprl runs twice per round, the second time with its losses
+    compiled (SHEEPRL_COMPILED beside the pinned precision), and gets its own ratio."""
+    import bench.dreamer as bd
+    import bench.dreamer_sheeprl as bs
+
+    calls: list[list[str]] = []
+
+    def peer(obs_shapes, actions, **kw):
+        calls.append(list(kw["overrides"]))
+        fast = set(bd.SHEEPRL_COMPILED) <= set(kw["overrides"])
+        step = 1.0 if fast else 2.0
+        return {"step_s": [step] * kw["steps"], "params": {"n": 1}, "sizes": {}, "recipe": {}}
+
+    monkeypatch.setattr(bs, "sheeprl_grad_steps_per_s", peer)
+    monkeypatch.setattr(bd, "build", lambda *args: (None,) * 5)
+    monkeypatch.setattr(
+        bd,
+        "drivelab_steps",
+        lambda parts, n: {k: [4.0] * n for k in ("step", "world_model", "actor_critic")},
+    )
+    monkeypatch.setattr(bd, "drivelab_params", lambda parts: {"n": 1})
+    monkeypatch.setattr(bd, "drivelab_recipe", lambda planner: {})
+    out = bd.side_by_side(steps=2, rounds=3, channels=6, sheeprl=True, compiled=True)
+    precision = f"float32_matmul_precision={bd.MATMUL_PRECISION}"
+    assert calls == [[precision], [precision, *bd.SHEEPRL_COMPILED]] * 3
+    assert out["ratio"] == 0.5 and out["ratio_compiled"] == 0.25
+    assert out["ratio_rounds_compiled"] == [0.25] * 3 and len(out["sheeprl_compiled_steps"]) == 6
+    assert out["sheeprl_compiled_first_wall_s"] >= 0
+    plain = bd.side_by_side(steps=1, rounds=1, channels=6, sheeprl=True)
+    assert "ratio_compiled" not in plain and len(calls) == 7

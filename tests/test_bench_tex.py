@@ -176,3 +176,23 @@ def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
     assert res["speedup"]["chunks"]["cpu"] == pytest.approx(
         chunks["windows_per_s_cpu"] / windows["windows_per_s_cpu"]
     )
+
+
+def test_the_hugepage_paths_differ_only_in_their_workers_environment(monkeypatch):
+    """--hugepages: each path twice, the *_4k worker started with THP_MEM_ALLOC_ENABLE=0
+    (drivelab.hugepages then leaves torch's and glibc's allocator as they are)."""
+    import os
+    import subprocess
+
+    from bench.batching import DEFAULT_PATHS, HUGEPAGE_ENVS, HUGEPAGE_PATHS, _environment
+
+    assert HUGEPAGE_PATHS["windows_4k"] == HUGEPAGE_PATHS["windows"] == DEFAULT_PATHS["windows"]
+    assert HUGEPAGE_PATHS["chunks_4k"] == HUGEPAGE_PATHS["chunks"] == DEFAULT_PATHS["chunks"]
+    assert HUGEPAGE_ENVS == {n: {"THP_MEM_ALLOC_ENABLE": "0"} for n in ("windows_4k", "chunks_4k")}
+    monkeypatch.setenv("THP_MEM_ALLOC_ENABLE", "1")
+    monkeypatch.delenv("DRIVELAB_PROBE", raising=False)
+    probe = "import os; print(os.environ['THP_MEM_ALLOC_ENABLE'], os.environ['DRIVELAB_PROBE'])"
+    with _environment({**HUGEPAGE_ENVS["chunks_4k"], "DRIVELAB_PROBE": "x"}):
+        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert out.stdout.split() == ["0", "x"]
+    assert os.environ["THP_MEM_ALLOC_ENABLE"] == "1" and "DRIVELAB_PROBE" not in os.environ
