@@ -42,9 +42,10 @@ DEFAULT_PATHS: dict[str, list[str]] = {
 }
 
 
-#: window and chunk paths with drivelab's allocator settings and with torch's and glibc's
-#: defaults (drivelab.hugepages), alternated in one run: ``python -m bench.tex --only
-#: batching --hugepages``
+#: window and chunk paths with huge pages (``THP_MEM_ALLOC_ENABLE=1``: torch's, plus the
+#: glibc heap drivelab keeps beside them, drivelab.hugepages) and with the allocators'
+#: defaults (``_4k``), alternated in one run: ``python -m bench.tex --only batching
+#: --hugepages``
 HUGEPAGE_PATHS: dict[str, list[str]] = {
     "windows": DEFAULT_PATHS["windows"],
     "windows_4k": DEFAULT_PATHS["windows"],
@@ -52,7 +53,7 @@ HUGEPAGE_PATHS: dict[str, list[str]] = {
     "chunks_4k": DEFAULT_PATHS["chunks"],
 }
 HUGEPAGE_ENVS: dict[str, dict[str, str]] = {
-    name: {"THP_MEM_ALLOC_ENABLE": "0"} for name in HUGEPAGE_PATHS if name.endswith("_4k")
+    name: {"THP_MEM_ALLOC_ENABLE": "0" if name.endswith("_4k") else "1"} for name in HUGEPAGE_PATHS
 }
 
 

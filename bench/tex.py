@@ -670,8 +670,8 @@ def run(
     hugepages: bool = False,
 ) -> dict[str, Any]:
     """The chosen sections with 1 torch thread (the caller's thread count restored);
-    ``hugepages``: the batching section's paths with and without drivelab's allocator
-    settings (:data:`bench.batching.HUGEPAGE_PATHS`)."""
+    ``hugepages``: the batching section's paths with and without huge pages
+    (:data:`bench.batching.HUGEPAGE_PATHS`)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     started = time.perf_counter()
@@ -750,8 +750,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--hugepages",
         action="store_true",
-        help="batching: each path also with THP_MEM_ALLOC_ENABLE=0 (torch's and glibc's "
-        "allocator defaults; drivelab.hugepages), alternated in the same run",
+        help="batching: each path with THP_MEM_ALLOC_ENABLE=1 (huge pages, drivelab.hugepages) "
+        "and 0 (the allocators' defaults), alternated in the same run",
     )
     parser.add_argument("--out", type=Path, default=Path("bench/tex.json"))
     args = parser.parse_args(argv)

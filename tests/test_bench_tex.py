@@ -179,8 +179,8 @@ def test_batching_section_compares_window_and_chunk_training_steps(tmp_path):
 
 
 def test_the_hugepage_paths_differ_only_in_their_workers_environment(monkeypatch):
-    """--hugepages: each path twice, the *_4k worker started with THP_MEM_ALLOC_ENABLE=0
-    (drivelab.hugepages then leaves torch's and glibc's allocator as they are)."""
+    """--hugepages: each path twice, its worker started with THP_MEM_ALLOC_ENABLE=1 (huge
+    pages, drivelab.hugepages) and, as *_4k, with 0 (the allocators' defaults)."""
     import os
     import subprocess
 
@@ -188,7 +188,10 @@ def test_the_hugepage_paths_differ_only_in_their_workers_environment(monkeypatch
 
     assert HUGEPAGE_PATHS["windows_4k"] == HUGEPAGE_PATHS["windows"] == DEFAULT_PATHS["windows"]
     assert HUGEPAGE_PATHS["chunks_4k"] == HUGEPAGE_PATHS["chunks"] == DEFAULT_PATHS["chunks"]
-    assert HUGEPAGE_ENVS == {n: {"THP_MEM_ALLOC_ENABLE": "0"} for n in ("windows_4k", "chunks_4k")}
+    assert HUGEPAGE_ENVS == {
+        n: {"THP_MEM_ALLOC_ENABLE": "0" if n.endswith("_4k") else "1"}
+        for n in ("windows", "windows_4k", "chunks", "chunks_4k")
+    }
     monkeypatch.setenv("THP_MEM_ALLOC_ENABLE", "1")
     monkeypatch.delenv("DRIVELAB_PROBE", raising=False)
     probe = "import os; print(os.environ['THP_MEM_ALLOC_ENABLE'], os.environ['DRIVELAB_PROBE'])"

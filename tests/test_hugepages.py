@@ -1,5 +1,5 @@
-"""drivelab.hugepages: importing drivelab asks torch's allocator for transparent huge pages,
-an explicit THP_MEM_ALLOC_ENABLE wins, and a large tensor then lies on huge pages."""
+"""drivelab.hugepages: with THP_MEM_ALLOC_ENABLE=1 a large tensor lies on huge pages and
+importing drivelab keeps glibc's heap for the smaller ones; without it, neither."""
 
 from __future__ import annotations
 
@@ -64,15 +64,15 @@ def test_the_kernel_mode_is_the_bracketed_one(tmp_path, monkeypatch):
     assert kernel_mode() is None
 
 
-def test_enable_keeps_an_explicit_value(monkeypatch):
+def test_the_heap_is_kept_only_where_huge_pages_are_asked_for(monkeypatch):
     kept = []
     monkeypatch.setattr(hugepages, "keep_heap", lambda: kept.append(1) or True)
+    monkeypatch.delenv(HUGE_PAGES_ENV, raising=False)
+    assert hugepages.enable_huge_pages() is False and HUGE_PAGES_ENV not in os.environ
     monkeypatch.setenv(HUGE_PAGES_ENV, "0")
-    assert hugepages.enable_huge_pages() is False and os.environ[HUGE_PAGES_ENV] == "0"
-    assert not kept  # "0": glibc's defaults too
-    monkeypatch.delenv(HUGE_PAGES_ENV)
-    assert hugepages.enable_huge_pages() is True and os.environ[HUGE_PAGES_ENV] == "1"
-    assert kept == [1]
+    assert hugepages.enable_huge_pages() is False and not kept  # glibc's defaults
+    monkeypatch.setenv(HUGE_PAGES_ENV, "1")
+    assert hugepages.enable_huge_pages() is True and kept == [1]
 
 
 @pytest.mark.skipif(
@@ -80,21 +80,21 @@ def test_enable_keeps_an_explicit_value(monkeypatch):
     reason="mallopt is glibc's, and /proc/self/maps Linux's",
 )
 def test_tensors_under_32_mb_come_from_the_heap():
-    """The 2 MB alignment alone sent every 3 MB tensor to a fresh mapping of its own, all of
-    its pages faulted in again on each allocation; drivelab's mallopt keeps such tensors in
-    glibc's heap, where a freed one's memory serves the next."""
+    """With THP_MEM_ALLOC_ENABLE=1 the 2 MB alignment alone sent every 3 MB tensor to a fresh
+    mapping of its own, all of its pages faulted in again on each allocation; drivelab's
+    mallopt keeps such tensors in glibc's heap, where a freed one's memory serves the next."""
     assert hugepages.keep_heap() is True
-    assert run(WHERE, None).split() == ["[heap]"]
-    assert run(WHERE, "0").split() == ["-"]  # glibc's defaults: its own mapping
+    assert run(WHERE, "1").split() == ["[heap]"]
+    assert run(WHERE, None).split() == ["-"]  # glibc's defaults: its own mapping
 
 
 @pytest.mark.skipif(
     kernel_mode() not in ("always", "madvise") or not os.path.exists("/proc/self/smaps_rollup"),
     reason="the kernel offers no transparent huge pages here",
 )
-def test_a_large_tensor_lies_on_huge_pages_after_importing_drivelab():
-    flag, before, after = probe(None)
+def test_a_large_tensor_lies_on_huge_pages_where_asked_for():
+    flag, before, after = probe("1")
     assert flag == "1" and after - before >= 32 * 1024  # most of the 64 MB in 2 MB pages
-    if kernel_mode() == "madvise":  # only madvised memory gets huge pages: "0" opts out
-        flag, before, after = probe("0")
-        assert flag == "0" and after - before < 4 * 1024
+    if kernel_mode() == "madvise":  # only madvised memory gets huge pages: the default
+        flag, before, after = probe(None)
+        assert flag == "None" and after - before < 4 * 1024

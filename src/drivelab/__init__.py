@@ -4,8 +4,8 @@ Plugins (encoders, temporal modules, planners, losses) are found through entry p
 (`drivelab.registry`), composed from Hydra YAML (`drivelab.compose`) and trained with
 Lightning (`drivelab.training`). The data flow is in README.md ("Configs").
 
-Importing drivelab turns on transparent huge pages for torch's large CPU tensors
-(`drivelab.hugepages`), before torch is imported through it.
+With `THP_MEM_ALLOC_ENABLE=1` in the environment (torch's huge pages for large CPU tensors),
+importing drivelab keeps glibc's heap for the smaller ones (`drivelab.hugepages`).
 """
 
 from drivelab.hugepages import enable_huge_pages

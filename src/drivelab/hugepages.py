@@ -1,5 +1,5 @@
-"""Large CPU tensors on transparent huge pages and small ones kept by glibc: the allocator
-settings every drivelab process starts with.
+"""Large CPU tensors on transparent huge pages and small ones kept by glibc: allocator
+settings a drivelab process starts with when ``THP_MEM_ALLOC_ENABLE=1`` (off by default).
 
 glibc serves every allocation above its mmap threshold (32 MB at most) with fresh pages from
 the kernel, and in a virtual machine each 4 KB page's first touch is a costly fault: a copy
@@ -9,16 +9,19 @@ into a new 48 MB tensor ran at 1.3 GB/s here. Two settings remove most of those 
 - ``THP_MEM_ALLOC_ENABLE=1``: PyTorch's CPU allocator (c10's ``alloc_cpu``) aligns each
   tensor of 2 MB or more to 2 MB and madvises it for transparent huge pages, so a large
   tensor faults once per 2 MB (the same copy: 7-9 GB/s). c10 reads the variable once, at the
-  first allocation, so it is set when drivelab is imported, before torch allocates; the
-  processes a command starts inherit it.
+  first allocation, so it must be in the environment before the process starts (the
+  processes a command starts inherit it).
 - glibc's ``mallopt``: the mmap threshold pinned at its 32 MB ceiling and the heap trimmed
   only past 2 GB of free top, so the 2-32 MB tensors that the 2 MB alignment would
   otherwise send to fresh mappings are reused from the heap (0 faults a call against 512
   for a 3 MB tensor).
 
-An explicit ``THP_MEM_ALLOC_ENABLE=0`` keeps both at their defaults. Where the C library is
-not glibc the second is skipped; where the kernel has no transparent huge pages torch warns
-once and the pages stay 4 KB.
+With the variable set, importing drivelab adds the second (``drivelab/__init__.py``). Off by
+default: the page faults fall 20-50x and large tensors gain (sheeprl's Dreamer step 1.15x),
+but the training loop at ``small`` gains only 1-4%, within one run's noise, for a change to
+how every process allocates (docs/performance.md "Huge pages"). Where the C library is not
+glibc the second is skipped; where the kernel has no transparent huge pages torch warns once
+and the pages stay 4 KB.
 """
 
 from __future__ import annotations
@@ -41,11 +44,9 @@ TRIM_THRESHOLD = 2**31 - 1
 
 
 def enable_huge_pages() -> bool:
-    """Huge pages for torch's large tensors and glibc's heap kept for the rest, unless the
-    environment says ``THP_MEM_ALLOC_ENABLE=0``; whether they are on (the first takes effect
-    only if torch has allocated nothing yet)."""
-    os.environ.setdefault(HUGE_PAGES_ENV, "1")
-    if os.environ[HUGE_PAGES_ENV] != "1":
+    """glibc's heap kept beside torch's huge pages where the environment asks for them
+    (``THP_MEM_ALLOC_ENABLE=1``); whether it does."""
+    if os.environ.get(HUGE_PAGES_ENV) != "1":
         return False
     keep_heap()
     return True
