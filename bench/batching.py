@@ -21,16 +21,16 @@ default collection noise's perturbed steps, so frames per window is representati
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing as mp
 import os
 import resource
 import statistics
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 #: the paths compared: name -> data overrides (batch sizes in windows). windows: the first
 #: reproduction's path (32 windows, each with its K1 + 1 frames); chunks: the default at
@@ -47,29 +47,13 @@ DEFAULT_PATHS: dict[str, list[str]] = {
 #: defaults (``_4k``), alternated in one run: ``python -m bench.tex --only batching
 #: --hugepages``
 HUGEPAGE_PATHS: dict[str, list[str]] = {
-    "windows": DEFAULT_PATHS["windows"],
-    "windows_4k": DEFAULT_PATHS["windows"],
-    "chunks": DEFAULT_PATHS["chunks"],
-    "chunks_4k": DEFAULT_PATHS["chunks"],
+    f"{name}{suffix}": DEFAULT_PATHS[name]
+    for name in ("windows", "chunks")
+    for suffix in ("", "_4k")
 }
 HUGEPAGE_ENVS: dict[str, dict[str, str]] = {
     name: {"THP_MEM_ALLOC_ENABLE": "0" if name.endswith("_4k") else "1"} for name in HUGEPAGE_PATHS
 }
-
-
-@contextlib.contextmanager
-def _environment(values: dict[str, str]) -> Iterator[None]:
-    """``values`` in os.environ inside the block (what a process started there inherits)."""
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _rss_mb() -> float:
@@ -313,7 +297,8 @@ def bench_batching(
         for name, overrides in paths.items():
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, [*base, *overrides], seed), daemon=True)
-            with _environment((envs or {}).get(name, {})):  # the spawned worker inherits it
+            # the spawned worker inherits the environment it starts in
+            with mock.patch.dict(os.environ, (envs or {}).get(name, {})):
                 proc.start()
             workers[name] = (parent, proc)
         for name, (conn, _) in workers.items():

@@ -183,8 +183,9 @@ def test_the_hugepage_paths_differ_only_in_their_workers_environment(monkeypatch
     pages, drivelab.hugepages) and, as *_4k, with 0 (the allocators' defaults)."""
     import os
     import subprocess
+    from unittest import mock
 
-    from bench.batching import DEFAULT_PATHS, HUGEPAGE_ENVS, HUGEPAGE_PATHS, _environment
+    from bench.batching import DEFAULT_PATHS, HUGEPAGE_ENVS, HUGEPAGE_PATHS
 
     assert HUGEPAGE_PATHS["windows_4k"] == HUGEPAGE_PATHS["windows"] == DEFAULT_PATHS["windows"]
     assert HUGEPAGE_PATHS["chunks_4k"] == HUGEPAGE_PATHS["chunks"] == DEFAULT_PATHS["chunks"]
@@ -195,7 +196,7 @@ def test_the_hugepage_paths_differ_only_in_their_workers_environment(monkeypatch
     monkeypatch.setenv("THP_MEM_ALLOC_ENABLE", "1")
     monkeypatch.delenv("DRIVELAB_PROBE", raising=False)
     probe = "import os; print(os.environ['THP_MEM_ALLOC_ENABLE'], os.environ['DRIVELAB_PROBE'])"
-    with _environment({**HUGEPAGE_ENVS["chunks_4k"], "DRIVELAB_PROBE": "x"}):
+    with mock.patch.dict(os.environ, {**HUGEPAGE_ENVS["chunks_4k"], "DRIVELAB_PROBE": "x"}):
         out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
     assert out.stdout.split() == ["0", "x"]
     assert os.environ["THP_MEM_ALLOC_ENABLE"] == "1" and "DRIVELAB_PROBE" not in os.environ
